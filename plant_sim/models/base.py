@@ -1,0 +1,118 @@
+"""Manipulator models in the regressor form of Feature 2.2 / 6.2 of the thesis:
+
+    M(phi, q) ddq + h(phi, q, dq) = E(phi) y(q, dq, ddq)
+
+The hot path is plain floats (tuples/lists): at n <= 3, numpy costs 10-20x more per call.
+Physical parameters (masses, inertias, lengths) map to the base parameter vector phi through
+`phi_from_physical`; M, h, E and y take phi, so the firmware can evaluate the same structure
+at its nominal estimate phi_hat while the plant uses the real phi.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+Vector = Sequence[float]
+Matrix = Sequence[Sequence[float]]
+
+
+class ArmModel:
+    """Interface every arm model implements (documented here, duck-typed by firmware_model)."""
+
+    name: str = "arm"
+    n: int = 0
+    #: names of the physical parameters the model is built from (config keys)
+    physical_names: tuple[str, ...] = ()
+    #: names of the base parameters phi (the entries of E)
+    phi_names: tuple[str, ...] = ()
+    #: regressor length m (E is n x m)
+    m: int = 0
+    #: half-open index ranges of the regressor blocks y_k (for g of (6.53))
+    blocks: tuple[tuple[int, int], ...] = ()
+
+    def phi_from_physical(self, p: Mapping[str, float]) -> tuple[float, ...]:
+        raise NotImplementedError
+
+    def mass_matrix(self, phi: Vector, q: Vector) -> list[list[float]]:
+        raise NotImplementedError
+
+    def bias(self, phi: Vector, q: Vector, dq: Vector) -> list[float]:
+        """h(phi, q, dq): centrifugal and Coriolis (and gravity where the model has it)."""
+        raise NotImplementedError
+
+    def regressor(self, q: Vector, dq: Vector, ddq: Vector) -> list[float]:
+        raise NotImplementedError
+
+    def E(self, phi: Vector) -> list[list[float]]:
+        raise NotImplementedError
+
+    # --- generic helpers (correct for every model; subclasses may override with faster closed forms)
+
+    def accel(self, phi: Vector, q: Vector, dq: Vector, u: Vector) -> list[float]:
+        """Forward dynamics ddq = M^-1 (u - h)."""
+        h = self.bias(phi, q, dq)
+        return solve(self.mass_matrix(phi, q), [ui - hi for ui, hi in zip(u, h)])
+
+    def E_times_y(self, phi: Vector, y: Vector) -> list[float]:
+        return [sum(e * v for e, v in zip(row, y)) for row in self.E(phi)]
+
+    def kinetic_energy(self, phi: Vector, q: Vector, dq: Vector) -> float:
+        M = self.mass_matrix(phi, q)
+        return 0.5 * sum(dq[i] * M[i][j] * dq[j] for i in range(self.n) for j in range(self.n))
+
+    def potential_energy(self, phi: Vector, q: Vector) -> float:
+        return 0.0
+
+
+def solve(M: Matrix, b: Vector) -> list[float]:
+    """Solve M x = b for n <= 3 in closed form (Cramer / cofactors); Gaussian elimination above."""
+    n = len(b)
+    if n == 1:
+        return [b[0] / M[0][0]]
+    if n == 2:
+        a, c = M[0][0], M[0][1]
+        d, e = M[1][0], M[1][1]
+        det = a * e - c * d
+        return [(e * b[0] - c * b[1]) / det, (a * b[1] - d * b[0]) / det]
+    if n == 3:
+        (a, b_, c), (d, e, f), (g, h, i) = M
+        A = e * i - f * h
+        B = f * g - d * i
+        C = d * h - e * g
+        det = a * A + b_ * B + c * C
+        x0 = (A * b[0] + (c * h - b_ * i) * b[1] + (b_ * f - c * e) * b[2]) / det
+        x1 = (B * b[0] + (a * i - c * g) * b[1] + (c * d - a * f) * b[2]) / det
+        x2 = (C * b[0] + (b_ * g - a * h) * b[1] + (a * e - b_ * d) * b[2]) / det
+        return [x0, x1, x2]
+    # general case: Gaussian elimination with partial pivoting
+    A = [list(row) + [bi] for row, bi in zip(M, b)]
+    for k in range(n):
+        p = max(range(k, n), key=lambda r: abs(A[r][k]))
+        A[k], A[p] = A[p], A[k]
+        for r in range(k + 1, n):
+            f = A[r][k] / A[k][k]
+            for c in range(k, n + 1):
+                A[r][c] -= f * A[k][c]
+    x = [0.0] * n
+    for k in range(n - 1, -1, -1):
+        x[k] = (A[k][n] - sum(A[k][c] * x[c] for c in range(k + 1, n))) / A[k][k]
+    return x
+
+
+def inverse(M: Matrix) -> list[list[float]]:
+    n = len(M)
+    cols = [solve(M, [1.0 if i == j else 0.0 for i in range(n)]) for j in range(n)]
+    return [[cols[j][i] for j in range(n)] for i in range(n)]
+
+
+def matmul(A: Matrix, B: Matrix) -> list[list[float]]:
+    return [[sum(a * b for a, b in zip(row, col)) for col in zip(*B)] for row in A]
+
+
+def matvec(A: Matrix, x: Vector) -> list[float]:
+    return [sum(a * b for a, b in zip(row, x)) for row in A]
+
+
+def norm(x: Vector) -> float:
+    return math.sqrt(sum(v * v for v in x))

@@ -1,0 +1,125 @@
+"""3-DOF arm of thesis section 6.6, (6.50)-(6.52), without gravity.
+
+Joint 1 turns about the vertical axis, joints 2 and 3 are parallel (pitch) joints.
+
+  P0k = m2 lg2^2 + m3 la^2 + I2k (k = y, z)   P1k = m3 lg3^2 + I3k (k = y, z)   P2 = m3 la lg3
+  P3  = m2 lg2^2 + m3 la^2 + (I2y - I2x)     P4  = m3 lg3^2 + (I3y - I3x)
+
+so P3 = P0y - I2x and P4 = P1y - I3x; h below follows from M through the Christoffel symbols
+(checked symbolically and in the tests).  The printed y5 is garbled; the one implemented is
+y5 = [-2 S23 C23 dq1 (dq2 + dq3), S23 C23 dq1^2, S23 C23 dq1^2], and the second element of y6
+(missing in print) is (C23 S2 + S23 C2) dq1^2 - S3 dq3 (2 dq2 + dq3), both read off h2, h3.
+Base parameters: phi = (I1z, I2x, I3x, P0y, P0z, P1y, P1z, P2, P3, P4).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+from .base import ArmModel, Vector
+
+
+class ThreeDof(ArmModel):
+    name = "three_dof"
+    n = 3
+    physical_names = ("I1z", "m2", "I2x", "I2y", "I2z", "lg2", "la", "m3", "I3x", "I3y", "I3z", "lg3")
+    phi_names = ("I1z", "I2x", "I3x", "P0y", "P0z", "P1y", "P1z", "P2", "P3", "P4")
+    m = 19
+    #: y1 (3), y2 (3), y3 (4), y4 (3), y5 (3), y6 (3) of (6.51)
+    blocks = ((0, 3), (3, 6), (6, 10), (10, 13), (13, 16), (16, 19))
+
+    def phi_from_physical(self, p: Mapping[str, float]) -> tuple[float, ...]:
+        base2 = p["m2"] * p["lg2"] ** 2 + p["m3"] * p["la"] ** 2
+        base3 = p["m3"] * p["lg3"] ** 2
+        return (
+            p["I1z"],
+            p["I2x"],
+            p["I3x"],
+            base2 + p["I2y"],  # P0y
+            base2 + p["I2z"],  # P0z
+            base3 + p["I3y"],  # P1y
+            base3 + p["I3z"],  # P1z
+            p["m3"] * p["la"] * p["lg3"],  # P2
+            base2 + p["I2y"] - p["I2x"],  # P3
+            base3 + p["I3y"] - p["I3x"],  # P4
+        )
+
+    def mass_matrix(self, phi: Vector, q: Vector) -> list[list[float]]:
+        I1z, I2x, I3x, P0y, P0z, P1y, P1z, P2, _P3, _P4 = phi
+        s2, c2 = math.sin(q[1]), math.cos(q[1])
+        c3 = math.cos(q[2])
+        s23, c23 = math.sin(q[1] + q[2]), math.cos(q[1] + q[2])
+        m11 = I1z + I2x * s2 * s2 + P0y * c2 * c2 + I3x * s23 * s23 + P1y * c23 * c23 + 2.0 * P2 * c2 * c23
+        m22 = P0z + P1z + 2.0 * P2 * c3
+        m23 = P1z + P2 * c3
+        return [[m11, 0.0, 0.0], [0.0, m22, m23], [0.0, m23, P1z]]
+
+    def bias(self, phi: Vector, q: Vector, dq: Vector) -> list[float]:
+        P2, P3, P4 = phi[7], phi[8], phi[9]
+        s2, c2 = math.sin(q[1]), math.cos(q[1])
+        s3 = math.sin(q[2])
+        s23, c23 = math.sin(q[1] + q[2]), math.cos(q[1] + q[2])
+        d1, d2, d3 = dq
+        a = c23 * s2 + s23 * c2  # sin(2 q2 + q3)
+        sc2 = s2 * c2
+        sc23 = s23 * c23
+        d11 = d1 * d1
+        h1 = -2.0 * P3 * sc2 * d1 * d2 - 2.0 * P4 * sc23 * d1 * (d2 + d3) - 2.0 * P2 * (a * d1 * d2 + s23 * c2 * d1 * d3)
+        h2 = P3 * sc2 * d11 + P4 * sc23 * d11 + P2 * (a * d11 - s3 * d3 * (2.0 * d2 + d3))
+        h3 = P4 * sc23 * d11 + P2 * (s23 * c2 * d11 + s3 * d2 * d2)
+        return [h1, h2, h3]
+
+    def regressor(self, q: Vector, dq: Vector, ddq: Vector) -> list[float]:
+        s2, c2 = math.sin(q[1]), math.cos(q[1])
+        s3, c3 = math.sin(q[2]), math.cos(q[2])
+        s23, c23 = math.sin(q[1] + q[2]), math.cos(q[1] + q[2])
+        d1, d2, d3 = dq
+        a1, a2, a3 = ddq
+        a = c23 * s2 + s23 * c2
+        d11 = d1 * d1
+        sc2 = s2 * c2
+        sc23 = s23 * c23
+        return [
+            a1, a2, a3,  # y1
+            c2 * c23 * a1, c3 * a2, c3 * a3,  # y2
+            s2 * s2 * a1, c2 * c2 * a1, s23 * s23 * a1, c23 * c23 * a1,  # y3
+            -2.0 * sc2 * d1 * d2, sc2 * d11, 0.0,  # y4
+            -2.0 * sc23 * d1 * (d2 + d3), sc23 * d11, sc23 * d11,  # y5
+            -2.0 * (a * d1 * d2 + s23 * c2 * d1 * d3),  # y6
+            a * d11 - s3 * d3 * (2.0 * d2 + d3),
+            s23 * c2 * d11 + s3 * d2 * d2,
+        ]  # fmt: skip
+
+    def E(self, phi: Vector) -> list[list[float]]:
+        I1z, I2x, I3x, P0y, P0z, P1y, P1z, P2, P3, P4 = phi
+        z = 0.0
+        return [
+            [I1z, z, z, 2 * P2, z, z, I2x, P0y, I3x, P1y, P3, z, z, P4, z, z, P2, z, z],
+            [z, P0z + P1z, P1z, z, 2 * P2, P2, z, z, z, z, z, P3, z, z, P4, z, z, P2, z],
+            [z, P1z, P1z, z, P2, z, z, z, z, z, z, z, P3, z, z, P4, z, z, P2],
+        ]
+
+    def accel(self, phi: Vector, q: Vector, dq: Vector, u: Vector) -> list[float]:
+        # closed form: M is block diagonal (1) + (2x2), which the integrator exploits
+        I1z, I2x, I3x, P0y, P0z, P1y, P1z, P2, P3, P4 = phi
+        s2, c2 = math.sin(q[1]), math.cos(q[1])
+        s3, c3 = math.sin(q[2]), math.cos(q[2])
+        q23 = q[1] + q[2]
+        s23, c23 = math.sin(q23), math.cos(q23)
+        d1, d2, d3 = dq
+        a = c23 * s2 + s23 * c2
+        sc2 = s2 * c2
+        sc23 = s23 * c23
+        d11 = d1 * d1
+        s23c2 = s23 * c2
+        m11 = I1z + I2x * s2 * s2 + P0y * c2 * c2 + I3x * s23 * s23 + P1y * c23 * c23 + 2.0 * P2 * c2 * c23
+        m22 = P0z + P1z + 2.0 * P2 * c3
+        m23 = P1z + P2 * c3
+        h1 = -2.0 * P3 * sc2 * d1 * d2 - 2.0 * P4 * sc23 * d1 * (d2 + d3) - 2.0 * P2 * (a * d1 * d2 + s23c2 * d1 * d3)
+        h2 = P3 * sc2 * d11 + P4 * sc23 * d11 + P2 * (a * d11 - s3 * d3 * (2.0 * d2 + d3))
+        h3 = P4 * sc23 * d11 + P2 * (s23c2 * d11 + s3 * d2 * d2)
+        r2 = u[1] - h2
+        r3 = u[2] - h3
+        det = m22 * P1z - m23 * m23
+        return [(u[0] - h1) / m11, (P1z * r2 - m23 * r3) / det, (m22 * r3 - m23 * r2) / det]

@@ -1,0 +1,75 @@
+"""2-link planar arm of thesis section 2.5 / 5.5 (horizontal plane, no gravity).
+
+phi1 = m1 lg1^2 + I1 + m2 l1^2,  phi2 = m2 l1 lg2,  phi3 = m2 lg2^2 + I2.
+
+The printed h carries phi3 in front of the Coriolis terms; the Christoffel symbols of M give phi2
+(d M11 / d q2 = -2 phi2 S2), which is what is implemented and tested.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+from .base import ArmModel, Vector
+
+
+class TwoLinkPlanar(ArmModel):
+    name = "two_link_planar"
+    n = 2
+    physical_names = ("m1", "I1", "l1", "lg1", "m2", "I2", "l2", "lg2")
+    phi_names = ("phi1", "phi2", "phi3")
+    m = 6
+    blocks = ((0, 2), (2, 4), (4, 6))
+
+    def phi_from_physical(self, p: Mapping[str, float]) -> tuple[float, float, float]:
+        return (
+            p["m1"] * p["lg1"] ** 2 + p["I1"] + p["m2"] * p["l1"] ** 2,
+            p["m2"] * p["l1"] * p["lg2"],
+            p["m2"] * p["lg2"] ** 2 + p["I2"],
+        )
+
+    def mass_matrix(self, phi: Vector, q: Vector) -> list[list[float]]:
+        p1, p2, p3 = phi
+        c2 = math.cos(q[1])
+        m12 = p3 + p2 * c2
+        return [[p1 + p3 + 2.0 * p2 * c2, m12], [m12, p3]]
+
+    def bias(self, phi: Vector, q: Vector, dq: Vector) -> list[float]:
+        p2 = phi[1]
+        s2 = math.sin(q[1])
+        d1, d2 = dq[0], dq[1]
+        return [-p2 * s2 * (2.0 * d1 * d2 + d2 * d2), p2 * s2 * d1 * d1]
+
+    def regressor(self, q: Vector, dq: Vector, ddq: Vector) -> list[float]:
+        s2, c2 = math.sin(q[1]), math.cos(q[1])
+        d1, d2 = dq[0], dq[1]
+        a1, a2 = ddq[0], ddq[1]
+        return [a1, a2, c2 * a1, c2 * a2, -s2 * (2.0 * d1 * d2 + d2 * d2), s2 * d1 * d1]
+
+    def E(self, phi: Vector) -> list[list[float]]:
+        p1, p2, p3 = phi
+        return [
+            [p1 + p3, p3, 2.0 * p2, p2, p2, 0.0],
+            [p3, p3, p2, 0.0, 0.0, p2],
+        ]
+
+    def accel(self, phi: Vector, q: Vector, dq: Vector, u: Vector) -> list[float]:
+        # closed form: this is the integrator's inner call
+        p1, p2, p3 = phi
+        s2, c2 = math.sin(q[1]), math.cos(q[1])
+        d1, d2 = dq[0], dq[1]
+        m11 = p1 + p3 + 2.0 * p2 * c2
+        m12 = p3 + p2 * c2
+        r1 = u[0] + p2 * s2 * (2.0 * d1 * d2 + d2 * d2)
+        r2 = u[1] - p2 * s2 * d1 * d1
+        det = m11 * p3 - m12 * m12
+        return [(p3 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det]
+
+    # kinematics, for end-effector trajectories (section 2.5) and plots
+    @staticmethod
+    def forward_kinematics(q: Vector, l1: float, l2: float) -> tuple[float, float]:
+        return (
+            l1 * math.cos(q[0]) + l2 * math.cos(q[0] + q[1]),
+            l1 * math.sin(q[0]) + l2 * math.sin(q[0] + q[1]),
+        )
