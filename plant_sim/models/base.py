@@ -52,10 +52,10 @@ class ArmModel:
     def accel(self, phi: Vector, q: Vector, dq: Vector, u: Vector) -> list[float]:
         """Forward dynamics ddq = M^-1 (u - h)."""
         h = self.bias(phi, q, dq)
-        return solve(self.mass_matrix(phi, q), [ui - hi for ui, hi in zip(u, h)])
+        return solve(self.mass_matrix(phi, q), [ui - hi for ui, hi in zip(u, h, strict=True)])
 
     def E_times_y(self, phi: Vector, y: Vector) -> list[float]:
-        return [sum(e * v for e, v in zip(row, y)) for row in self.E(phi)]
+        return [sum(e * v for e, v in zip(row, y, strict=True)) for row in self.E(phi)]
 
     def kinetic_energy(self, phi: Vector, q: Vector, dq: Vector) -> float:
         M = self.mass_matrix(phi, q)
@@ -86,7 +86,7 @@ def solve(M: Matrix, b: Vector) -> list[float]:
         x2 = (C * b[0] + (b_ * g - a * h) * b[1] + (a * e - b_ * d) * b[2]) / det
         return [x0, x1, x2]
     # general case: Gaussian elimination with partial pivoting
-    A = [list(row) + [bi] for row, bi in zip(M, b)]
+    A = [list(row) + [bi] for row, bi in zip(M, b, strict=True)]
     for k in range(n):
         p = max(range(k, n), key=lambda r: abs(A[r][k]))
         A[k], A[p] = A[p], A[k]
@@ -107,11 +107,11 @@ def inverse(M: Matrix) -> list[list[float]]:
 
 
 def matmul(A: Matrix, B: Matrix) -> list[list[float]]:
-    return [[sum(a * b for a, b in zip(row, col)) for col in zip(*B)] for row in A]
+    return [[sum(a * b for a, b in zip(row, col, strict=True)) for col in zip(*B, strict=True)] for row in A]
 
 
 def matvec(A: Matrix, x: Vector) -> list[float]:
-    return [sum(a * b for a, b in zip(row, x)) for row in A]
+    return [sum(a * b for a, b in zip(row, x, strict=True)) for row in A]
 
 
 def norm(x: Vector) -> float:
