@@ -1,0 +1,241 @@
+"""Fixed-step integrators for the arm dynamics with the torque held over the step (zero-order hold).
+
+The state is (q, dq) and the right-hand side is (dq, ddq) with
+
+    M(phi, q) ddq + h(phi, q, dq) = u - b * dq
+
+where b * dq is optional per-joint viscous friction.  Friction is a plant property, not part of the
+arm model (the firmware's model has none), so it is folded into the torque here rather than into
+ArmModel.accel.
+
+Everything is plain float lists: at n <= 3 a numpy array op costs more than the whole scalar
+expression.  Steppers take h in seconds; the Plant converts from integer nanoseconds.
+
+Two interfaces:
+  * `rk4_step(model, phi, q, dq, u, h, friction=None)` / `euler_step(...)`: plain functions, the
+    reference the tests compare against;
+  * `make_stepper(name, model, phi, friction)`: returns `step(q, dq, u, h) -> (q, dq)` with the
+    model, phi and friction bound once, specialised for n = 2 and n = 3 (unrolled, no per-stage
+    list comprehensions).  This is the Plant's hot path; it computes bit-for-bit the same
+    arithmetic as the plain functions, which the tests check.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+from .models.base import ArmModel, Vector
+
+State = tuple[list[float], list[float]]
+Stepper = Callable[[Vector, Vector, Vector, float], State]
+
+
+def _u_eff(u: Vector, friction: Sequence[float] | None, dq: Vector) -> Vector:
+    if friction is None:
+        return u
+    return [ui - bi * di for ui, bi, di in zip(u, friction, dq, strict=True)]
+
+
+def rk4_step(
+    model: ArmModel,
+    phi: Vector,
+    q: Vector,
+    dq: Vector,
+    u: Vector,
+    h: float,
+    friction: Sequence[float] | None = None,
+) -> State:
+    """One classical Runge-Kutta step of length h [s] with u held constant over the step."""
+    acc = model.accel
+    hh = 0.5 * h
+    k1q = dq
+    k1v = acc(phi, q, dq, _u_eff(u, friction, dq))
+    q2 = [a + hh * b for a, b in zip(q, k1q, strict=True)]
+    k2q = [a + hh * b for a, b in zip(dq, k1v, strict=True)]
+    k2v = acc(phi, q2, k2q, _u_eff(u, friction, k2q))
+    q3 = [a + hh * b for a, b in zip(q, k2q, strict=True)]
+    k3q = [a + hh * b for a, b in zip(dq, k2v, strict=True)]
+    k3v = acc(phi, q3, k3q, _u_eff(u, friction, k3q))
+    q4 = [a + h * b for a, b in zip(q, k3q, strict=True)]
+    k4q = [a + h * b for a, b in zip(dq, k3v, strict=True)]
+    k4v = acc(phi, q4, k4q, _u_eff(u, friction, k4q))
+    h6 = h / 6.0
+    qn = [x + h6 * (a + 2.0 * b + 2.0 * c + d) for x, a, b, c, d in zip(q, k1q, k2q, k3q, k4q, strict=True)]
+    dqn = [x + h6 * (a + 2.0 * b + 2.0 * c + d) for x, a, b, c, d in zip(dq, k1v, k2v, k3v, k4v, strict=True)]
+    return qn, dqn
+
+
+def euler_step(
+    model: ArmModel,
+    phi: Vector,
+    q: Vector,
+    dq: Vector,
+    u: Vector,
+    h: float,
+    friction: Sequence[float] | None = None,
+) -> State:
+    """One explicit Euler step (the integrator of the thesis simulations, sec. 5.5: 0.1 ms)."""
+    a = model.accel(phi, q, dq, _u_eff(u, friction, dq))
+    return [x + h * v for x, v in zip(q, dq, strict=True)], [v + h * w for v, w in zip(dq, a, strict=True)]
+
+
+INTEGRATORS: dict[str, Callable[..., State]] = {"rk4": rk4_step, "euler": euler_step}
+
+
+def _normalise_friction(model: ArmModel, friction: Sequence[float] | None) -> tuple[float, ...] | None:
+    if friction is None:
+        return None
+    b = tuple(float(x) for x in friction)
+    if len(b) != model.n:
+        raise ValueError(f"friction has {len(b)} entries, model {model.name} has {model.n} joints")
+    if any(x < 0.0 for x in b):
+        raise ValueError("viscous friction coefficients must be >= 0 (negative ones inject energy)")
+    # all-zero friction is the same dynamics; dropping it keeps the hot path free of the extra term
+    return b if any(b) else None
+
+
+def make_stepper(name: str, model: ArmModel, phi: Vector, friction: Sequence[float] | None = None) -> Stepper:
+    """`step(q, dq, u, h) -> (q, dq)` for integrator `name` with model, phi and friction bound."""
+    if name not in INTEGRATORS:
+        raise KeyError(f"unknown integrator {name!r} (known: {', '.join(sorted(INTEGRATORS))})")
+    b = _normalise_friction(model, friction)
+    phi = tuple(float(x) for x in phi)
+    n = model.n
+    if name == "rk4" and n == 3:
+        return _rk4_3(model, phi, b)
+    if name == "rk4" and n == 2:
+        return _rk4_2(model, phi, b)
+    fn = INTEGRATORS[name]
+
+    def step(q: Vector, dq: Vector, u: Vector, h: float) -> State:
+        return fn(model, phi, q, dq, u, h, b)
+
+    return step
+
+
+# The unrolled steppers below repeat the arithmetic of rk4_step operation by operation (same
+# operand order, so the same rounding): the Plant and the reference function agree exactly.
+
+
+def _rk4_3(model: ArmModel, phi: tuple[float, ...], b: tuple[float, ...] | None) -> Stepper:
+    acc = model.accel
+    if b is None:
+
+        def step(q: Vector, dq: Vector, u: Vector, h: float) -> State:
+            hh = 0.5 * h
+            q0, q1, q2 = q
+            v0, v1, v2 = dq
+            a0, a1, a2 = acc(phi, q, dq, u)
+            w0 = v0 + hh * a0
+            w1 = v1 + hh * a1
+            w2 = v2 + hh * a2
+            b0, b1, b2 = acc(phi, (q0 + hh * v0, q1 + hh * v1, q2 + hh * v2), (w0, w1, w2), u)
+            x0 = v0 + hh * b0
+            x1 = v1 + hh * b1
+            x2 = v2 + hh * b2
+            c0, c1, c2 = acc(phi, (q0 + hh * w0, q1 + hh * w1, q2 + hh * w2), (x0, x1, x2), u)
+            y0 = v0 + h * c0
+            y1 = v1 + h * c1
+            y2 = v2 + h * c2
+            d0, d1, d2 = acc(phi, (q0 + h * x0, q1 + h * x1, q2 + h * x2), (y0, y1, y2), u)
+            h6 = h / 6.0
+            return (
+                [
+                    q0 + h6 * (v0 + 2.0 * w0 + 2.0 * x0 + y0),
+                    q1 + h6 * (v1 + 2.0 * w1 + 2.0 * x1 + y1),
+                    q2 + h6 * (v2 + 2.0 * w2 + 2.0 * x2 + y2),
+                ],
+                [
+                    v0 + h6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0),
+                    v1 + h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1),
+                    v2 + h6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2),
+                ],
+            )
+
+        return step
+
+    f0, f1, f2 = b
+
+    def step_f(q: Vector, dq: Vector, u: Vector, h: float) -> State:
+        hh = 0.5 * h
+        u0, u1, u2 = u
+        q0, q1, q2 = q
+        v0, v1, v2 = dq
+        a0, a1, a2 = acc(phi, q, dq, (u0 - f0 * v0, u1 - f1 * v1, u2 - f2 * v2))
+        w0 = v0 + hh * a0
+        w1 = v1 + hh * a1
+        w2 = v2 + hh * a2
+        b0, b1, b2 = acc(
+            phi,
+            (q0 + hh * v0, q1 + hh * v1, q2 + hh * v2),
+            (w0, w1, w2),
+            (u0 - f0 * w0, u1 - f1 * w1, u2 - f2 * w2),
+        )
+        x0 = v0 + hh * b0
+        x1 = v1 + hh * b1
+        x2 = v2 + hh * b2
+        c0, c1, c2 = acc(
+            phi,
+            (q0 + hh * w0, q1 + hh * w1, q2 + hh * w2),
+            (x0, x1, x2),
+            (u0 - f0 * x0, u1 - f1 * x1, u2 - f2 * x2),
+        )
+        y0 = v0 + h * c0
+        y1 = v1 + h * c1
+        y2 = v2 + h * c2
+        d0, d1, d2 = acc(
+            phi,
+            (q0 + h * x0, q1 + h * x1, q2 + h * x2),
+            (y0, y1, y2),
+            (u0 - f0 * y0, u1 - f1 * y1, u2 - f2 * y2),
+        )
+        h6 = h / 6.0
+        return (
+            [
+                q0 + h6 * (v0 + 2.0 * w0 + 2.0 * x0 + y0),
+                q1 + h6 * (v1 + 2.0 * w1 + 2.0 * x1 + y1),
+                q2 + h6 * (v2 + 2.0 * w2 + 2.0 * x2 + y2),
+            ],
+            [
+                v0 + h6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0),
+                v1 + h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1),
+                v2 + h6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2),
+            ],
+        )
+
+    return step_f
+
+
+def _rk4_2(model: ArmModel, phi: tuple[float, ...], b: tuple[float, ...] | None) -> Stepper:
+    acc = model.accel
+    f0, f1 = b if b is not None else (0.0, 0.0)
+    has_f = b is not None
+
+    def step(q: Vector, dq: Vector, u: Vector, h: float) -> State:
+        hh = 0.5 * h
+        q0, q1 = q
+        v0, v1 = dq
+        if has_f:
+            u0, u1 = u
+            a0, a1 = acc(phi, q, dq, (u0 - f0 * v0, u1 - f1 * v1))
+        else:
+            a0, a1 = acc(phi, q, dq, u)
+        w0 = v0 + hh * a0
+        w1 = v1 + hh * a1
+        uu = (u0 - f0 * w0, u1 - f1 * w1) if has_f else u
+        b0, b1 = acc(phi, (q0 + hh * v0, q1 + hh * v1), (w0, w1), uu)
+        x0 = v0 + hh * b0
+        x1 = v1 + hh * b1
+        uu = (u0 - f0 * x0, u1 - f1 * x1) if has_f else u
+        c0, c1 = acc(phi, (q0 + hh * w0, q1 + hh * w1), (x0, x1), uu)
+        y0 = v0 + h * c0
+        y1 = v1 + h * c1
+        uu = (u0 - f0 * y0, u1 - f1 * y1) if has_f else u
+        d0, d1 = acc(phi, (q0 + h * x0, q1 + h * x1), (y0, y1), uu)
+        h6 = h / 6.0
+        return (
+            [q0 + h6 * (v0 + 2.0 * w0 + 2.0 * x0 + y0), q1 + h6 * (v1 + 2.0 * w1 + 2.0 * x1 + y1)],
+            [v0 + h6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0), v1 + h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)],
+        )
+
+    return step
