@@ -1,0 +1,192 @@
+"""The plant as a discrete-time system with explicit state, on a fixed grid of integer nanoseconds.
+
+The arm is integrated at a declared sub-step on the grid t0 + j * substep_ns.  The torque is a
+zero-order hold that changes only when the caller applies a new command, and the caller advances
+the plant to the instant the command arrives before applying it.  An arrival inside a sub-step
+therefore splits that step: [t_a, t_c] is integrated with the old torque and [t_c, t_b] with the
+new one, after which the plant is back on the grid.  This keeps the torque discontinuity at its
+true instant whatever the bus latency is, and keeps the grid independent of message timing, so
+the same run with and without a bus integrates the same steps.
+
+Times are Python ints (ns) throughout; only the step length handed to the integrator is a float
+(ns * 1e-9 s).  Floats for time would drift off the grid after ~1e7 steps.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from collections.abc import Callable, Sequence
+
+from .integrators import make_stepper
+from .models.base import ArmModel, Vector
+from .sensors import Encoder, TorqueActuator, per_joint
+
+#: on_substep(t_ns, q, dq, u): called after every integrator (sub-)step with the new state.
+#: The lists are never mutated by the plant afterwards, so a recorder may keep them as they are.
+SubstepHook = Callable[[int, list[float], list[float], list[float]], None]
+
+
+class Plant:
+    def __init__(
+        self,
+        model: ArmModel,
+        phi: Vector,
+        *,
+        integrator: str = "rk4",
+        substep_ns: int,
+        q0: Vector | None = None,
+        dq0: Vector | None = None,
+        t0_ns: int = 0,
+        friction: Sequence[float] | None = None,
+        encoders: Encoder | Sequence[Encoder] | None = None,
+        actuators: TorqueActuator | Sequence[TorqueActuator] | None = None,
+        on_substep: SubstepHook | None = None,
+    ) -> None:
+        n = model.n
+        self.model = model
+        self.phi = tuple(float(x) for x in phi)
+        self.integrator = integrator
+        self.friction = None if friction is None else tuple(float(b) for b in friction)
+        self._step = make_stepper(integrator, model, self.phi, self.friction)
+        sub = operator.index(substep_ns)
+        if sub <= 0:
+            raise ValueError(f"substep_ns must be a positive integer, got {sub}")
+        self.substep_ns = sub
+        self._h = sub * 1e-9
+        self.t0_ns = operator.index(t0_ns)
+        self._t = self.t0_ns
+        self._q = _vec(q0, n, "q0")
+        self._dq = _vec(dq0, n, "dq0")
+        self._u = [0.0] * n
+        self._counts: list[int] | None = None
+        self.encoders = None if encoders is None else per_joint(encoders, n, "encoders")
+        self.actuators = None if actuators is None else per_joint(actuators, n, "actuators")
+        self.on_substep = on_substep
+
+    # --- state (ground truth)
+
+    @property
+    def n(self) -> int:
+        return self.model.n
+
+    @property
+    def t_ns(self) -> int:
+        return self._t
+
+    @property
+    def q(self) -> list[float]:
+        return list(self._q)
+
+    @property
+    def dq(self) -> list[float]:
+        return list(self._dq)
+
+    @property
+    def u(self) -> list[float]:
+        """Torque currently held [N m], after actuator saturation."""
+        return list(self._u)
+
+    @property
+    def command_counts(self) -> list[int] | None:
+        """Last integer command given to apply_torque_counts (before saturation), None if none."""
+        return None if self._counts is None else list(self._counts)
+
+    def kinetic_energy(self) -> float:
+        return self.model.kinetic_energy(self.phi, self._q, self._dq)
+
+    # --- time
+
+    def advance_to(self, t_ns: int) -> None:
+        """Integrate from t_ns to the given instant under the torque currently held."""
+        t = operator.index(t_ns)
+        cur = self._t
+        if t < cur:
+            raise ValueError(f"cannot integrate backwards: plant is at {cur} ns, asked for {t} ns")
+        if t == cur:
+            return
+        step = self._step
+        u = self._u
+        q = self._q
+        dq = self._dq
+        sub = self.substep_ns
+        hook = self.on_substep
+        # back onto the grid first, if an earlier call or t0 left us inside a step
+        off = (cur - self.t0_ns) % sub
+        if off:
+            nxt = min(cur + sub - off, t)
+            q, dq = step(q, dq, u, (nxt - cur) * 1e-9)
+            cur = nxt
+            if hook is not None:
+                hook(cur, q, dq, u)
+        nfull = (t - cur) // sub
+        if nfull:
+            h = self._h
+            if hook is None:
+                for _ in range(nfull):
+                    q, dq = step(q, dq, u, h)
+                cur += nfull * sub
+            else:
+                for _ in range(nfull):
+                    q, dq = step(q, dq, u, h)
+                    cur += sub
+                    hook(cur, q, dq, u)
+        if cur < t:
+            q, dq = step(q, dq, u, (t - cur) * 1e-9)
+            cur = t
+            if hook is not None:
+                hook(cur, q, dq, u)
+        self._q = q
+        self._dq = dq
+        self._t = cur
+
+    # --- boundary: actuators in, sensors out
+
+    def apply_torque_counts(self, counts: Sequence[int]) -> None:
+        """Hold the torque the actuators deliver for this integer command, from now on."""
+        acts = self.actuators
+        if acts is None:
+            raise RuntimeError("plant has no actuator model; use apply_torque() for float torques")
+        c = [operator.index(x) for x in counts]
+        if len(c) != len(acts):
+            raise ValueError(f"{len(c)} torque commands for {len(acts)} joints")
+        self._counts = c
+        # a fresh list each time: sub-step hooks may hold on to the previous one
+        self._u = [a.to_nm(x) for a, x in zip(acts, c, strict=True)]
+
+    def apply_torque(self, u_nm: Sequence[float]) -> None:
+        """Hold a float torque [N m] from now on, clipped to the actuator range if there is one."""
+        u = [float(x) for x in u_nm]
+        if len(u) != self.model.n:
+            raise ValueError(f"{len(u)} torques for {self.model.n} joints")
+        if not all(math.isfinite(x) for x in u):
+            raise ValueError(f"non-finite torque {u}")
+        if self.actuators is not None:
+            u = [a.saturate_nm(x) for a, x in zip(self.actuators, u, strict=True)]
+        self._counts = None
+        self._u = u
+
+    def sample(self) -> tuple[list[int], list[int]]:
+        """Encoder readings now: (position counts, velocity counts per second) per joint."""
+        encs = self.encoders
+        if encs is None:
+            raise RuntimeError("plant has no encoder model")
+        return (
+            [e.rad_to_counts(x) for e, x in zip(encs, self._q, strict=True)],
+            [e.rad_s_to_counts_s(v) for e, v in zip(encs, self._dq, strict=True)],
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"Plant({self.model.name}, integrator={self.integrator!r}, substep_ns={self.substep_ns}, "
+            f"t_ns={self._t})"
+        )
+
+
+def _vec(x: Vector | None, n: int, what: str) -> list[float]:
+    if x is None:
+        return [0.0] * n
+    v = [float(a) for a in x]
+    if len(v) != n:
+        raise ValueError(f"{what} has {len(v)} entries, model has {n} joints")
+    return v
