@@ -1,0 +1,55 @@
+"""hil simulate CONFIG: plant and firmware in one process on a virtual clock."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .. import config as cfgmod
+from ..simulate import simulate
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("simulate", help="run plant and firmware in one process on a virtual clock",
+                       description=__doc__)  # fmt: skip
+    p.add_argument("config", help="config YAML (or the name of a shipped example, see `hil examples`)")
+    p.add_argument("--out", type=Path, default=None, help="output directory (default: runs/<config name>)")
+    p.add_argument("--format", choices=("npz", "csv"), default="npz", help="time-series format (default npz)")
+    p.add_argument("--json", action="store_true", help="print summary.json instead of the text summary")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    cfg = cfgmod.load(args.config)
+    out = args.out if args.out is not None else Path("runs") / cfg.name
+    summary, written = simulate(cfg, out, args.format)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(format_summary(summary))
+        print(f"wrote {', '.join(str(p) for p in written)}")
+    return 0
+
+
+def format_summary(s: dict) -> str:
+    def f(v):
+        if v is None:
+            return "-"
+        if isinstance(v, float):
+            return f"{v:.5g}"
+        if isinstance(v, list):
+            return "[" + ", ".join(f(x) for x in v) + "]"
+        return str(v)
+
+    holds = {True: "holds", False: "VIOLATED", None: "n/a"}
+    lines = [
+        f"{s['config']} ({s['scheme']}), {s['duration_s']:g} s, {s['samples']} samples",
+        f"  max error norm        {f(s['max_error_norm'])}  (at {f(s['max_error_norm_at_s'])} s)   bound {f(s['error_bound'])}: {holds[s['bound_holds']]}",
+        f"  max velocity error    {f(s['max_error_velocity_norm'])}   bound {f(s['velocity_bound'])}: {holds[s['velocity_bound_holds']]}",
+        f"  error norm            {s['error_norm_definition']}",
+        f"  bound basis           {s['bound_basis']}",
+        f"  chattering TV/s       {f(s['chattering']['total_variation_per_s'])} N m/s",
+        f"  ripple amplitude      {f(s['chattering']['ripple_amplitude'])} N m",
+        f"  switching gain mean   {f(s['switching_gain_mean'])}",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,404 @@
+"""Config files: one YAML document describes the arm, the plant, the sensors/actuators, the firmware
+scheme and its design inputs (and, for bus runs, the bus). `load(path)` validates it strictly and
+returns a resolved `RunConfig`; every mistake is one ConfigError line naming the file and key.
+
+Times are given in seconds (`*_s`) and converted to integer nanoseconds once, here; a value that is
+not a whole number of nanoseconds is an error, never silently rounded.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .errors import ConfigError
+from .schema import Field, validate
+
+SCHEMES = ("ch5_digital_robust", "ch6_hierarchical", "ch6_nonhierarchical", "ch2_robust", "ch2_adaptive_robust")
+ARM_MODELS = ("two_link_planar", "three_dof")
+
+
+def _param_spec() -> Field:
+    # a physical parameter is either a number (known exactly: real = nominal, range collapsed)
+    # or {real, nominal, range: [min, max]}
+    return Field("any", doc="number, or {real, nominal, range: [min, max]}")
+
+
+def _positive(doc: str = "", default=..., nullable=False) -> Field:
+    if default is ...:
+        return Field("float", exclusive_minimum=0.0, doc=doc, nullable=nullable)
+    return Field("float", default=default, exclusive_minimum=0.0, doc=doc, nullable=nullable)
+
+
+F = Field
+SCHEMA = F(
+    "map",
+    children={
+        "name": F("str", default=None, nullable=True),
+        "description": F("str", default="", nullable=True),
+        "duration_s": _positive("run length in seconds"),
+        "arm": F(
+            "map",
+            children={
+                "model": F("enum", choices=ARM_MODELS),
+                "parameters": F("map", open_keys=True, values=_param_spec()),
+                "limits": F(
+                    "map",
+                    children={
+                        "theta_max": F("float_or_floats", exclusive_minimum=0.0, doc="rad"),
+                        "dtheta_max": F("float_or_floats", exclusive_minimum=0.0, doc="rad/s"),
+                        "ddtheta_max": F("float_or_floats", exclusive_minimum=0.0, doc="rad/s^2"),
+                    },
+                ),
+                "initial_error": F("float_or_floats", default=0.0, doc="theta(0) - theta_d(0), rad"),
+                "initial_velocity_error": F("float_or_floats", default=0.0, doc="rad/s"),
+            },
+        ),
+        "trajectory": F(
+            "map",
+            children={
+                "type": F("enum", choices=("cosine", "two_link_cartesian_cosine")),
+                "offset": F("floats", default=None, nullable=True),
+                "amplitude": F("floats", default=None, nullable=True),
+                "phase": F("floats", default=None, nullable=True),
+                "omega": _positive("rad/s", default=None, nullable=True),
+                "period_s": _positive("s", default=None, nullable=True),
+                "l1": _positive(default=None, nullable=True),
+                "l2": _positive(default=None, nullable=True),
+                "x0": F("float", default=None, nullable=True),
+                "ax": F("float", default=None, nullable=True),
+                "y0": F("float", default=None, nullable=True),
+                "ay": F("float", default=None, nullable=True),
+                "elbow": F("int", default=1),
+            },
+        ),
+        "plant": F(
+            "map",
+            default={},
+            children={
+                "integrator": F("enum", choices=("rk4", "euler"), default="rk4"),
+                "substep_s": _positive("integrator step, s", default=1.0e-4),
+                "viscous_friction": F("float_or_floats", default=0.0, minimum=0.0, doc="N m s/rad"),
+                "record_decimation": F("int", default=1, minimum=1, doc="ground truth every N sub-steps"),
+            },
+        ),
+        "sensors": F(
+            "map",
+            default={},
+            children={
+                "encoder_counts_per_rev": F("any", default=16777216, doc="integer, or a list per joint"),
+            },
+        ),
+        "actuators": F(
+            "map",
+            default={},
+            children={
+                "rated_torque_nm": F("float_or_floats", default=100.0, exclusive_minimum=0.0),
+                "torque_unit": _positive("fraction of rated torque per count (0.001 = per mille, CiA 402)", default=0.001),
+                "max_torque_nm": F("float_or_floats", default=None, nullable=True, exclusive_minimum=0.0),
+            },
+        ),
+        "firmware": F(
+            "map",
+            children={
+                "scheme": F("enum", choices=SCHEMES),
+                "period_s": _positive("lower-loop (or only) sample period, s"),
+                "upper_period_s": _positive("upper-loop period (ch6_hierarchical), s", default=None, nullable=True),
+                "computation_delay_s": F("float", default=0.0, minimum=0.0, doc="sample -> torque applied"),
+                "lam": _positive("lambda", default=None, nullable=True),
+                # ch5
+                "k1": F("float", default=None, nullable=True),
+                "k2": F("float", default=None, nullable=True),
+                "q1": F("float", default=None, nullable=True),
+                "q2": F("float", default=None, nullable=True),
+                "q3": F("float", default=None, nullable=True),
+                "omega_d": _positive("specified tracking precision (5.98)", default=None, nullable=True),
+                "omega_0": _positive("offset (5.90)-(5.91)", default=None, nullable=True),
+                "w": F("float", default=None, nullable=True, minimum=0.0),
+                "kappa": F("float", default=0.0, minimum=0.0),
+                "zeta": _positive("threshold of z(e) (5.107); null = the bound (5.108)", default=None, nullable=True),
+                # ch6
+                "eps": _positive("specified precision epsilon (6.44)", default=None, nullable=True),
+                "k": F("float", default=None, nullable=True, minimum=0.0),
+                "p": F("float", default=None, nullable=True, minimum=0.0),
+                "computation_lag": F("bool", default=False),
+                # ch2
+                "eps_P": _positive(default=None, nullable=True),
+                "eps_V": _positive(default=None, nullable=True),
+                "gamma": _positive("(2.9), null = computed from the ranges", default=None, nullable=True),
+                "adapt_eps": _positive("epsilon < eps_P of (2.20)", default=None, nullable=True),
+                "adapt_rho": _positive("adaptation gain rho (2.21)", default=None, nullable=True),
+                "gamma0": F("float", default=0.0, minimum=0.0),
+                "adapt_delta": _positive("delta of ||y_d+|| (2.20)", default=None, nullable=True),
+            },
+        ),
+        "design": F(
+            "map",
+            default={},
+            children={
+                "overrides": F("map", default={}, open_keys=True, values=F("any")),
+                "printed": F("map", default={}, open_keys=True, values=F("any")),
+                "samples": F("int", default=20000, minimum=100),
+                "seed": F("int", default=1),
+            },
+        ),
+        "metrics": F(
+            "map",
+            default={},
+            children={
+                "bound_after_s": F("float", default=0.0, minimum=0.0, doc="evaluate the bound from this time on"),
+                "ripple_window_s": _positive(default=0.040),
+            },
+        ),
+        "bus": F("map", default={}, open_keys=True, values=F("any")),
+        "run": F("map", default={}, open_keys=True, values=F("any")),
+    },
+)
+
+# what each scheme needs from the `firmware` section
+REQUIRED_FIRMWARE_KEYS = {
+    "ch5_digital_robust": ("lam", "k1", "k2", "q1", "q2", "q3", "omega_d", "omega_0", "w"),
+    "ch6_hierarchical": ("upper_period_s", "lam", "eps", "k", "p"),
+    "ch6_nonhierarchical": ("lam", "eps", "k", "p"),
+    "ch2_robust": ("eps_P", "eps_V"),
+    "ch2_adaptive_robust": ("eps_P", "eps_V", "adapt_eps", "adapt_rho", "adapt_delta"),
+}
+
+
+@dataclass(frozen=True)
+class Parameter:
+    real: float
+    nominal: float
+    lo: float
+    hi: float
+
+
+@dataclass
+class RunConfig:
+    path: str
+    raw: dict[str, Any]  # validated mapping, defaults filled in (the "fully resolved config")
+    name: str
+    n: int
+    model_name: str
+    parameters: dict[str, Parameter]
+    duration_ns: int
+    lower_period_ns: int
+    upper_ratio: int
+    substep_ns: int
+    computation_delay_ns: int
+    counts_per_rev: list[int]
+    rated_torque_nm: list[float]
+    torque_unit: float
+    max_torque_counts: list[int]
+    scheme: str
+
+    @property
+    def firmware(self) -> dict[str, Any]:
+        return self.raw["firmware"]
+
+    def real_physical(self) -> dict[str, float]:
+        return {k: p.real for k, p in self.parameters.items()}
+
+    def nominal_physical(self) -> dict[str, float]:
+        return {k: p.nominal for k, p in self.parameters.items()}
+
+    def ranges(self) -> dict[str, tuple[float, float]]:
+        return {k: (p.lo, p.hi) for k, p in self.parameters.items()}
+
+    def per_joint(self, key_path: str) -> list[float]:
+        node: Any = self.raw
+        for part in key_path.split("."):
+            node = node[part]
+        return broadcast(node, self.n, f"{self.path}: {key_path}")
+
+
+def seconds_to_ns(value: float, where: str) -> int:
+    ns = value * 1e9
+    r = round(ns)
+    if abs(ns - r) > 1e-6 * max(1.0, abs(ns)) and abs(ns - r) > 1e-3:
+        raise ConfigError(f"{where}: {value} s is not a whole number of nanoseconds")
+    return int(r)
+
+
+def broadcast(v: Any, n: int, where: str) -> list[float]:
+    if isinstance(v, list):
+        if len(v) != n:
+            raise ConfigError(f"{where}: expected {n} values (one per joint), got {len(v)}")
+        return [float(x) for x in v]
+    return [float(v)] * n
+
+
+def _parameter(v: Any, where: str) -> Parameter:
+    if isinstance(v, bool):
+        raise ConfigError(f"{where}: expected a number or {{real, nominal, range}}, got a boolean")
+    if isinstance(v, int | float):
+        x = float(v)
+        if not math.isfinite(x):
+            raise ConfigError(f"{where}: expected a finite number")
+        return Parameter(x, x, x, x)
+    spec = F(
+        "map",
+        children={
+            "real": F("float"),
+            "nominal": F("float"),
+            "range": F("floats", length=2),
+        },
+    )
+    d = validate(v, spec, where)
+    lo, hi = d["range"]
+    if lo > hi:
+        raise ConfigError(f"{where}.range: min {lo} is above max {hi}")
+    for key in ("real", "nominal"):
+        if not lo <= d[key] <= hi:
+            raise ConfigError(f"{where}.{key}: {d[key]} lies outside range [{lo}, {hi}]")
+    return Parameter(d["real"], d["nominal"], lo, hi)
+
+
+def resolve_path(path: str | Path) -> Path:
+    """A config path as given, or the name of a shipped example (`ch5_fig5_4`, `examples/ch5_fig5_4.yaml`)."""
+    p = Path(path)
+    if p.exists():
+        return p
+    name = p.name if p.suffix else p.name + ".yaml"
+    shipped = resources.files("hil") / "examples" / name
+    if shipped.is_file():
+        return Path(str(shipped))
+    raise ConfigError(f"{path}: no such file (and no shipped example of that name; see `hil examples`)")
+
+
+def shipped_examples() -> list[str]:
+    d = resources.files("hil") / "examples"
+    return sorted(p.name for p in d.iterdir() if p.name.endswith(".yaml"))
+
+
+def load(path: str | Path) -> RunConfig:
+    p = resolve_path(path)
+    try:
+        text = p.read_text()
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f":{mark.line + 1}:{mark.column + 1}" if mark else ""
+        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+        raise ConfigError(f"{path}{where}: YAML syntax error: {problem}") from None
+    return from_mapping(doc, str(path))
+
+
+def from_mapping(doc: Any, path: str = "<config>") -> RunConfig:
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level")
+    raw = validate(doc, SCHEMA, path)
+    where = lambda key: f"{path}: {key}"  # noqa: E731
+
+    from plant_sim.models import get_model
+
+    model = get_model(raw["arm"]["model"])
+    n = model.n
+    params_raw = raw["arm"]["parameters"]
+    for key in params_raw:
+        if key not in model.physical_names:
+            raise ConfigError(
+                f"{where('arm.parameters.' + key)}: unknown parameter for {model.name} (known: {', '.join(model.physical_names)})"
+            )
+    parameters = {}
+    for key in model.physical_names:
+        if key not in params_raw:
+            raise ConfigError(f"{where('arm.parameters.' + key)}: missing required parameter of {model.name}")
+        parameters[key] = _parameter(params_raw[key], where("arm.parameters." + key))
+
+    for key in ("theta_max", "dtheta_max", "ddtheta_max"):
+        broadcast(raw["arm"]["limits"][key], n, where("arm.limits." + key))
+    for key in ("initial_error", "initial_velocity_error"):
+        broadcast(raw["arm"][key], n, where("arm." + key))
+    broadcast(raw["plant"]["viscous_friction"], n, where("plant.viscous_friction"))
+
+    _check_trajectory(raw["trajectory"], n, raw["arm"]["model"], where)
+
+    fw = raw["firmware"]
+    scheme = fw["scheme"]
+    for key in REQUIRED_FIRMWARE_KEYS[scheme]:
+        if fw.get(key) is None:
+            raise ConfigError(f"{where('firmware.' + key)}: missing required field for scheme {scheme}")
+    lower_ns = seconds_to_ns(fw["period_s"], where("firmware.period_s"))
+    upper_ratio = 1
+    if scheme == "ch6_hierarchical":
+        upper_ns = seconds_to_ns(fw["upper_period_s"], where("firmware.upper_period_s"))
+        if upper_ns % lower_ns != 0:
+            raise ConfigError(
+                f"{where('firmware.upper_period_s')}: T_low = {fw['upper_period_s']} s is not a whole multiple "
+                f"of T_high = firmware.period_s = {fw['period_s']} s"
+            )
+        upper_ratio = upper_ns // lower_ns
+    elif fw.get("upper_period_s") is not None:
+        raise ConfigError(f"{where('firmware.upper_period_s')}: only ch6_hierarchical has an upper loop")
+    duration_ns = seconds_to_ns(raw["duration_s"], where("duration_s"))
+    substep_ns = seconds_to_ns(raw["plant"]["substep_s"], where("plant.substep_s"))
+    if substep_ns > lower_ns:
+        raise ConfigError(f"{where('plant.substep_s')}: the integrator step must not exceed firmware.period_s")
+    delay_ns = seconds_to_ns(fw["computation_delay_s"], where("firmware.computation_delay_s"))
+    if delay_ns >= lower_ns:
+        raise ConfigError(f"{where('firmware.computation_delay_s')}: must be shorter than firmware.period_s")
+
+    cpr_raw = raw["sensors"]["encoder_counts_per_rev"]
+    cpr_list = cpr_raw if isinstance(cpr_raw, list) else [cpr_raw] * n
+    if len(cpr_list) != n:
+        raise ConfigError(f"{where('sensors.encoder_counts_per_rev')}: expected {n} values, got {len(cpr_list)}")
+    for i, c in enumerate(cpr_list):
+        if isinstance(c, bool) or not isinstance(c, int) or c <= 0:
+            raise ConfigError(f"{where('sensors.encoder_counts_per_rev')}[{i}]: expected a positive integer, got {c!r}")
+    rated = broadcast(raw["actuators"]["rated_torque_nm"], n, where("actuators.rated_torque_nm"))
+    unit = raw["actuators"]["torque_unit"]
+    max_nm = raw["actuators"]["max_torque_nm"]
+    max_nm_list = broadcast(max_nm, n, where("actuators.max_torque_nm")) if max_nm is not None else rated
+    max_counts = [int(math.floor(m / (r * unit) + 1e-9)) for m, r in zip(max_nm_list, rated)]
+
+    return RunConfig(
+        path=path,
+        raw=raw,
+        name=raw["name"] or Path(path).stem,
+        n=n,
+        model_name=model.name,
+        parameters=parameters,
+        duration_ns=duration_ns,
+        lower_period_ns=lower_ns,
+        upper_ratio=upper_ratio,
+        substep_ns=substep_ns,
+        computation_delay_ns=delay_ns,
+        counts_per_rev=list(cpr_list),
+        rated_torque_nm=rated,
+        torque_unit=unit,
+        max_torque_counts=max_counts,
+        scheme=scheme,
+    )
+
+
+def _check_trajectory(t: dict, n: int, model: str, where) -> None:
+    kind = t["type"]
+    if t.get("omega") is None and t.get("period_s") is None:
+        raise ConfigError(f"{where('trajectory.omega')}: give omega (rad/s) or period_s")
+    if kind == "cosine":
+        for key in ("offset", "amplitude"):
+            if t.get(key) is None:
+                raise ConfigError(f"{where('trajectory.' + key)}: missing required field for a cosine trajectory")
+            if len(t[key]) != n:
+                raise ConfigError(f"{where('trajectory.' + key)}: expected {n} values (one per joint), got {len(t[key])}")
+        if t.get("phase") is not None and len(t["phase"]) != n:
+            raise ConfigError(f"{where('trajectory.phase')}: expected {n} values, got {len(t['phase'])}")
+    else:
+        if model != "two_link_planar":
+            raise ConfigError(f"{where('trajectory.type')}: {kind} needs the two_link_planar arm")
+        for key in ("l1", "l2", "x0", "ax", "y0", "ay"):
+            if t.get(key) is None:
+                raise ConfigError(f"{where('trajectory.' + key)}: missing required field for {kind}")
+
+
+def dump(cfg: RunConfig) -> str:
+    return yaml.safe_dump(cfg.raw, sort_keys=False)

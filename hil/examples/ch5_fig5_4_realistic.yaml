@@ -1,0 +1,50 @@
+name: ch5_fig5_4_realistic
+description: |
+  Fig. 5.4 setup with a real drive's resolutions: 17-bit encoder, torque in per mille of a 20 N m
+  rated torque. Compare with ch5_fig5_4.yaml to see what quantization does to the error and chattering.
+duration_s: 6.0
+arm:
+  model: two_link_planar
+  parameters:            # Tables 5.1 and 5.2 (kg, kg m^2, m)
+    m1: 5.0
+    I1: 0.104
+    l1: 0.5
+    lg1: 0.25
+    m2: {real: 5.0, nominal: 6.0, range: [5.0, 7.0]}
+    I2: {real: 0.104, nominal: 0.125, range: [0.104, 0.1456]}
+    l2: 0.5
+    lg2: 0.25
+  limits: {theta_max: 3.141592653589793, dtheta_max: 0.7, ddtheta_max: 3.0}
+  initial_error: [0.02, 0.0]
+trajectory:              # (5.118)
+  type: cosine
+  offset: [0.0, -1.0]
+  amplitude: [-0.5, -0.5]
+  period_s: 6.0
+plant:
+  integrator: rk4
+  substep_s: 1.0e-4      # the thesis used Euler at 0.1 ms
+sensors:
+  encoder_counts_per_rev: 131072        # 17 bit, a common servo encoder
+actuators:
+  rated_torque_nm: 20.0                 # a drive sized for the arm
+  torque_unit: 0.001                    # per mille of rated torque (CiA 402 0x6071): 0.02 N m
+  max_torque_nm: 60.0                   # 300 % peak
+firmware:
+  scheme: ch5_digital_robust
+  period_s: 0.001
+  lam: 1.0
+  k1: -1.0
+  k2: -1.0
+  q1: 0.01
+  q2: 0.0
+  q3: 0.01
+  omega_d: 0.065
+  omega_0: 0.08
+  w: 0.992
+  kappa: 0.0
+design:
+  # the thesis's printed worst cases (sec. 5.5); `hil design` shows the computed ones beside them
+  overrides: {alpha_m: 1.032, alpha_M: 1.250, nu: 3.0e-7, T_p: 1.0e-5, g_bar: 0.47, g_max: 1.0}
+  printed: {eps_t: 4.357e-3, alpha_m: 1.032, alpha_M: 1.250, nu: 3.0e-7, T_p: 1.0e-5, g_bar: 0.47,
+            g_max: 1.0, w_max: 2.12, eps_min_plus_eps_t: 0.0575, w_bar: 1.252, w_under: 0.992, omega: 0.065}
