@@ -1,0 +1,190 @@
+"""Digital robust control of Ch.5: reference model (5.32)-(5.35), u = u_L + u_R (5.37), (5.38), (5.106).
+
+State x = [theta; lambda dtheta] (5.13). Everything linear (A_M, B, K, P) is fixed at construction;
+the per-sample update is plain floats and uses the Kronecker structure of (5.20), (5.29), (5.42):
+every 2n x 2n matrix here is a 2x2 per-joint matrix (x) I_n, so the update works joint by joint.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from firmware_model.linear import Ch5Linear, ch5_linear
+from firmware_model.trajectory import Trajectory
+
+from .common import check_nonnegative, check_period, check_positive, norm, weight_z
+
+
+@dataclass(frozen=True)
+class Ch5Params:
+    period_ns: int  # sampling period T
+    lam: float  # lambda of (5.13)
+    k1: float  # K = [k1 I, k2 I] (5.33)
+    k2: float
+    q1: float  # Q of (5.41)
+    q2: float
+    q3: float
+    alpha_m: float  # (5.11)
+    g_bar: float  # (5.49); the thesis sets g = g_bar
+    w: float  # switching-gain factor of (5.45), from Theorem 5.2
+    zeta: float = 0.0  # threshold of z(e) (5.107)
+    kappa: float = 0.0  # exponent of z(e); 0 gives (5.45)
+
+    def __post_init__(self):
+        check_period("period_ns", self.period_ns)
+        check_positive("lam", self.lam)
+        check_positive("alpha_m", self.alpha_m)
+        check_nonnegative("g_bar", self.g_bar)
+        check_nonnegative("w", self.w)
+        check_nonnegative("zeta", self.zeta)
+        check_nonnegative("kappa", self.kappa)
+        if self.kappa > 0.0 and self.zeta <= 0.0:
+            raise ValueError("kappa > 0 needs a positive threshold zeta")
+
+
+def _per_joint(M: np.ndarray, n: int) -> tuple[float, float, float, float]:
+    """(m11, m12, m21, m22) of M = [[m11 I, m12 I], [m21 I, m22 I]], checking that structure."""
+    m = (float(M[0, 0]), float(M[0, n]), float(M[n, 0]), float(M[n, n]))
+    expect = np.kron(np.array([[m[0], m[1]], [m[2], m[3]]]), np.eye(n))
+    if not np.allclose(M, expect, rtol=1e-12, atol=1e-15 * max(1.0, float(np.abs(M).max()))):
+        raise ValueError("matrix is not of the per-joint form [[a I, b I], [c I, d I]]")
+    return m
+
+
+class Ch5DigitalRobust:
+    """Single-rate digital robust controller (5.37): u_i = u_L,i + u_R,i, period T.
+
+    At sample i (t_ns = iT): e_i = x_i - x_M,i, u_L (5.38), s_i (5.39), u_R (5.106), then the
+    reference model steps to x_M,i+1 (5.32). x_M,0 = x_d(t) at the first sample after reset.
+    The reference model advances once per update_lower call (the runner calls every tick).
+    """
+
+    scheme = "ch5_digital_robust"
+    params_type = Ch5Params
+    upper_ratio = 1
+
+    def __init__(self, model: Any, phi_hat: Sequence[float], trajectory: Trajectory, params: Ch5Params):
+        if trajectory.n != model.n:
+            raise ValueError(f"trajectory has {trajectory.n} joints, the model {model.n}")
+        self.model = model
+        self.phi_hat = tuple(float(v) for v in phi_hat)
+        self.trajectory = trajectory
+        self.params = params
+        self.n = n = model.n
+        self.lower_period_ns = params.period_ns
+        p = params
+        T = p.period_ns * 1e-9
+        self.linear: Ch5Linear = ch5_linear(n, T, p.lam, p.k1, p.k2, p.q1, p.q2, p.q3)
+        lin = self.linear
+        self._A_M = _per_joint(lin.A_M, n)
+        SBPA = lin.B.T @ lin.P @ lin.A_M  # n x 2n, the map e_i -> s_i of (5.39)
+        c = (float(SBPA[0, 0]), float(SBPA[0, n]))
+        if not np.allclose(SBPA, np.hstack([c[0] * np.eye(n), c[1] * np.eye(n)]), rtol=1e-12, atol=0.0):
+            raise ValueError("B^T P A_M is not of the form [c1 I, c2 I]")
+        self._c = c
+        self._T = T
+        self._b1, self._b2 = 0.5 * T * T, p.lam * T
+        self._lam = p.lam
+        self._k1, self._k2 = p.k1, p.k2
+        self._gain = p.w * p.g_bar  # w g with g = g_bar (5.106)
+        self._zeta, self._kappa = p.zeta, p.kappa
+        self._inv_alpha = 1.0 / p.alpha_m
+        self.reset()
+
+    def reset(self) -> None:
+        self._thM: list[float] | None = None  # theta_M,i
+        self._vM: list[float] | None = None  # lambda dtheta_M,i
+        self._cache_t_ns: int | None = None  # x_d at the next sample, evaluated last tick
+        self._cache_xd: tuple[list[float], list[float]] | None = None
+        z = [0.0] * self.n
+        self._tel: dict[str, Any] = {
+            "e": z, "de": z, "s": z, "switching_gain": 0.0, "weight": 0.0,
+            "u_linearizing": z, "u_robust": z, "u": z, "theta_M": z, "dtheta_M": z, "u_M": z,
+        }  # fmt: skip
+
+    def _xd(self, t_ns: int) -> tuple[list[float], list[float]]:
+        if t_ns == self._cache_t_ns:
+            return self._cache_xd  # type: ignore[return-value]
+        qd, dqd, _ = self.trajectory.eval(t_ns * 1e-9)
+        lam = self._lam
+        return qd, [lam * v for v in dqd]
+
+    def update_upper(self, i: int, t_ns: int, q: Sequence[float], dq: Sequence[float]) -> None:
+        pass  # single rate
+
+    def update_lower(self, k: int, t_ns: int, q: Sequence[float], dq: Sequence[float]) -> list[float]:
+        n, lam = self.n, self._lam
+        qd0, vd0 = self._xd(t_ns)
+        t_next = t_ns + self.lower_period_ns
+        qd1, vd1 = self._xd(t_next)
+        self._cache_t_ns, self._cache_xd = t_next, (qd1, vd1)
+        if self._thM is None:
+            thM, vM = list(qd0), list(vd0)
+        else:
+            thM, vM = self._thM, self._vM  # type: ignore[assignment]
+
+        a11, a12, a21, a22 = self._A_M
+        b1, b2 = self._b1, self._b2
+        inv_den = 1.0 / (b1 * b1 + b2 * b2)
+        c1, c2 = self._c
+        k1, k2 = self._k1, self._k2
+        uM = [0.0] * n
+        e = [0.0] * n
+        ev = [0.0] * n  # lambda (dtheta - dtheta_M)
+        s = [0.0] * n
+        acc = [0.0] * n  # u_M,i + K x_i: the acceleration the reference model asks for
+        for j in range(n):
+            # least-squares u_M,i = argmin |B u - (x_d,i+1 - A_M x_d,i)| per joint: (5.35) asks for
+            # an exact one, which a 2-vector in the 1-D range of B does not admit; the O(T^3)
+            # residual per step is filtered by A_M
+            r_p = qd1[j] - (a11 * qd0[j] + a12 * vd0[j])
+            r_v = vd1[j] - (a21 * qd0[j] + a22 * vd0[j])
+            uM[j] = (b1 * r_p + b2 * r_v) * inv_den
+            e[j] = q[j] - thM[j]
+            ev[j] = lam * dq[j] - vM[j]
+            s[j] = c1 * e[j] + c2 * ev[j]  # (5.39)
+            acc[j] = uM[j] + k1 * q[j] + k2 * lam * dq[j]
+        norm_e = norm(e + ev)
+
+        M = self.model.mass_matrix(self.phi_hat, q)
+        h = self.model.bias(self.phi_hat, q, dq)
+        # (5.38): M^ (f^ + u_M + K x) with f^ = M^^-1 h^
+        u_L = [h[r] + sum(M[r][c] * acc[c] for c in range(n)) for r in range(n)]
+
+        z = weight_z(norm_e, self._zeta, self._kappa)  # (5.107)
+        switching_gain = z * self._gain  # z w g (5.106)
+        ns = norm(s)
+        if ns == 0.0:  # psi(0) = 0 (5.43)
+            u_R = [0.0] * n
+        else:
+            f = -switching_gain * self._inv_alpha / ns
+            u_R = [f * sum(M[r][c] * s[c] for c in range(n)) for r in range(n)]  # (5.106)
+        u = [u_L[r] + u_R[r] for r in range(n)]  # (5.37)
+
+        # (5.32): x_M,i+1 = A_M x_M,i + B u_M,i
+        self._thM = [a11 * thM[j] + a12 * vM[j] + b1 * uM[j] for j in range(n)]
+        self._vM = [a21 * thM[j] + a22 * vM[j] + b2 * uM[j] for j in range(n)]
+
+        inv_lam = 1.0 / lam
+        self._tel = {
+            "e": e,
+            "de": [v * inv_lam for v in ev],
+            "s": s,
+            "switching_gain": switching_gain,
+            "weight": z,
+            "u_linearizing": u_L,
+            "u_robust": u_R,
+            "u": u,
+            "theta_M": list(thM),
+            "dtheta_M": [v * inv_lam for v in vM],
+            "u_M": uM,
+        }
+        return list(u)
+
+    def telemetry(self) -> dict[str, Any]:
+        """Values of the last sample i; theta_M, dtheta_M are x_M,i (the model state e_i refers to)."""
+        return dict(self._tel)

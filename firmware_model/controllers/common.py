@@ -1,0 +1,69 @@
+"""Small plain-float helpers shared by the controllers (hot path: no numpy, n <= 3 typical)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+
+def norm(v: Sequence[float]) -> float:
+    # hypot does not underflow: psi(s) stays a unit vector however small s gets
+    return math.hypot(*v)
+
+
+def switching_function(s: Sequence[float]) -> list[float]:
+    """psi(s) of (5.43) / (6.25): s/||s||, and exactly zero at s = 0 (no sign flip-flop at rest)."""
+    ns = norm(s)
+    if ns == 0.0:
+        return [0.0] * len(s)
+    return [x / ns for x in s]
+
+
+def weight_z(norm_e: float, zeta: float, kappa: float) -> float:
+    """z(e) of (5.107): 1 outside the ball ||e|| >= zeta, (||e||/zeta)^kappa inside."""
+    if norm_e >= zeta:
+        return 1.0
+    return (norm_e / zeta) ** kappa
+
+
+def weight_W(norm_s: float, delta: float, p: float) -> float:
+    """W(s~, delta, p) of (6.22): 1 for ||s~|| > delta, (||s~||/delta)^p for ||s~|| <= delta."""
+    if norm_s > delta:
+        return 1.0
+    return (norm_s / delta) ** p
+
+
+def sparse_rows(E: Sequence[Sequence[float]]) -> tuple[tuple[tuple[int, float], ...], ...]:
+    """Nonzero (column, value) pairs per row: E(phi_hat) of the 3-DOF arm is 2/3 zeros, and it is
+    constant, so u_L = E y only touches the nonzeros."""
+    return tuple(tuple((j, float(v)) for j, v in enumerate(row) if v != 0.0) for row in E)
+
+
+def sparse_matvec(rows: tuple[tuple[tuple[int, float], ...], ...], y: Sequence[float]) -> list[float]:
+    return [sum(v * y[j] for j, v in row) for row in rows]
+
+
+def block_norms_gain(y: Sequence[float], blocks: Sequence[tuple[int, int]], a: Sequence[float]) -> float:
+    """g(y^) = sum_k a_k ||y^_k|| + a_last of (6.53), y_k the model's regressor blocks."""
+    g = a[-1]
+    for ak, (lo, hi) in zip(a[:-1], blocks, strict=True):
+        g += ak * math.hypot(*y[lo:hi])
+    return g
+
+
+def check_period(name: str, value: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        raise ValueError(f"{name} must be a positive integer number of nanoseconds, got {value!r}")
+    return value
+
+
+def check_positive(name: str, value: float) -> float:
+    if not (value > 0.0) or math.isinf(value):
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+    return float(value)
+
+
+def check_nonnegative(name: str, value: float) -> float:
+    if not (value >= 0.0) or math.isinf(value):
+        raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
+    return float(value)
