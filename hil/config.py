@@ -155,8 +155,31 @@ SCHEMA = F(
                 "ripple_window_s": _positive(default=0.040),
             },
         ),
-        "bus": F("map", default={}, open_keys=True, values=F("any")),
-        "run": F("map", default={}, open_keys=True, values=F("any")),
+        "bus": F(
+            "map",
+            default={},
+            children={
+                "transport": F("str", default="auto", doc="auto | socketcan | local | virtual | any python-can interface"),
+                "channel": F("str", default=None, nullable=True, doc="default vcan0 (socketcan) / hil0 (local)"),
+                "bitrate": F("int", default=1_000_000, minimum=1),
+                "data_bitrate": F("int", default=None, nullable=True, minimum=1, doc="CAN FD data phase"),
+                "layout": F("enum", choices=("cia402", "packed", "fd"), default="cia402"),
+                "actuation": F("enum", choices=("on_receipt", "next_sync"), default="on_receipt",
+                               doc="torque takes effect when the RPDO arrives, or at the next SYNC (CiA 402 sync mode)"),
+                "options": F("map", default={}, open_keys=True, values=F("any"), doc="passed to can.Bus"),
+            },
+        ),
+        "run": F(
+            "map",
+            default={},
+            children={
+                "mode": F("enum", choices=("lockstep", "realtime"), default="lockstep"),
+                "fifo_priority": F("int", default=80, nullable=True, minimum=1),
+                "cpus": F("ints", default=None, nullable=True, doc="[plant CPU, firmware CPU]"),
+                "spin_us": F("float", default=150.0, minimum=0.0),
+                "feedback_timeout_fraction": F("float", default=0.8, exclusive_minimum=0.0),
+            },
+        ),
     },
 )
 
@@ -196,6 +219,10 @@ class RunConfig:
     torque_unit: float
     max_torque_counts: list[int]
     scheme: str
+
+    @property
+    def bus(self) -> dict[str, Any]:
+        return self.raw["bus"]
 
     @property
     def firmware(self) -> dict[str, Any]:

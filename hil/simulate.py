@@ -29,11 +29,20 @@ def run_virtual(cfg: RunConfig, design: compose.Design | None = None) -> tuple[P
     fw = compose.firmware_of(cfg, design)
     T = cfg.lower_period_ns
     delay = cfg.computation_delay_ns
+    at_sync = cfg.bus["actuation"] == "next_sync"
+    pending = None
     for k in range(compose.ticks(cfg)):
         t = k * T
+        if pending is not None:
+            # CiA 402 synchronous mode: the command received in period k-1 takes effect at SYNC k
+            plant.apply(t, pending)
+            pending = None
         pos, vel = plant.sample(t)
         cmd = fw.step(k, t, pos, vel)
-        plant.apply(t + delay, cmd)
+        if at_sync:
+            pending = cmd
+        else:
+            plant.apply(t + delay, cmd)
     plant.finish(cfg.duration_ns)
     return plant, fw, design
 

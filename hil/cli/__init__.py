@@ -12,7 +12,7 @@ import sys
 
 from ..errors import HilError
 
-SUBCOMMANDS = ("simulate", "design", "examples")
+SUBCOMMANDS = ("simulate", "design", "examples", "run", "node", "bus")
 
 
 def build_parser() -> argparse.ArgumentParser:

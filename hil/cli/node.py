@@ -1,0 +1,46 @@
+"""hil plant / hil firmware: one node of a bus run (normally started by `hil run`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .. import config as cfgmod
+
+
+def _add(sub, role: str, helptext: str) -> None:
+    p = sub.add_parser(role, help=helptext, description=helptext)
+    p.add_argument("config")
+    p.add_argument("--transport", default="config", help="auto | socketcan | local | virtual | NAME")
+    p.add_argument("--channel", default=None)
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default=None)
+    p.add_argument("--out", type=Path, default=Path("."), help="where the node saves its log (plant.pkl / firmware.pkl)")
+    p.add_argument("--ready-fd", type=int, default=None, help=argparse_suppress())
+    p.add_argument("--cpu", type=int, default=None, help="pin to this CPU (real time)")
+    p.add_argument("--fifo", type=int, default=None, help="SCHED_FIFO priority (real time)")
+    p.set_defaults(func=lambda a: run(role, a))
+
+
+def argparse_suppress():
+    import argparse
+
+    return argparse.SUPPRESS
+
+
+def add_parser(sub) -> None:
+    _add(sub, "plant", "plant node: all joints' drives (TPDO at SYNC, torque from RPDO)")
+    _add(sub, "firmware", "firmware node: SYNC producer and the sampled controller")
+
+
+def run(role: str, args) -> int:
+    from ..runtime import launcher
+
+    cfg = cfgmod.load(args.config)
+    if args.channel:
+        cfg.raw["bus"]["channel"] = args.channel
+    transport, channel, _ = launcher.resolve_transport(args.transport, cfg)
+    mode = args.mode or cfg.raw["run"]["mode"]
+    if role == "plant":
+        from ..runtime.plant_node import main
+    else:
+        from ..runtime.firmware_node import main
+    return main(cfg, transport, channel, mode, args.out, args.ready_fd, args.cpu, args.fifo)

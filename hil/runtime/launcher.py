@@ -1,0 +1,254 @@
+"""`hil run`: start the bus hub when needed, the plant and the firmware as separate OS processes,
+wait for the configured duration, stop everything cleanly (SIGINT included), then write and print
+the same summary.json as `hil simulate` plus timing statistics.
+
+Start-up uses explicit handshakes, never sleeps: each child writes one byte on a pipe once its bus
+is open, and the firmware waits for every drive's heartbeat before its first SYNC.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from .. import compose
+from ..config import RunConfig
+from ..errors import HilError
+from ..simulate import summary_of, timeseries, write_outputs
+from . import common
+
+
+def resolve_transport(transport: str, cfg: RunConfig) -> tuple[str, str, str]:
+    """(transport, channel, why): `config` means bus.transport of the config."""
+    from ..transports import TransportError
+    from ..transports.select import resolve
+
+    t = cfg.bus["transport"] if transport == "config" else transport
+    try:
+        c = resolve(t, cfg.bus["channel"])
+    except TransportError as e:
+        raise HilError(str(e)) from None
+    return c.transport, c.channel, c.reason
+
+
+def _percentiles_us(values) -> dict[str, Any]:
+    a = np.asarray(values, dtype=float)
+    if a.size == 0:
+        return {"count": 0, "p50_us": None, "p99_us": None, "max_us": None}
+    return {"count": int(a.size), "p50_us": float(np.percentile(a, 50)) / 1e3,
+            "p99_us": float(np.percentile(a, 99)) / 1e3, "max_us": float(a.max()) / 1e3}  # fmt: skip
+
+
+class FrameCounter(threading.Thread):
+    """A listener node in the launcher process: frames per COB-ID and arrival times (not in any loop)."""
+
+    def __init__(self, bus) -> None:
+        super().__init__(daemon=True)
+        self.bus = bus
+        self.counts: collections.Counter[int] = collections.Counter()
+        self.stop_flag = False
+
+    def run(self) -> None:
+        while not self.stop_flag:
+            msg = self.bus.recv(0.2)
+            if msg is not None:
+                self.counts[msg.arbitration_id] += 1
+
+
+def _spawn(role: str, cfg: RunConfig, transport: str, channel: str, mode: str, out: Path,
+           cpu: int | None, fifo: int | None) -> subprocess.Popen:  # fmt: skip
+    r, w = os.pipe()
+    cmd = [sys.executable, "-m", "hil", role, cfg.path, "--transport", transport, "--channel", channel,
+           "--mode", mode, "--out", str(out), "--ready-fd", str(w)]  # fmt: skip
+    if cpu is not None:
+        cmd += ["--cpu", str(cpu)]
+    if fifo is not None and mode == "realtime":
+        cmd += ["--fifo", str(fifo)]
+    p = subprocess.Popen(cmd, pass_fds=(w,), stdin=subprocess.DEVNULL, start_new_session=True)
+    os.close(w)
+    with os.fdopen(r, "rb") as f:
+        ok = f.read(1)
+    if ok != b"R":
+        p.wait(timeout=30)
+        raise HilError(f"the {role} process exited during start-up (status {p.returncode}); see its message above")
+    return p
+
+
+def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
+    design = compose.design_of(cfg)  # input errors surface here, before any process starts
+    transport, channel, why = resolve_transport(transport, cfg)
+    layout = common.layout_of(cfg)
+    load = _bus_load(cfg, layout, mode)
+    print(f"hil: transport {transport} channel {channel} ({why}); layout {layout.name}; {load['headline']}", flush=True)
+    if not load["fits"]:
+        print(f"hil: warning: {load['advice']}", file=sys.stderr, flush=True)
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in ("plant.pkl", "firmware.pkl"):
+        (out / stale).unlink(missing_ok=True)
+
+    hub = None
+    children: list[subprocess.Popen] = []
+    counter = None
+    interrupted = False
+    cpus = cfg.raw["run"]["cpus"] or _default_cpus()
+    fifo = cfg.raw["run"]["fifo_priority"]
+    try:
+        if transport == "local":
+            from ..transports.hub import HubProcess
+            from ..transports import hub_running
+
+            if not hub_running(channel):
+                hub = HubProcess(channel)
+                hub.start()
+        listen = common.open_bus(transport, channel, cfg, fd=layout.name == "fd")
+        counter = FrameCounter(listen)
+        counter.start()
+        plant = _spawn("plant", cfg, transport, channel, mode, out, cpus[0], fifo)
+        children.append(plant)
+        fw = _spawn("firmware", cfg, transport, channel, mode, out, cpus[1], fifo)
+        children.append(fw)
+        budget = None if mode == "lockstep" else cfg.duration_ns * 1e-9 + 60.0
+        t0 = time.monotonic()
+        while fw.poll() is None:
+            if budget is not None and time.monotonic() - t0 > budget:
+                raise HilError("the firmware did not finish in time")
+            time.sleep(0.05)
+        plant.wait(timeout=60)
+    except KeyboardInterrupt:
+        interrupted = True
+        for p in children:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in children:
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    finally:
+        for p in children:
+            if p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+        if counter is not None:
+            counter.stop_flag = True
+            counter.join(timeout=2)
+            counter.bus.shutdown()
+        if hub is not None:
+            hub.stop()
+    for role, p in zip(("plant", "firmware"), children):
+        if p.returncode not in (0, None) and not interrupted:
+            raise HilError(f"the {role} process failed (exit status {p.returncode}); see its message above")
+    return collect(cfg, design, out, mode, transport, channel, layout, load, counter.counts if counter else {}, interrupted)
+
+
+def _default_cpus() -> list[int | None]:
+    try:
+        from ..rt import pick_cpus
+
+        cpus = pick_cpus(2)
+        return [cpus[0], cpus[1]] if len(cpus) >= 2 else [None, None]
+    except Exception:  # noqa: BLE001 - placement is best effort
+        avail = sorted(os.sched_getaffinity(0))
+        return [avail[0], avail[1]] if len(avail) >= 2 else [None, None]
+
+
+def _bus_load(cfg: RunConfig, layout, mode: str) -> dict[str, Any]:
+    from ..protocol import busload
+
+    bl = busload.bus_load(layout, cfg.lower_period_ns, cfg.bus["bitrate"], cfg.bus["data_bitrate"],
+                          time_frame=mode == "lockstep")  # fmt: skip
+    alts = busload.compare(cfg.n, cfg.lower_period_ns, cfg.bus["bitrate"], cfg.bus["data_bitrate"],
+                           max_counts=common.max_counts(cfg), time_frame=mode == "lockstep")  # fmt: skip
+    return {"layout": layout.name, "headline": bl.headline(), "fits": bool(bl.fits), "advice": busload.advise(bl, alts),
+            "load_percent": float(bl.load) * 100.0 if hasattr(bl, "load") else None}  # fmt: skip
+
+
+def collect(cfg, design, out: Path, mode, transport, channel, layout, load, counts, interrupted) -> dict[str, Any]:
+    pf, ff = out / "plant.pkl", out / "firmware.pkl"
+    if not pf.exists() or not ff.exists():
+        raise HilError(f"no results in {out}: a node did not save its logs")
+    P, F = common.load(pf), common.load(ff)
+    tr = P["truth"]
+    plant = SimpleNamespace(truth=SimpleNamespace(**tr))
+    fw = SimpleNamespace(log_t=F["log_t"], log_pos=F["log_pos"], log_vel=F["log_vel"], log_cmd=F["log_cmd"],
+                         log_telemetry=F["log_telemetry"])  # fmt: skip
+    ts = timeseries(cfg, plant, fw)
+    summary = summary_of(cfg, ts, design, fw)
+    summary["run"] = {"mode": mode, "transport": transport, "channel": channel, "interrupted": interrupted,
+                      "ticks_planned": F["ticks_planned"], "ticks_executed": len(F["tick_k"])}  # fmt: skip
+    summary["timing"] = timing(cfg, P, F)
+    summary["bus"] = {**load, "frames_per_id": {f"0x{k:03X}": v for k, v in sorted(counts.items())}}
+    write_outputs(out, cfg, ts, summary, "npz")
+    return summary
+
+
+def timing(cfg, P, F) -> dict[str, Any]:
+    ratio = cfg.upper_ratio
+    k = np.asarray(F["tick_k"], dtype=np.int64)
+    lat = np.asarray(F["lateness_ns"], dtype=np.int64)
+    out: dict[str, Any] = {
+        "lower": {"lateness": _percentiles_us(lat), "computation": _percentiles_us(F["compute_lower_ns"]),
+                  "overruns": int(F["overruns"]), "missed_feedback": int(F["missed_feedback"])},  # fmt: skip
+    }
+    if ratio > 1:
+        up = lat[(k % ratio) == 0] if lat.size == k.size else lat[:0]
+        out["upper"] = {"lateness": _percentiles_us(up), "computation": _percentiles_us(F["compute_upper_ns"]),
+                        "overruns": int(np.count_nonzero(np.diff(k // ratio) > 1)) if k.size > 1 else 0}  # fmt: skip
+    else:
+        out["lower"]["computation_including_upper_part"] = True
+    # sensor-to-actuation latency: SYNC sent (firmware clock) -> torque applied (plant), same CLOCK_MONOTONIC
+    tx = np.asarray(F["sync_tx_mono"], dtype=np.int64)
+    rx = np.asarray(P["sync_rx_mono"], dtype=np.int64)
+    ap = np.asarray(P["apply_mono"], dtype=np.int64)
+    if tx.size and rx.size and ap.size:
+        idx = np.searchsorted(rx, ap, side="right") - 1
+        ok = (idx >= 0) & (idx < tx.size)
+        out["sensor_to_actuation"] = _percentiles_us(ap[ok] - tx[idx[ok]])
+    else:
+        out["sensor_to_actuation"] = _percentiles_us([])
+    out["note"] = ("lateness: wake-up minus absolute deadline (real time only); computation: update time per loop; "
+                   "sensor_to_actuation: SYNC sent -> torque applied in the plant (wall clock, both modes)")  # fmt: skip
+    return out
+
+
+def print_timing(summary: dict) -> str:
+    lines = []
+    t = summary.get("timing", {})
+    for loop in ("upper", "lower"):
+        if loop not in t:
+            continue
+        d = t[loop]
+        la, co = d["lateness"], d["computation"]
+        lines.append(f"  {loop:5s} loop: lateness p50/p99/max {_f(la['p50_us'])}/{_f(la['p99_us'])}/{_f(la['max_us'])} us, "
+                     f"computation p50/p99/max {_f(co['p50_us'])}/{_f(co['p99_us'])}/{_f(co['max_us'])} us, "
+                     f"overruns {d['overruns']}")  # fmt: skip
+    s = t.get("sensor_to_actuation")
+    if s:
+        lines.append(f"  sensor->actuation: p50/p99/max {_f(s['p50_us'])}/{_f(s['p99_us'])}/{_f(s['max_us'])} us")
+    b = summary.get("bus", {})
+    if b:
+        lines.append(f"  bus: {b.get('headline')}")
+        lines.append("  frames per id: " + ", ".join(f"{k}:{v}" for k, v in b.get("frames_per_id", {}).items()))
+    return "\n".join(lines)
+
+
+def _f(v) -> str:
+    return "-" if v is None else f"{v:.1f}"
+
+
+def dumps(summary: dict) -> str:
+    return json.dumps(summary, indent=2)
