@@ -166,11 +166,8 @@ class FirmwareNode:
 
 
 def _next(ticker) -> tuple[int, int, int, int]:
-    r = ticker.next()
-    if len(r) == 4:
-        return r
-    k, deadline, woke = r
-    return k, deadline, woke, 0
+    k, deadline, woke = ticker.next()
+    return k, deadline, woke, ticker.last_skipped
 
 
 def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, ready_fd: int | None,

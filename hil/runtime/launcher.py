@@ -124,7 +124,12 @@ def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
             if budget is not None and time.monotonic() - t0 > budget:
                 raise HilError("the firmware did not finish in time")
             time.sleep(0.05)
-        plant.wait(timeout=60)
+        if fw.returncode != 0:
+            plant.send_signal(signal.SIGTERM)  # the firmware failed: its message says why
+        try:
+            plant.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            raise HilError("the plant did not stop within 60 s after the firmware finished") from None
     except KeyboardInterrupt:
         interrupted = True
         for p in children:

@@ -143,8 +143,8 @@ class PlantNode:
                 timeout = max(0.0, (sub - (t % sub)) * 1e-9)
                 msg = recv(timeout)
             else:
-                msg = recv(0.5)
-                if msg is None and self.mode == "lockstep" and self.bus_time is None:
+                msg = recv(0.2)
+                if msg is None and self.bus_time is None and self.start_mono is None:
                     self.heartbeat()  # still waiting for the firmware: keep announcing ourselves
             if msg is not None:
                 self.on_frame(msg)
