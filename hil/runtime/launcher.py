@@ -105,8 +105,8 @@ def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
     fifo = cfg.raw["run"]["fifo_priority"]
     try:
         if transport == "local":
-            from ..transports.hub import HubProcess
             from ..transports import hub_running
+            from ..transports.hub import HubProcess
 
             if not hub_running(channel):
                 hub = HubProcess(channel)
