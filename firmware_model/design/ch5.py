@@ -134,7 +134,7 @@ def c_of(P: np.ndarray, Q: np.ndarray) -> float:
 class Ch5WorstCase:
     alpha_m: float
     alpha_M: float
-    dddtheta_sup: float  # sup ||Delta ddtheta~|| of (5.46)
+    delta_ddtheta_sup: float  # sup ||Delta ddtheta~|| of (5.46)
     g_bar: float
     v_max: list[float]  # (5.A5)
     v_tilde: list[float]  # (5.A6)
@@ -217,7 +217,7 @@ def worst_case_ch5(
         g_sup, _ = wc.row_box_sup([wc.matvec(Mi, wc.matvec(Mhat, a_des) + hhat - h) - a_des for Mi, h in pts])
         out["g_bar"] = np.linalg.norm(g_sup, axis=1)
         _, acc_span = wc.row_box_sup([wc.matvec(Mi, u - h) for Mi, h in pts])
-        out["dacc"] = np.linalg.norm(acc_span, axis=1)
+        out["delta_ddtheta"] = np.linalg.norm(acc_span, axis=1)
         v_sup, _ = wc.row_box_sup([wc.matvec(Mi, wc.matvec(Mhat, a_traj) + hhat - h) for Mi, h in pts])
         vt_sup, _ = wc.row_box_sup([np.sum(np.abs(Mi @ Mhat), axis=2) for Mi, _ in pts])
         for j in range(n):
@@ -225,7 +225,7 @@ def worst_case_ch5(
             out[f"vt_{j}"] = vt_sup[:, j]
         return out
 
-    objectives = {"alpha_m": -1, "alpha_M": 1, "g_bar": 1, "dacc": 1}
+    objectives = {"alpha_m": -1, "alpha_M": 1, "g_bar": 1, "delta_ddtheta": 1}
     objectives.update({f"v_{j}": 1 for j in range(n)})
     objectives.update({f"vt_{j}": 1 for j in range(n)})
     frozen = L.mask("a") if accel_set == "box" else None
@@ -236,18 +236,23 @@ def worst_case_ch5(
         st = states(zb)
         d = {"t": round(float(st["t"][0]), 6)}
         d.update(wc.describe(box, st["X"][0], theta=st["q"][0], dtheta=st["dq"][0]))
-        if name in ("g_bar", "dacc") and accel_set == "box":
+        if name in ("g_bar", "delta_ddtheta") and accel_set == "box":
             d["a"] = [round(float(x), 6) for x in ddtheta_max * L.get(zb, "a")[0]]
         return d
 
     return Ch5WorstCase(
         alpha_m=ext["alpha_m"].value,
         alpha_M=ext["alpha_M"].value,
-        dddtheta_sup=ext["dacc"].value,
+        delta_ddtheta_sup=ext["delta_ddtheta"].value,
         g_bar=ext["g_bar"].value,
         v_max=[ext[f"v_{j}"].value for j in range(n)],
         v_tilde=[ext[f"vt_{j}"].value for j in range(n)],
-        where={k: where(k) for k in ("alpha_m", "alpha_M", "g_bar", "dacc")},
+        where={
+            "alpha_m": where("alpha_m"),
+            "alpha_M": where("alpha_M"),
+            "g_bar": where("g_bar"),
+            "nu": where("delta_ddtheta"),
+        },
         samples=int(samples),
     )
 
@@ -374,9 +379,9 @@ def design_ch5(
                   printed=pr("alpha_M"), note=aM_note, worst_case=True).value  # fmt: skip
     a_note = {"box": "desired acceleration over the box |a_j| <= ddtheta_jmax",
               "trajectory": "desired acceleration u_M + K x along the reference"}[accel_set]  # fmt: skip
-    tab.add("dddtheta_sup", "sup ||Delta ddtheta~||", "(5.46)", wcr.dddtheta_sup,
+    tab.add("delta_ddtheta_sup", "sup ||Delta ddtheta~||", "(5.46)", wcr.delta_ddtheta_sup,
             note="two mean-value points of Pi_p x Pi_v under one input; " + a_note)  # fmt: skip
-    nu = tab.add("nu", "nu", "(5.46)", s_APBt * wcr.dddtheta_sup, given=overrides.get("nu"),
+    nu = tab.add("nu", "nu", "(5.46)", s_APBt * wcr.delta_ddtheta_sup, given=overrides.get("nu"),
                  printed=pr("nu"), worst_case=True).value  # fmt: skip
     g_bar = tab.add("g_bar", "g_bar", "(5.49)", wcr.g_bar, given=overrides.get("g_bar"),
                     printed=pr("g_bar"), worst_case=True, note=a_note).value  # fmt: skip

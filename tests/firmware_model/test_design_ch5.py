@@ -209,7 +209,7 @@ def test_degenerate_box_gives_identity():
     assert r.alpha_m == pytest.approx(1.0, abs=1e-5)
     assert r.alpha_M == pytest.approx(1.0, abs=1e-5)
     assert r.g_bar < 1e-4  # exact model: the linearization leaves nothing (5.44)
-    assert r.dddtheta_sup < 1e-4
+    assert r.delta_ddtheta_sup < 1e-4
 
 
 def test_no_uncertain_parameter_is_the_nominal_point():
