@@ -47,3 +47,10 @@ design:
   # Table 6.5's constants; `hil design` shows the computed worst cases beside them
   overrides: {alpha: 0.58, beta: 2.22, a: [1.518, 0.794, 0.478, 3.399, 3.569, 1.700, 1.194]}
   printed: {alpha: 0.58, beta: 2.22, a: [1.518, 0.794, 0.478, 3.399, 3.569, 1.700, 1.194], gamma: 1.5e-3, rho: 8.0e-6}
+bus:
+  # one frame per joint per direction (cia402) needs 151 % of a 1 Mbit/s bus every 0.5 ms, and even
+  # the bit-packed classic layout 132 %: this run uses one CAN FD frame per direction (all joints),
+  # data phase 5 Mbit/s, which fits (`hil run` prints the load of every layout)
+  layout: fd
+  bitrate: 1000000
+  data_bitrate: 5000000

@@ -177,9 +177,11 @@ def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, rea
     from .plant_node import _realtime_setup
 
     out.mkdir(parents=True, exist_ok=True)
-    _realtime_setup(mode, cpu, fifo)
     bus = common.open_bus(transport, channel, cfg, fd=cfg.bus["layout"] == "fd")
     node = FirmwareNode(cfg, bus, mode, out)
+    # only now: the design computation must not run under SCHED_FIFO on one pinned CPU (BLAS
+    # worker threads spin-waiting at RT priority there starve each other until RT throttling)
+    _realtime_setup(mode, cpu, fifo)
 
     def stop(signum, frame):
         node.stop_requested = True

@@ -75,7 +75,9 @@ def _spawn(role: str, cfg: RunConfig, transport: str, channel: str, mode: str, o
         cmd += ["--cpu", str(cpu)]
     if fifo is not None and mode == "realtime":
         cmd += ["--fifo", str(fifo)]
-    p = subprocess.Popen(cmd, pass_fds=(w,), stdin=subprocess.DEVNULL, start_new_session=True)
+    # one BLAS thread: the nodes do tiny linear algebra, and extra spinning threads only steal the CPU
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    p = subprocess.Popen(cmd, pass_fds=(w,), stdin=subprocess.DEVNULL, start_new_session=True, env=env)
     os.close(w)
     with os.fdopen(r, "rb") as f:
         ok = f.read(1)
@@ -111,6 +113,8 @@ def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
             if not hub_running(channel):
                 hub = HubProcess(channel)
                 hub.start()
+                if mode == "realtime" and fifo and hub.pid:
+                    _fifo(hub.pid, max(1, fifo - 10))  # below the nodes, above ordinary load
         listen = common.open_bus(transport, channel, cfg, fd=layout.name == "fd")
         counter = FrameCounter(listen)
         counter.start()
@@ -158,6 +162,13 @@ def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
         if p.returncode not in (0, None) and not interrupted:
             raise HilError(f"the {role} process failed (exit status {p.returncode}); see its message above")
     return collect(cfg, design, out, mode, transport, channel, layout, load, counter.counts if counter else {}, interrupted)
+
+
+def _fifo(pid: int, prio: int) -> None:
+    try:
+        os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(prio))
+    except (PermissionError, OSError) as e:
+        print(f"hil: warning: bus hub stays at normal priority ({e.strerror})", file=sys.stderr)
 
 
 def _default_cpus() -> list[int | None]:

@@ -179,10 +179,9 @@ def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, rea
     import os
 
     out.mkdir(parents=True, exist_ok=True)
-    warnings = _realtime_setup(mode, cpu, fifo)
     bus = common.open_bus(transport, channel, cfg, fd=cfg.bus["layout"] == "fd")
     node = PlantNode(cfg, bus, mode, out)
-    node.warnings = warnings
+    node.warnings = _realtime_setup(mode, cpu, fifo)  # after set-up work, see firmware_node.main
 
     def stop(signum, frame):
         node.stopped = True

@@ -1,0 +1,122 @@
+"""Two-process runs: lockstep over a bus must reproduce `hil simulate` bit for bit; a short real-time
+run must complete and record its timing statistics (no timing thresholds: shared, noisy machines)."""
+
+from __future__ import annotations
+
+import copy
+import os
+import uuid
+from pathlib import Path
+
+import pytest
+import yaml
+
+from hil import config
+from hil.runtime import launcher
+from hil.simulate import simulate
+from hil.transports.socketcan import vcan_available
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "hil" / "examples"
+
+
+@pytest.fixture(autouse=True)
+def private_bus_dir(tmp_path, monkeypatch):
+    # the local bus sockets of this test live in its own directory (children inherit the variable)
+    d = Path("/tmp") / f"hilt-{uuid.uuid4().hex[:8]}"
+    d.mkdir()
+    monkeypatch.setenv("HIL_BUS_DIR", str(d))
+    yield
+    for p in d.iterdir():
+        p.unlink()
+    d.rmdir()
+
+
+def short_config(tmp_path: Path, name: str, duration: float, **changes) -> config.RunConfig:
+    doc = yaml.safe_load((EXAMPLES / f"{name}.yaml").read_text())
+    doc = copy.deepcopy(doc)
+    doc["duration_s"] = duration
+    for key, value in changes.items():
+        section, field = key.split("__")
+        doc.setdefault(section, {})[field] = value
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(yaml.safe_dump(doc))
+    return config.load(p)
+
+
+def lockstep_equals_simulate(cfg: config.RunConfig, transport: str, out: Path) -> dict:
+    sim, _ = simulate(cfg, None)
+    run = launcher.run(cfg, "lockstep", transport, out)
+    assert run["samples"] == sim["samples"]
+    assert run["torque_sequence_sha256"] == sim["torque_sequence_sha256"]
+    assert run["max_error_norm"] == sim["max_error_norm"]
+    assert run["chattering"] == sim["chattering"]
+    return run
+
+
+def test_lockstep_local_bus_reproduces_simulate_ch5(tmp_path):
+    cfg = short_config(tmp_path, "ch5_fig5_4", 0.3, bus__channel="t5")
+    run = lockstep_equals_simulate(cfg, "local", tmp_path / "out")
+    frames = run["bus"]["frames_per_id"]
+    # exactly what the run sends: TIME twice and SYNC once per tick, one TPDO and one RPDO per joint
+    assert frames["0x080"] == 300 and frames["0x100"] == 600
+    assert frames["0x181"] == frames["0x182"] == frames["0x201"] == frames["0x202"] == 300
+    assert (tmp_path / "out" / "summary.json").exists()
+
+
+def test_lockstep_local_bus_reproduces_simulate_ch6_fd_delay_next_sync(tmp_path):
+    cfg = short_config(tmp_path, "ch6_case_ii", 0.1, bus__channel="t6", bus__actuation="next_sync",
+                       firmware__computation_delay_s=1.5e-4)  # fmt: skip
+    lockstep_equals_simulate(cfg, "local", tmp_path / "out")
+
+
+def test_lockstep_on_receipt_with_delay(tmp_path):
+    cfg = short_config(tmp_path, "ch6_case_i", 0.2, bus__channel="t7", firmware__computation_delay_s=1.0e-3)
+    lockstep_equals_simulate(cfg, "local", tmp_path / "out")
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_available("vcan0"), reason="no SocketCAN vcan0 here: run inside ../shared/tools/vcan-vm (see README)")
+def test_lockstep_socketcan_reproduces_simulate(tmp_path):
+    cfg = short_config(tmp_path, "ch5_fig5_4", 0.05, bus__channel="vcan0")
+    lockstep_equals_simulate(cfg, "socketcan", tmp_path / "out")
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not vcan_available("vcan0"), reason="no SocketCAN vcan0 here: run inside ../shared/tools/vcan-vm (see README)")
+def test_lockstep_socketcan_fd_reproduces_simulate(tmp_path):
+    cfg = short_config(tmp_path, "ch6_case_ii", 0.02, bus__channel="vcan0")
+    lockstep_equals_simulate(cfg, "socketcan", tmp_path / "out")
+
+
+@pytest.mark.realtime
+def test_realtime_smoke(tmp_path):
+    cfg = short_config(tmp_path, "ch5_fig5_4", 1.0, bus__channel="tr")
+    s = launcher.run(cfg, "realtime", "local", tmp_path / "out")
+    assert s["run"]["mode"] == "realtime" and not s["run"]["interrupted"]
+    assert s["run"]["ticks_executed"] > 0
+    lo = s["timing"]["lower"]
+    assert lo["lateness"]["count"] == s["run"]["ticks_executed"]
+    assert lo["computation"]["count"] > 0 and lo["computation"]["p99_us"] is not None
+    assert s["timing"]["sensor_to_actuation"]["count"] > 0
+    assert s["bus"]["frames_per_id"]["0x080"] == s["run"]["ticks_executed"]
+    assert s["max_error_norm"] is not None
+
+
+def test_unknown_transport_is_one_line(tmp_path, capsys):
+    from hil.cli import main
+
+    rc = main(["run", str(EXAMPLES / "ch5_fig5_4.yaml"), "--transport", "nosuchbus", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc != 0 and err.count("\n") == 1 and "nosuchbus" in err
+
+
+def test_no_vcan_message_gives_the_commands(capsys):
+    if vcan_available("vcan0"):
+        pytest.skip("this machine has vcan0")
+    from hil.cli import main
+
+    rc = main(["run", str(EXAMPLES / "ch5_fig5_4.yaml"), "--transport", "socketcan"])
+    err = capsys.readouterr().err
+    assert rc != 0 and err.count("\n") == 1
+    assert "modprobe vcan" in err and "ip link add dev vcan0 type vcan" in err and "ip link set up vcan0" in err
+    assert os.environ.get("HIL_BUS_DIR")
