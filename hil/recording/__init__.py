@@ -1,0 +1,41 @@
+"""Run recording: one MCAP trace per run (`trace.mcap`), Foxglove-ready JSON channels.
+
+    record_simulation(out_dir, cfg, ts, summary)   the trace of a `hil simulate` run (called by simulate())
+    TraceWriter(path)                              MCAP writer with the trace's channels and schemas
+    read_trace(path)                               reader tolerant of truncated files (all trace tools use it)
+    python -m hil.recording.recorder ...           the recorder process of bus runs (see `recorder`)
+    SideChannel(path)                              non-blocking telemetry client for the nodes
+
+Channel list and payloads: `hil.recording.schemas`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from .layouts import fit_layout, layout_for_config
+from .reader import Trace, TraceError, read_trace
+from .side import SideChannel
+from .writer import TraceWriter
+
+TRACE_NAME = "trace.mcap"
+
+
+def record_simulation(out_dir: str | Path, cfg, ts: dict[str, Any], summary: dict[str, Any]) -> Path:
+    """Write out_dir/trace.mcap for a `hil simulate` run (ts and summary as hil.simulate makes them)."""
+    from .from_run import write_simulation_trace  # noqa: PLC0415
+
+    layout = layout_for_config(cfg)
+    notes = []
+    if len(ts["fw_t_ns"]):
+        layout, note = fit_layout(layout, int(abs(ts["pos_counts"]).max()), int(abs(ts["vel_counts"]).max()),
+                                  int(abs(ts["torque_counts"]).max()))
+        if note:
+            notes.append(note)
+    path = Path(out_dir) / TRACE_NAME
+    write_simulation_trace(path, cfg, ts, summary, layout, notes=notes)
+    return path
+
+
+__all__ = ["TRACE_NAME", "SideChannel", "Trace", "TraceError", "TraceWriter", "read_trace", "record_simulation"]

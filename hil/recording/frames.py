@@ -1,0 +1,98 @@
+"""The one path from a CAN frame to trace messages: /can/frames plus /can/decoded/<kind>.
+
+Used by the recorder process (frames read off the bus) and by `write_simulation_trace` (the frames a
+lockstep run sends, synthesized), so the two traces are comparable message by message.
+"""
+
+from __future__ import annotations
+
+import base64
+from typing import Any
+
+import can
+
+from ..protocol import CodecError, Layout, Record, Scaling
+from . import schemas as sc
+
+
+def split_ns(t_ns: int) -> dict[str, int]:
+    """Foxglove time {sec, nsec} of a non-negative ns count (negative clamps to 0)."""
+    t = max(0, int(t_ns))
+    return {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000}
+
+
+def frame_payload(msg: can.Message, stamp_ns: int, frame_id: str) -> dict[str, Any]:
+    """/can/frames payload (schema hil.can.Frame, modelled on ROS can_msgs/Frame)."""
+    return {
+        "header": {"stamp": split_ns(stamp_ns), "frame_id": frame_id},
+        "id": msg.arbitration_id,
+        "is_rtr": bool(msg.is_remote_frame),
+        "is_extended": bool(msg.is_extended_id),
+        "is_error": bool(msg.is_error_frame),
+        "is_fd": bool(msg.is_fd),
+        "bitrate_switch": bool(msg.bitrate_switch),
+        "error_state_indicator": bool(msg.error_state_indicator),
+        "dlc": len(msg.data),
+        "data": base64.b64encode(bytes(msg.data)).decode(),
+    }
+
+
+def message_from_payload(p: dict[str, Any], timestamp: float, channel: str | None = None) -> can.Message:
+    """The can.Message of a /can/frames payload (for export and replay)."""
+    data = base64.b64decode(p["data"])
+    return can.Message(
+        timestamp=timestamp,
+        arbitration_id=p["id"],
+        is_extended_id=p["is_extended"],
+        is_remote_frame=p["is_rtr"],
+        is_error_frame=p["is_error"],
+        is_fd=p["is_fd"],
+        bitrate_switch=p["bitrate_switch"],
+        error_state_indicator=p["error_state_indicator"],
+        dlc=p["dlc"],
+        data=data,
+        channel=channel if channel is not None else p["header"]["frame_id"],
+        is_rx=True,
+        check=False,
+    )
+
+
+def decoded_payload(rec: Record, scaling: Scaling | None) -> dict[str, Any]:
+    """/can/decoded/<kind> payload: SI values at the top level (raw counts if there is no scaling), raw under "raw"."""
+    spec = rec.spec
+    values = scaling.to_si(rec) if scaling is not None else dict(rec.values)
+    return {"frame": spec.name, "cob_id": spec.cob_id, "node": spec.node, **values, "raw": dict(rec.values)}
+
+
+class FrameRecorder:
+    """Writes each frame to /can/frames and, if the layout knows it, its decoded values to /can/decoded/<kind>.
+
+    Frames the layout does not know (foreign ids, error frames, wrong lengths) are recorded raw only
+    and counted in `undecoded`.
+    """
+
+    def __init__(self, writer, layout: Layout | None, scaling: Scaling | None, frame_id: str = "can0") -> None:
+        self.writer = writer
+        self.layout = layout
+        self.scaling = scaling
+        self.frame_id = frame_id
+        self.frames = 0
+        self.undecoded = 0
+
+    def record(self, msg: can.Message, log_time_ns: int, stamp_ns: int | None = None) -> None:
+        """Record one frame at `log_time_ns`; `stamp_ns` (default: the message's timestamp) goes to header.stamp."""
+        if stamp_ns is None:
+            stamp_ns = round((msg.timestamp or 0.0) * 1e9)
+        w = self.writer
+        w.write(sc.FRAMES, log_time_ns, frame_payload(msg, stamp_ns, self.frame_id))
+        self.frames += 1
+        if self.layout is None:
+            return
+        try:
+            rec = self.layout.try_decode(msg)
+        except CodecError:
+            rec = None
+        if rec is None:
+            self.undecoded += 1
+            return
+        w.write(sc.DECODED_PREFIX + rec.kind, log_time_ns, decoded_payload(rec, self.scaling))

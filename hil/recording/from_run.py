@@ -1,0 +1,170 @@
+"""Traces of runs from their time series: `hil simulate` (all channels) and the non-frame channels of bus runs.
+
+`write_simulation_trace` synthesizes exactly the frames a lockstep bus run sends. Per lower-loop tick k
+at t_k = k T (T = firmware.period_s, d = firmware.computation_delay_s):
+
+    log_time t_k:      TIME(t_k), SYNC(k mod 256)                   firmware
+                       TPDO frames of pos_counts[k], vel_counts[k]  drives (sampled at SYNC)
+                       /firmware/internals, /timing/firmware         the firmware's sample k
+    log_time t_k + d:  TIME(t_k + d), RPDO frames of torque_counts[k]   firmware
+
+(a bus run also has the drives' heartbeats before the first tick and an NMT stop after the last; they
+are not part of the per-tick timeline). /plant/truth carries every ground-truth sample of the time
+series (the integrator's sub-steps, thinned by plant.record_decimation, and by `truth_decimation`
+here), ordered before the frames of the same instant (the plant integrates to t_k, then samples).
+Without measured timing, /timing/firmware is the lockstep model: lateness 0, compute time and
+sensor-to-actuation latency = d (the modelled computation delay), no overruns. log_time is virtual
+ns; the frames' header.stamp is the same virtual time.
+
+`send_run_channels(sink, cfg, ts, summary, timing)` emits the same non-frame channels to anything with
+``send(topic, log_time_ns, payload)`` (a blocking `SideChannel` to the recorder after a bus run) or
+``write(...)`` (a TraceWriter), so a bus run's trace has the channel set of a simulated one.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..protocol import Layout, Scaling
+from . import schemas as sc
+from .frames import FrameRecorder
+from .layouts import bitrates_for_config, protocol_metadata, scaling_for_config
+from .meta import write_run_facts
+from .writer import TraceWriter, _finite
+
+FRAME_ID = "virtual"
+
+_INTERNALS = (("e", "fw_e"), ("de", "fw_de"), ("s", "fw_s"), ("switching_gain", "fw_switching_gain"),
+              ("weight", "fw_weight"), ("u_L", "fw_u_linearizing"), ("u_R", "fw_u_robust"), ("u", "fw_u"))  # fmt: skip
+_TRUTH = (("theta", "q"), ("dtheta", "dq"), ("tau", "u_applied"), ("theta_d", "q_d"), ("dtheta_d", "dq_d"),
+          ("error_norm", "error_norm"), ("error_velocity_norm", "error_velocity_norm"))  # fmt: skip
+
+# order of events at the same log_time
+P_TRUTH, P_SAMPLE_FRAMES, P_INTERNALS, P_TIMING, P_COMMAND_FRAMES, P_SUMMARY = range(6)
+
+
+def _lists(ts: dict[str, np.ndarray], pairs) -> list[tuple[str, list]]:
+    return [(name, np.asarray(ts[key]).tolist()) for name, key in pairs if key in ts]
+
+
+def lockstep_timing(cfg, ts: dict[str, np.ndarray]) -> list[dict[str, Any]]:
+    """The lockstep timing model per sample (see the module doc), with "t_ns" = the sample instant."""
+    d = cfg.computation_delay_ns
+    T = cfg.lower_period_ns
+    return [{"t_ns": t, "k": t // T, "lateness_ns": 0, "compute_ns": d, "latency_ns": d, "overrun": False}
+            for t in np.asarray(ts["fw_t_ns"], dtype=np.int64).tolist()]
+
+
+def channel_events(cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | None, *,
+                   timing: Iterable[dict[str, Any]] | None = None, timing_loop: str = "firmware",
+                   truth_decimation: int = 1) -> Iterator[tuple[int, int, str, dict[str, Any]]]:  # fmt: skip
+    """(log_time, order, topic, payload) of /plant/truth, /firmware/internals, /timing/<loop>, /run/summary,
+    sorted by (log_time, order). `timing`: per-cycle dicts with "t_ns" (the cycle's log_time) plus the
+    hil.timing.Cycle fields; None = the lockstep model."""
+    if truth_decimation < 1:
+        raise ValueError(f"truth_decimation must be >= 1, got {truth_decimation}")
+    T = cfg.lower_period_ns
+    summary = _finite(summary) if summary is not None else None
+    eb = summary.get("error_bound") if summary else None
+    vb = summary.get("velocity_bound") if summary else None
+
+    t_truth = np.asarray(ts["t_ns"], dtype=np.int64)[::truth_decimation].tolist()
+    truth = [(name, vals[::truth_decimation]) for name, vals in _lists(ts, _TRUTH)]
+
+    def truth_events():
+        for j, t in enumerate(t_truth):
+            yield t, P_TRUTH, sc.TRUTH, {name: vals[j] for name, vals in truth}
+
+    internals = _lists(ts, _INTERNALS)
+    cmd = np.asarray(ts["torque_counts"], dtype=np.int64).tolist()
+    fw_t = np.asarray(ts["fw_t_ns"], dtype=np.int64).tolist()
+
+    def internal_events():
+        for i, t in enumerate(fw_t):
+            yield t, P_INTERNALS, sc.INTERNALS, {"k": t // T, **{name: vals[i] for name, vals in internals},
+                                                 "torque_counts": cmd[i], "error_bound": eb, "velocity_bound": vb}
+
+    rows = lockstep_timing(cfg, ts) if timing is None else timing
+    topic = sc.timing_topic(timing_loop)
+
+    def timing_events():
+        for r in rows:
+            p = {k: v for k, v in r.items() if k != "t_ns"}
+            yield int(r["t_ns"]), P_TIMING, topic, p
+
+    def summary_events():
+        if summary is not None:
+            yield cfg.duration_ns, P_SUMMARY, sc.SUMMARY, {k: v for k, v in summary.items() if k != "design"}
+
+    key = lambda e: (e[0], e[1])  # noqa: E731
+    yield from heapq.merge(truth_events(), internal_events(), sorted(timing_events(), key=key), summary_events(),
+                           key=key)
+
+
+def frame_events(cfg, ts: dict[str, np.ndarray], layout: Layout) -> Iterator[tuple[int, int, Any]]:
+    """(log_time, order, can.Message) of the frames a lockstep run sends, in bus order."""
+    T = cfg.lower_period_ns
+    d = cfg.computation_delay_ns
+    pos = np.asarray(ts["pos_counts"], dtype=np.int64).tolist()
+    vel = np.asarray(ts["vel_counts"], dtype=np.int64).tolist()
+    cmd = np.asarray(ts["torque_counts"], dtype=np.int64).tolist()
+    for i, t in enumerate(np.asarray(ts["fw_t_ns"], dtype=np.int64).tolist()):
+        yield t, P_SAMPLE_FRAMES, layout.encode_time(t)
+        yield t, P_SAMPLE_FRAMES, layout.encode_sync((t // T) % 256)
+        for m in layout.encode_feedback(pos[i], vel[i]):
+            yield t, P_SAMPLE_FRAMES, m
+        yield t + d, P_COMMAND_FRAMES, layout.encode_time(t + d)
+        for m in layout.encode_command(cmd[i]):
+            yield t + d, P_COMMAND_FRAMES, m
+
+
+def send_run_channels(sink, cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | None, *,
+                      timing: Iterable[dict[str, Any]] | None = None, timing_loop: str = "firmware",
+                      truth_decimation: int = 1) -> int:  # fmt: skip
+    """Emit the non-frame channels to `sink.send(topic, t, payload)` (SideChannel) or `sink.write(...)`
+    (TraceWriter); returns the number of messages."""
+    put = sink.send if hasattr(sink, "send") else sink.write
+    n = 0
+    for t, _order, topic, payload in channel_events(cfg, ts, summary, timing=timing, timing_loop=timing_loop,
+                                                    truth_decimation=truth_decimation):
+        put(topic, t, payload)
+        n += 1
+    return n
+
+
+def write_simulation_trace(path: str | Path, cfg, ts: dict[str, np.ndarray], summary: dict[str, Any], layout: Layout,
+                           *, scaling: Scaling | None = None, truth_decimation: int = 1,
+                           notes: list[str] | None = None) -> dict[str, int]:  # fmt: skip
+    """Write the MCAP trace of a `hil simulate` run; returns the message count per topic."""
+    scaling = scaling or scaling_for_config(cfg)
+    bitrate, data_bitrate = bitrates_for_config(cfg)
+    summary = _finite(summary)
+    with TraceWriter(path, layout=layout) as w:
+        w.metadata("protocol", protocol_metadata(layout, scaling, bitrate, data_bitrate))
+        write_run_facts(
+            w, cfg, mode="simulate", time_base="virtual", design_table=summary.get("design"),
+            extra={"truth_decimation": str(cfg.raw["plant"]["record_decimation"] * truth_decimation),
+                   "substep_ns": str(cfg.substep_ns), "frame_id": FRAME_ID},
+        )  # fmt: skip
+        for text in notes or []:
+            w.write(sc.EVENT, 0, {"level": "warning", "source": "recorder", "text": text})
+        frames = FrameRecorder(w, layout, scaling, FRAME_ID)
+        key = lambda e: (e[0], e[1])  # noqa: E731
+        events = heapq.merge(
+            ((t, o, None, m) for t, o, m in frame_events(cfg, ts, layout)),
+            channel_events(cfg, ts, summary, truth_decimation=truth_decimation),
+            key=key,
+        )
+        for t, _order, topic, obj in events:
+            if topic is None:
+                frames.record(obj, t, t)
+            else:
+                w.write(topic, t, obj)
+        w.attach("summary.json", "application/json", json.dumps(summary, indent=2, default=str), cfg.duration_ns)
+        return dict(w.counts)

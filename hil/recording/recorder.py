@@ -1,0 +1,389 @@
+"""The recorder process of bus runs: a listener node on the bus plus a side-channel socket, writing one MCAP trace.
+
+    python -m hil.recording.recorder --out run/trace.mcap --transport socketcan --channel vcan0 \\
+        --side /tmp/hil-run/side.sock --config CFG [--clock virtual|monotonic] [--t0-ns N] [--ready-fd N]
+
+It runs in its own process because an MCAP chunk flush blocks for 10-24 ms, which must never land in
+a control loop. Two reader threads (bus frames, side-channel datagrams) feed a queue; the main thread
+writes the trace, so a flush only delays writing, not receiving.
+
+- Frames are recorded with `FrameRecorder` (the same path `hil simulate`'s trace uses).
+- Side-channel datagrams come from `SideChannel` clients (node telemetry, metadata, attachments).
+- Ready handshake: once the bus is open, the socket bound and the file started, the recorder writes
+  b"R\\n" to --ready-fd and closes it (`RecorderProcess.start` waits for it; no sleeps).
+- Stop: SIGTERM, SIGINT or a b"S" datagram; the recorder drains both sources, writes the
+  ``recorder`` / ``side_channel`` metadata (frame counts, drops per sender) and finalizes the file.
+  A killed recorder leaves a trace readable up to its last flush (at most --flush-interval old).
+
+log_time of frames (metadata ``run.time_base``):
+  --clock virtual     lockstep runs: the t_ns of the last TIME frame seen on the bus (virtual ns), so a
+                      lockstep trace lines up with `hil simulate`'s message for message;
+  --clock monotonic   real-time runs: CLOCK_MONOTONIC ns since --t0-ns (the run start, shared by all
+                      processes; default: the recorder's start). The interface's receive stamp
+                      (CLOCK_REALTIME) is mapped onto CLOCK_MONOTONIC with the offset measured at start;
+                      if that disagrees with the time the recorder got the frame by more than 1 s (the
+                      wall clock stepped), the recorder's own receive time is used.
+header.stamp of each frame is the interface's receive stamp as is. Side-channel messages carry the
+log_time their sender gave (nodes use the same clock and t0).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import queue
+import select
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+
+from ..errors import HilError
+from ..protocol.codec import COB_TIME
+from . import schemas as sc
+from .bus import open_bus
+from .frames import FrameRecorder
+from .layouts import bitrates_for_config, layout_for_config, protocol_metadata, scaling_for_config
+from .meta import write_run_facts
+from .side import decode_datagram
+from .writer import TraceWriter
+
+_FRAME, _SIDE = 0, 1
+RECV_SIZE = 1 << 18  # largest side datagram accepted
+
+
+class Recorder:
+    def __init__(self, out: str | Path, *, transport: str | None = None, channel: str | None = None,
+                 side_path: str | None = None, cfg=None, layout=None, scaling=None, clock: str = "monotonic",
+                 t0_ns: int | None = None, mode: str | None = None, flush_interval_s: float = 0.5,
+                 bus: can.BusABC | None = None) -> None:  # fmt: skip
+        if clock not in ("virtual", "monotonic"):
+            raise ValueError(f"clock must be 'virtual' or 'monotonic', got {clock!r}")
+        self.out = Path(out)
+        self.transport, self.channel = transport, channel
+        self.side_path = side_path
+        self.cfg = cfg
+        self.layout = layout if layout is not None else (layout_for_config(cfg) if cfg is not None else None)
+        self.scaling = scaling if scaling is not None else (scaling_for_config(cfg) if cfg is not None else None)
+        self.clock = clock
+        self.t0_ns = time.monotonic_ns() if t0_ns is None else int(t0_ns)
+        self.mode = mode or ("lockstep" if clock == "virtual" else "realtime")
+        self.flush_interval_s = flush_interval_s
+        self.bus = bus
+        self._own_bus = bus is None
+        self.sock: socket.socket | None = None
+        self.writer: TraceWriter | None = None
+        self.frames: FrameRecorder | None = None
+        self.q: queue.SimpleQueue = queue.SimpleQueue()
+        self._stop = threading.Event()  # stop requested
+        self._threads_stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._vt = 0
+        self._offset_ns = time.time_ns() - time.monotonic_ns()  # CLOCK_REALTIME - CLOCK_MONOTONIC
+        self.side_messages = 0
+        self.bad_datagrams = 0
+        self.reports: dict[str, list[int]] = {}
+        self.stats: dict[str, Any] = {}
+
+    # --- lifecycle ---------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Open the bus and the socket, start the file and the reader threads. Ready after this returns."""
+        if self.side_path:
+            p = Path(self.side_path)
+            if p.exists() or p.is_symlink():
+                p.unlink()
+            self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+            self.sock.bind(str(p))
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+            except OSError:
+                pass
+            self.sock.settimeout(0.1)
+        if self.bus is None and self.transport:
+            self.bus = open_bus(self.transport, self.channel)
+        w = self.writer = TraceWriter(self.out, layout=self.layout, flush_interval_s=self.flush_interval_s)
+        frame_id = str(self.channel if self.channel is not None else (self.transport or "bus"))
+        self.frames = FrameRecorder(w, self.layout, self.scaling, frame_id)
+        if self.layout is not None:
+            rates = bitrates_for_config(self.cfg) if self.cfg is not None else (1_000_000, 1_000_000)
+            w.metadata("protocol", protocol_metadata(self.layout, self.scaling, *rates))
+        extra = {"clock": self.clock, "t0_monotonic_ns": str(self.t0_ns), "transport": str(self.transport),
+                 "channel": str(self.channel), "frame_id": frame_id}
+        time_base = "virtual" if self.clock == "virtual" else "monotonic"
+        if self.cfg is not None:
+            write_run_facts(w, self.cfg, mode=self.mode, time_base=time_base, extra=extra)
+        else:
+            w.metadata("run", {"mode": self.mode, "time_base": time_base, **extra})
+        w.flush()
+        if self.bus is not None:
+            self._spawn(self._bus_loop, "recorder-bus")
+        if self.sock is not None:
+            self._spawn(self._side_loop, "recorder-side")
+
+    def _spawn(self, target, name: str) -> None:
+        t = threading.Thread(target=target, name=name, daemon=True)
+        t.start()
+        self._threads.append(t)
+
+    def request_stop(self, *_args) -> None:
+        self._stop.set()
+
+    def run(self) -> None:
+        """Write until a stop is requested (request_stop, a b"S" datagram), then finalize."""
+        get = self.q.get
+        try:
+            while not self._stop.is_set():
+                try:
+                    item = get(timeout=0.2)
+                except queue.Empty:
+                    self.writer.maybe_flush()
+                    continue
+                self._handle(item)
+        finally:
+            self.close()
+
+    def close(self) -> dict[str, Any]:
+        """Drain both sources, write the counts, finalize the trace, release bus and socket. Idempotent."""
+        if self.writer is None or self.writer.finished:
+            return self.stats
+        self._threads_stop.set()
+        for t in self._threads:
+            t.join(timeout=5.0)
+        while True:
+            try:
+                item = self.q.get_nowait()
+            except queue.Empty:
+                break
+            self._handle(item)
+        fr = self.frames
+        self.stats = {"frames": fr.frames, "undecoded_frames": fr.undecoded, "side_messages": self.side_messages,
+                      "bad_datagrams": self.bad_datagrams}  # fmt: skip
+        w = self.writer
+        w.metadata("recorder", {k: str(v) for k, v in self.stats.items()})
+        side = {name: {"sent": s, "dropped": d} for name, (s, d) in self.reports.items()}
+        w.metadata("side_channel", {name: f'{{"sent": {v["sent"]}, "dropped": {v["dropped"]}}}' for name, v in side.items()})
+        dropped = sum(v["dropped"] for v in side.values())
+        if dropped:
+            w.write(sc.EVENT, self._now_log_ns(), {"level": "warning", "source": "recorder",
+                                                   "text": f"side channel dropped {dropped} messages: {side}"})
+        self.stats["side_channel"] = side
+        w.finish()
+        if self.sock is not None:
+            self.sock.close()
+            try:
+                Path(self.side_path).unlink()
+            except OSError:
+                pass
+        if self.bus is not None and self._own_bus:
+            self.bus.shutdown()
+        return self.stats
+
+    # --- reader threads ------------------------------------------------------------------------------
+
+    def _bus_loop(self) -> None:
+        bus, put, stop = self.bus, self.q.put, self._threads_stop
+        mono = time.monotonic_ns
+        try:
+            while not stop.is_set():
+                msg = bus.recv(0.1)
+                if msg is not None:
+                    put((_FRAME, msg, mono()))
+            while (msg := bus.recv(0.0)) is not None:  # drain what arrived before the stop
+                put((_FRAME, msg, mono()))
+        except (can.CanError, OSError, ValueError) as e:
+            put((_SIDE, None, repr(e)))
+
+    def _side_loop(self) -> None:
+        sock, put, stop = self.sock, self.q.put, self._threads_stop
+        mono = time.monotonic_ns
+        while not stop.is_set():
+            try:
+                data = sock.recv(RECV_SIZE)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            put((_SIDE, data, mono()))
+        sock.setblocking(False)
+        while True:
+            try:
+                put((_SIDE, sock.recv(RECV_SIZE), mono()))
+            except OSError:
+                return
+
+    # --- writing ---------------------------------------------------------------------------------------
+
+    def _now_log_ns(self) -> int:
+        return self._vt if self.clock == "virtual" else time.monotonic_ns() - self.t0_ns
+
+    def _handle(self, item) -> None:
+        kind, obj, extra = item
+        if kind == _FRAME:
+            self._frame(obj, extra)
+        elif obj is None:  # a reader thread failed
+            self.writer.write(sc.EVENT, self._now_log_ns(), {"level": "error", "source": "recorder",
+                                                             "text": f"bus reader stopped: {extra}"})
+        else:
+            self._side(obj)
+
+    def _frame(self, msg: can.Message, recv_mono_ns: int) -> None:
+        stamp_ns = round((msg.timestamp or 0.0) * 1e9)
+        if self.clock == "virtual":
+            if msg.arbitration_id == COB_TIME and not msg.is_extended_id and len(msg.data) == 8 \
+                    and not msg.is_error_frame and not msg.is_remote_frame:  # fmt: skip
+                self._vt = int.from_bytes(msg.data, "little")
+            log_time = self._vt
+        else:
+            recv = recv_mono_ns - self.t0_ns
+            mapped = stamp_ns - self._offset_ns - self.t0_ns
+            log_time = mapped if abs(mapped - recv) < 1_000_000_000 else recv
+        self.frames.record(msg, log_time, stamp_ns)
+
+    def _side(self, data: bytes) -> None:
+        try:
+            kind, content = decode_datagram(data)
+        except (ValueError, EOFError, TypeError):
+            self.bad_datagrams += 1
+            return
+        w = self.writer
+        try:
+            if kind == "B":
+                for topic, t, payload in content:
+                    w.write(topic, t, payload)
+                self.side_messages += len(content)
+            elif kind == "D":
+                name, values = content
+                w.metadata(name, values)
+            elif kind == "A":
+                name, media_type, blob, t = content
+                w.attach(name, media_type, blob, t)
+            elif kind == "R":
+                name, sent, dropped = content
+                acc = self.reports.setdefault(str(name), [0, 0])
+                acc[0] += int(sent)
+                acc[1] += int(dropped)
+            elif kind == "S":
+                self._stop.set()
+        except (ValueError, TypeError):
+            self.bad_datagrams += 1
+
+
+def run_recorder(out: str | Path, *, ready_fd: int | None = None, on_ready=None, install_signals: bool = True,
+                 **kwargs) -> dict[str, Any]:  # fmt: skip
+    """Start a Recorder, signal ready (fd and/or callback), record until stopped; returns its counts."""
+    rec = Recorder(out, **kwargs)
+    # the reader threads must get the GIL quickly while the writer encodes and flushes chunks: the
+    # kernel queues only net.unix.max_dgram_qlen (10) side datagrams
+    sys.setswitchinterval(0.0005)
+    if install_signals and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, rec.request_stop)
+        signal.signal(signal.SIGINT, rec.request_stop)
+    try:
+        rec.start()
+    except BaseException:
+        rec.close()
+        raise
+    if ready_fd is not None:
+        os.write(ready_fd, b"R\n")
+        os.close(ready_fd)
+    if on_ready is not None:
+        on_ready(rec)
+    rec.run()
+    return rec.stats
+
+
+class RecorderProcess:
+    """The recorder as a child process, for launchers:
+
+        rec = RecorderProcess.start(out, transport="socketcan", channel="vcan0", side_path=p, config=cfg_path,
+                                    clock="virtual")
+        ...                      # run the nodes; they use SideChannel(p)
+        rec.stop()               # SIGTERM, wait: the trace is finalized
+    """
+
+    def __init__(self, proc: subprocess.Popen, out: Path) -> None:
+        self.proc = proc
+        self.out = out
+
+    @classmethod
+    def start(cls, out: str | Path, *, transport: str | None = None, channel: str | None = None,
+              side_path: str | None = None, config: str | None = None, clock: str = "monotonic",
+              t0_ns: int | None = None, mode: str | None = None, timeout: float = 20.0) -> RecorderProcess:  # fmt: skip
+        args = [sys.executable, "-m", "hil.recording.recorder", "--out", str(out), "--clock", clock]
+        for flag, v in (("--transport", transport), ("--channel", channel), ("--side", side_path),
+                        ("--config", config), ("--t0-ns", t0_ns), ("--mode", mode)):
+            if v is not None:
+                args += [flag, str(v)]
+        r, w = os.pipe()
+        try:
+            proc = subprocess.Popen([*args, "--ready-fd", str(w)], pass_fds=(w,), stderr=subprocess.PIPE)
+        finally:
+            os.close(w)
+        try:
+            ready, _, _ = select.select([r], [], [], timeout)
+            line = os.read(r, 16) if ready else b""
+        finally:
+            os.close(r)
+        if line != b"R\n":
+            if proc.poll() is None:
+                proc.kill()
+            _, err = proc.communicate(timeout=5)
+            text = (err or b"").decode(errors="replace").strip().splitlines()
+            why = text[-1] if text else (f"no ready signal within {timeout:g} s" if not ready else "exited")
+            raise HilError(f"recorder did not start: {why}")
+        return cls(proc, Path(out))
+
+    def stop(self, timeout: float = 20.0) -> int:
+        """SIGTERM and wait for the trace to be finalized; returns the exit status."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        if self.proc.stderr is not None:
+            self.proc.stderr.close()
+        return self.proc.returncode
+
+    def kill(self) -> None:
+        self.proc.kill()
+        self.proc.wait()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m hil.recording.recorder", description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", required=True, help="trace file to write (.mcap)")
+    p.add_argument("--transport", help="python-can interface / hil transport to listen on (none: side channel only)")
+    p.add_argument("--channel", help="bus channel")
+    p.add_argument("--side", help="AF_UNIX datagram socket path for node telemetry")
+    p.add_argument("--config", help="run config (for the frame layout, units and run facts)")
+    p.add_argument("--clock", choices=("virtual", "monotonic"), default="monotonic")
+    p.add_argument("--t0-ns", type=int, default=None, help="CLOCK_MONOTONIC ns of the run start")
+    p.add_argument("--mode", default=None, help="run mode for the metadata (lockstep, realtime)")
+    p.add_argument("--ready-fd", type=int, default=None, help="write b'R\\n' here when ready, then close it")
+    p.add_argument("--flush-interval", type=float, default=0.5, help="max seconds between flushes to the file")
+    a = p.parse_args(argv)
+    try:
+        cfg = None
+        if a.config:
+            from ..config import load  # noqa: PLC0415
+
+            cfg = load(a.config)
+        run_recorder(a.out, ready_fd=a.ready_fd, transport=a.transport, channel=a.channel, side_path=a.side,
+                     cfg=cfg, clock=a.clock, t0_ns=a.t0_ns, mode=a.mode, flush_interval_s=a.flush_interval)
+    except HilError as e:
+        print(f"hil recorder: error: {e}", file=sys.stderr)
+        return e.exit_status
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,46 @@
+"""Fixtures: one short simulated run (the golden config of tests/trace), its trace, a private bus directory."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+GOLDEN_CONFIG = Path(__file__).resolve().parents[1] / "trace" / "data" / "golden.yaml"
+
+
+@pytest.fixture(scope="session")
+def sim():
+    """cfg, ts, summary of the golden config (20 ms, 2 joints, computation delay 0.2 ms)."""
+    from hil import config
+    from hil.simulate import run_virtual, summary_of, timeseries
+
+    cfg = config.load(GOLDEN_CONFIG)
+    plant, fw, design = run_virtual(cfg)
+    ts = timeseries(cfg, plant, fw)
+    return SimpleNamespace(cfg=cfg, ts=ts, summary=summary_of(cfg, ts, design, fw), design=design)
+
+
+@pytest.fixture(scope="session")
+def sim_trace(sim, tmp_path_factory) -> Path:
+    from hil.recording import record_simulation
+
+    return record_simulation(tmp_path_factory.mktemp("sim"), sim.cfg, sim.ts, sim.summary)
+
+
+@pytest.fixture(scope="session")
+def bus_dir():
+    """A private local-bus socket directory for the hub tests (short path: AF_UNIX limits)."""
+    d = tempfile.mkdtemp(prefix="hilrec")
+    old = os.environ.get("HIL_BUS_DIR")
+    os.environ["HIL_BUS_DIR"] = d
+    yield Path(d)
+    if old is None:
+        os.environ.pop("HIL_BUS_DIR", None)
+    else:
+        os.environ["HIL_BUS_DIR"] = old
+    shutil.rmtree(d, ignore_errors=True)

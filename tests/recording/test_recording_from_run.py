@@ -1,0 +1,131 @@
+"""The simulated trace: exactly the lockstep frame schedule, decoded through the codec, truth and internals."""
+
+from __future__ import annotations
+
+import base64
+import math
+
+import numpy as np
+
+from hil.protocol import Layout
+from hil.recording import read_trace
+from hil.recording import schemas as sc
+from hil.recording.from_run import channel_events, send_run_channels
+from hil.recording.layouts import fit_layout, layout_for_config, scaling_for_config
+
+
+def _frames(trace):
+    return [(t, p["id"], base64.b64decode(p["data"])) for t, p in trace.topic(sc.FRAMES)]
+
+
+def test_frames_are_exactly_what_a_lockstep_run_sends(sim, sim_trace):
+    cfg, ts = sim.cfg, sim.ts
+    lay = layout_for_config(cfg)
+    T, d = cfg.lower_period_ns, cfg.computation_delay_ns
+    assert d == 200_000
+    want = []
+    for k, t in enumerate(ts["fw_t_ns"].tolist()):
+        assert t == k * T
+        sample = [lay.encode_time(t), lay.encode_sync(k % 256), *lay.encode_feedback(ts["pos_counts"][k].tolist(),
+                                                                                     ts["vel_counts"][k].tolist())]
+        want += [(t, m.arbitration_id, bytes(m.data)) for m in sample]
+        want += [(t + d, m.arbitration_id, bytes(m.data))
+                 for m in [lay.encode_time(t + d), *lay.encode_command(ts["torque_counts"][k].tolist())]]  # fmt: skip
+    trace = read_trace(sim_trace)
+    assert _frames(trace) == want
+    for t, p in trace.topic(sc.FRAMES):  # bus stamp = virtual time in simulate
+        assert p["header"]["stamp"]["sec"] * 10**9 + p["header"]["stamp"]["nsec"] == t
+        assert p["header"]["frame_id"] == "virtual"
+    assert trace.layout() == lay
+
+
+def test_decoded_values_are_the_codec_values_in_si_units(sim, sim_trace):
+    cfg, ts = sim.cfg, sim.ts
+    trace = read_trace(sim_trace)
+    fb = trace.topic(sc.decoded_topic("feedback"))
+    cmd = trace.topic(sc.decoded_topic("command"))
+    cpr = cfg.counts_per_rev
+    nm = [r * cfg.torque_unit for r in cfg.rated_torque_nm]
+    for k in range(len(ts["fw_t_ns"])):
+        for j in range(cfg.n):
+            (_t, p), = [(t, p) for t, p in fb[2 * k : 2 * k + 2] if p["frame"] == f"TPDO1_{j + 1}"]
+            assert p["raw"][f"pos_{j + 1}"] == ts["pos_counts"][k, j]
+            assert p["raw"][f"vel_{j + 1}"] == ts["vel_counts"][k, j]
+            assert math.isclose(p[f"pos_{j + 1}"], ts["pos_counts"][k, j] * 2 * math.pi / cpr[j], rel_tol=1e-15)
+            (_t, c), = [(t, c) for t, c in cmd[2 * k : 2 * k + 2] if c["frame"] == f"RPDO1_{j + 1}"]
+            assert c["raw"][f"torque_{j + 1}"] == ts["torque_counts"][k, j]
+            assert math.isclose(c[f"torque_{j + 1}"], ts["torque_counts"][k, j] * nm[j], rel_tol=1e-12)
+    syncs = trace.topic(sc.decoded_topic("sync"))
+    assert [p["counter"] for _t, p in syncs] == [k % 256 for k in range(len(ts["fw_t_ns"]))]
+    times = trace.topic(sc.decoded_topic("time"))
+    assert all(p["t_ns"] == t for t, p in times)
+
+
+def test_truth_internals_and_timing_follow_the_time_series(sim, sim_trace):
+    ts = sim.ts
+    trace = read_trace(sim_trace)
+    truth = trace.topic(sc.TRUTH)
+    assert [t for t, _p in truth] == ts["t_ns"].tolist()
+    assert np.array_equal(np.asarray([p["theta"] for _t, p in truth]), ts["q"])
+    assert np.array_equal(np.asarray([p["tau"] for _t, p in truth]), ts["u_applied"])
+    assert np.array_equal(np.asarray([p["error_norm"] for _t, p in truth]), ts["error_norm"])
+    internals = trace.topic(sc.INTERNALS)
+    assert [t for t, _p in internals] == ts["fw_t_ns"].tolist()
+    for key, ts_key in (("e", "fw_e"), ("s", "fw_s"), ("u_L", "fw_u_linearizing"), ("u_R", "fw_u_robust"),
+                        ("u", "fw_u"), ("switching_gain", "fw_switching_gain"), ("weight", "fw_weight"),
+                        ("torque_counts", "torque_counts")):  # fmt: skip
+        assert np.array_equal(np.asarray([p[key] for _t, p in internals]), ts[ts_key]), key
+    assert {p["error_bound"] for _t, p in internals} == {sim.design.bound["error_bound"]}
+    timing = trace.topic(sc.timing_topic("firmware"))
+    d = sim.cfg.computation_delay_ns
+    assert [p for _t, p in timing] == [{"k": k, "lateness_ns": 0, "compute_ns": d, "latency_ns": d, "overrun": False}
+                                       for k in range(len(ts["fw_t_ns"]))]  # fmt: skip
+    (t_sum, s), = trace.topic(sc.SUMMARY)
+    assert t_sum == sim.cfg.duration_ns and s["max_error_norm"] == sim.summary["max_error_norm"]
+    assert "design" not in s  # attached as design.json instead
+
+
+def test_file_order_is_time_order_with_truth_before_the_frames_of_an_instant(sim_trace):
+    from mcap.reader import make_reader
+
+    with open(sim_trace, "rb") as f:
+        order = [(m.log_time, c.topic) for _s, c, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert [t for t, _ in order] == sorted(t for t, _ in order)
+    for i, (t, topic) in enumerate(order):
+        if topic == sc.TRUTH:
+            assert all(tp != sc.FRAMES for tt, tp in order[:i] if tt == t), "truth of an instant precedes its frames"
+
+
+def test_channel_events_are_sorted_and_can_be_sent_to_any_sink(sim):
+    ev = list(channel_events(sim.cfg, sim.ts, sim.summary))
+    keys = [(t, o) for t, o, _topic, _p in ev]
+    assert keys == sorted(keys)
+
+    class Sink:
+        def __init__(self):
+            self.got = []
+
+        def send(self, topic, t, payload):
+            self.got.append((topic, t))
+
+    s = Sink()
+    n = send_run_channels(s, sim.cfg, sim.ts, sim.summary)
+    assert n == len(ev) == len(sim.ts["t_ns"]) + 2 * len(sim.ts["fw_t_ns"]) + 1
+    assert s.got[-1] == (sc.SUMMARY, sim.cfg.duration_ns)
+
+
+def test_fit_layout_widens_only_when_needed():
+    lay = Layout.build(2, "cia402", torque_bits=16)
+    same, note = fit_layout(lay, 1000, 1000, 30000)
+    assert same is lay and note is None
+    wider, note = fit_layout(lay, 1000, 1000, 10**6)
+    assert wider.torque_bits == 32 and "do not fit" in note
+
+
+def test_layout_and_scaling_of_a_config(sim):
+    from hil.runtime.common import layout_of
+
+    assert layout_for_config(sim.cfg) == layout_of(sim.cfg)
+    sc_ = scaling_for_config(sim.cfg)
+    assert sc_.counts_per_rev == (16777216.0, 16777216.0)
+    assert math.isclose(sc_.torque_unit_nm[0], 1e-5)

@@ -1,0 +1,230 @@
+"""The recorder: a listener node plus the side channel, in a thread and as a process; SideChannel drops."""
+
+from __future__ import annotations
+
+import base64
+import itertools
+import os
+import signal
+import socket
+import threading
+import time
+
+import can
+import pytest
+
+from hil.recording import SideChannel, read_trace
+from hil.recording import schemas as sc
+from hil.recording.from_run import frame_events, send_run_channels
+from hil.recording.layouts import layout_for_config
+from hil.recording.recorder import Recorder, RecorderProcess
+from hil.recording.side import decode_datagram
+from hil.trace.compare import compare, format_compare
+
+_names = itertools.count()
+
+
+def _channel() -> str:
+    return f"rec{os.getpid()}-{next(_names)}"
+
+
+def _run_in_thread(rec: Recorder) -> threading.Thread:
+    rec.start()
+    th = threading.Thread(target=rec.run, daemon=True)
+    th.start()
+    return th
+
+
+def test_recorder_on_a_bus_gives_the_simulated_trace(sim, sim_trace, tmp_path):
+    """Frames of the lockstep schedule sent on a bus + the run channels over the side channel = the
+    simulated trace, message for message (the path a lockstep bus run takes)."""
+    ch = _channel()
+    side = str(tmp_path / "side.sock")
+    listener = can.Bus(interface="virtual", channel=ch)
+    rec = Recorder(tmp_path / "bus.mcap", bus=listener, side_path=side, cfg=sim.cfg, clock="virtual",
+                   mode="lockstep")  # fmt: skip
+    th = _run_in_thread(rec)
+    try:
+        with can.Bus(interface="virtual", channel=ch) as sender:
+            for _t, _o, msg in frame_events(sim.cfg, sim.ts, layout_for_config(sim.cfg)):
+                sender.send(msg)
+            with SideChannel(side, "test", blocking=True) as s:
+                send_run_channels(s, sim.cfg, sim.ts, sim.summary)
+            # every frame reached the recorder before it is stopped (the virtual bus is a queue)
+            deadline = time.monotonic() + 30
+            while rec.frames.frames < 140 and time.monotonic() < deadline:
+                time.sleep(0.01)
+    finally:
+        rec.request_stop()
+        th.join(timeout=30)
+        listener.shutdown()
+    a, b = read_trace(tmp_path / "bus.mcap"), read_trace(sim_trace)
+    r = compare(a, b)
+    assert r["same"], format_compare(r)
+    assert a.complete and a.time_base == "virtual" and a.metadata["run"]["mode"] == "lockstep"
+    assert a.metadata["recorder"]["frames"] == "140"
+    n_side = len(sim.ts["t_ns"]) + 2 * len(sim.ts["fw_t_ns"]) + 1  # truth, internals + timing, summary
+    assert a.metadata["side_channel"]["test"] == f'{{"sent": {n_side}, "dropped": 0}}'
+    assert not os.path.exists(side)
+
+
+def test_monotonic_clock_log_time_is_since_run_start(tmp_path):
+    ch = _channel()
+    listener = can.Bus(interface="virtual", channel=ch)
+    t0 = time.monotonic_ns()
+    rec = Recorder(tmp_path / "rt.mcap", bus=listener, clock="monotonic", t0_ns=t0)
+    th = _run_in_thread(rec)
+    sent_at = []
+    try:
+        with can.Bus(interface="virtual", channel=ch) as sender:
+            for i in range(5):
+                sent_at.append(time.monotonic_ns() - t0)
+                sender.send(can.Message(arbitration_id=0x181, data=[i] * 8, is_extended_id=False))
+                time.sleep(0.002)
+            deadline = time.monotonic() + 30
+            while rec.frames.frames < 5 and time.monotonic() < deadline:
+                time.sleep(0.01)
+    finally:
+        rec.request_stop()
+        th.join(timeout=30)
+        listener.shutdown()
+    trace = read_trace(tmp_path / "rt.mcap")
+    assert trace.time_base == "monotonic" and trace.layout() is None
+    got = [t for t, _p in trace.topic(sc.FRAMES)]
+    assert len(got) == 5 and got == sorted(got)
+    end = time.monotonic_ns() - t0
+    for s, g in zip(sent_at, got):
+        assert s - 50_000_000 <= g <= end  # stamped around when it was sent (virtual stamps at send), never later
+    assert [p["data"] for _t, p in trace.topic(sc.FRAMES)] == [base64.b64encode(bytes([i] * 8)).decode()
+                                                               for i in range(5)]
+
+
+def test_side_channel_never_blocks_keeps_a_backlog_and_counts_drops(tmp_path):
+    path = str(tmp_path / "full.sock")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    server.bind(path)  # nobody reads for now: the kernel queue fills up
+    server.setblocking(False)
+
+    def drain() -> int:
+        got = 0
+        while True:
+            try:
+                kind, content = decode_datagram(server.recv(1 << 16))
+            except BlockingIOError:
+                return got
+            assert kind == "B"
+            got += len(content)
+
+    try:
+        side = SideChannel(path, "fw", batch_max=1, max_backlog=16)
+        t = time.monotonic()
+        for k in range(500):
+            side.send("/timing/firmware", k, {"k": k, "lateness_ns": 0, "compute_ns": 1, "overrun": False})
+        assert time.monotonic() - t < 5.0, "send must not wait for the reader"
+        assert side.dropped > 0 and side.pending == 16  # the backlog is bounded, the overflow counted
+        assert side.sent + side.dropped + side.pending == 500
+        received = drain()
+        assert received == side.sent
+        while side.pending:  # the backlog goes out with later flushes once there is room
+            side.flush()
+            received += drain()
+        assert received == side.sent == 500 - side.dropped
+        sent, dropped = side.close()
+        server.setblocking(True)
+        server.settimeout(5)
+        kind, content = decode_datagram(server.recv(1 << 16))
+        assert (kind, tuple(content)) == ("R", ("fw", sent, dropped))
+    finally:
+        server.close()
+
+
+def test_side_channel_without_recorder_is_a_one_line_error(tmp_path):
+    from hil.recording.side import SideChannelError
+
+    with pytest.raises(SideChannelError, match="is the recorder running"):
+        SideChannel(str(tmp_path / "none.sock"))
+
+
+def test_recorder_process_handshake_sigterm_and_kill(tmp_path):
+    side = str(tmp_path / "p.sock")
+    out = tmp_path / "proc.mcap"
+    rec = RecorderProcess.start(out, side_path=side, clock="monotonic", mode="realtime")
+    s = SideChannel(side, "node", batch_max=8)  # connects: the socket exists once start() returned (handshake)
+    for k in range(100):
+        s.send("/timing/firmware", k * 1000, {"k": k, "lateness_ns": k, "compute_ns": 5, "overrun": k == 7})
+    sent, dropped = s.close()
+    assert rec.stop() == 0
+    trace = read_trace(out)
+    assert trace.complete
+    msgs = trace.topic("/timing/firmware")
+    assert sent + dropped == 100 and len(msgs) == sent > 0  # what was counted as sent is in the trace
+    assert [p["k"] for _t, p in msgs] == sorted(p["k"] for _t, p in msgs)
+    assert trace.metadata["side_channel"]["node"] == f'{{"sent": {sent}, "dropped": {dropped}}}'
+
+    # killed: the file is still readable up to the recorder's last flush
+    out2 = tmp_path / "killed.mcap"
+    rec = RecorderProcess.start(out2, side_path=side, clock="monotonic")
+    with SideChannel(side, "node", blocking=True) as s:
+        for k in range(50):
+            s.send("/timing/firmware", k, {"k": k, "lateness_ns": 0, "compute_ns": 5, "overrun": False})
+    deadline = time.monotonic() + 30  # the recorder flushes every 0.5 s; wait until the file shows the messages
+    while time.monotonic() < deadline and len(read_trace(out2).topic("/timing/firmware")) < 50:
+        time.sleep(0.1)
+    rec.proc.send_signal(signal.SIGKILL)
+    rec.proc.wait()
+    t = read_trace(out2)
+    assert not t.complete and "truncated" in t.note
+    assert len(t.topic("/timing/firmware")) == 50
+
+
+def test_recorder_process_reports_a_bad_bus_in_one_line(tmp_path):
+    from hil.errors import HilError
+
+    with pytest.raises(HilError, match="recorder did not start: .*transport"):
+        RecorderProcess.start(tmp_path / "x.mcap", transport="no_such_interface", channel="x", timeout=60)
+
+
+@pytest.mark.slow
+def test_lockstep_bus_run_trace_equals_simulate_and_info_counts_its_frames(sim, sim_trace, bus_dir, tmp_path):
+    """The real two-process lockstep runtime over the local bus, recorded by the recorder process."""
+    import json
+
+    import numpy as np
+    import yaml
+
+    from hil import config
+    from hil.trace.info import info
+
+    try:
+        from hil.runtime import launcher
+        from hil.transports.hub import HubProcess
+    except ImportError as e:  # pragma: no cover
+        pytest.skip(f"runtime not available: {e}")
+    ch = _channel()
+    doc = yaml.safe_load(open(sim.cfg.path))
+    doc["bus"] = {"transport": "local", "channel": ch}
+    p = tmp_path / "golden_bus.yaml"
+    p.write_text(yaml.safe_dump(doc))
+    cfg = config.load(p)
+    side = str(tmp_path / "s.sock")
+    hub = HubProcess(ch).start()
+    try:
+        rec = RecorderProcess.start(tmp_path / "bus.mcap", transport="local", channel=ch, side_path=side,
+                                    config=str(p), clock="virtual", mode="lockstep", timeout=120)  # fmt: skip
+        try:
+            summary = launcher.run(cfg, "lockstep", "local", tmp_path / "run")
+            npz = np.load(tmp_path / "run" / "timeseries.npz")
+            ts = {k: npz[k] for k in npz.files}
+            with SideChannel(side, "launcher", blocking=True) as s:
+                send_run_channels(s, cfg, ts, json.loads((tmp_path / "run" / "summary.json").read_text()))
+        finally:
+            assert rec.stop() == 0
+    finally:
+        hub.stop()
+    bus_trace = read_trace(tmp_path / "bus.mcap")
+    r = compare(bus_trace, read_trace(sim_trace))
+    assert r["same"] or (r["timeline"]["same"] and not [s for s in r["signals"] if s["diverges"]]), format_compare(r)
+    # trace info reports exactly the frames the run sent (the launcher's own listener counted them)
+    counted = summary["bus"]["frames_per_id"]
+    per_id = {i["id"]: i["count"] for i in info(bus_trace)["frames"]["per_id"]}
+    assert per_id == counted
