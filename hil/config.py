@@ -144,6 +144,8 @@ SCHEMA = F(
                 "overrides": F("map", default={}, open_keys=True, values=F("any")),
                 "printed": F("map", default={}, open_keys=True, values=F("any")),
                 "samples": F("int", default=20000, minimum=100),
+                "accel_set": F("enum", choices=("trajectory", "box"), default="trajectory",
+                               doc="Ch.5: desired accelerations for g_bar and nu: along the reference (5.115)-(5.116), or the whole box"),
                 "seed": F("int", default=1),
             },
         ),
