@@ -12,7 +12,7 @@ import sys
 
 from ..errors import HilError
 
-SUBCOMMANDS = ("simulate", "design", "examples", "run", "node", "bus")
+SUBCOMMANDS = ("simulate", "design", "examples", "run", "node", "bus", "trace", "dbc")
 
 
 def build_parser() -> argparse.ArgumentParser:

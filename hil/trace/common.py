@@ -1,0 +1,90 @@
+"""Helpers shared by the review tools: percentiles, frame classification, frame names."""
+
+from __future__ import annotations
+
+import base64
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from ..protocol.codec import COB_RPDO_BASE, COB_SYNC, COB_TIME, COB_TPDO_BASE, COMMAND, FEEDBACK, SYNC, TIME
+from ..recording.reader import Trace
+
+#: frame kinds that make up the per-tick timeline (heartbeats, EMCY, NMT are not part of it)
+TIMELINE_KINDS = (SYNC, TIME, FEEDBACK, COMMAND)
+
+
+def percentiles(values: Sequence[float] | np.ndarray, scale: float = 1.0) -> dict[str, Any]:
+    """{"n", "p50", "p99", "max", "min", "mean"} of values * scale (None entries when there are none)."""
+    a = np.asarray(values, dtype=float) * scale
+    if a.size == 0:
+        return {"n": 0, "p50": None, "p99": None, "max": None, "min": None, "mean": None}
+    return {"n": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "max": float(a.max()), "min": float(a.min()), "mean": float(a.mean())}
+
+
+class FrameClassifier:
+    """Kind and name of a frame id from the trace's layout (or the CANopen default ids without one)."""
+
+    def __init__(self, trace: Trace) -> None:
+        self.layout = trace.layout()
+        self.by_id = dict(self.layout.by_id) if self.layout is not None else {}
+
+    def kind(self, cob_id: int, extended: bool = False) -> str:
+        if extended:
+            return "other"
+        spec = self.by_id.get(cob_id)
+        if spec is not None:
+            return spec.kind
+        if self.layout is not None:
+            return "other"
+        if cob_id == COB_SYNC:
+            return SYNC
+        if cob_id == COB_TIME:
+            return TIME
+        base, node = cob_id & ~0x7F, cob_id & 0x7F
+        if node and base in COB_TPDO_BASE:
+            return FEEDBACK
+        if node and base in COB_RPDO_BASE:
+            return COMMAND
+        return "other"
+
+    def name(self, cob_id: int, extended: bool = False) -> str:
+        if extended:
+            return ""
+        spec = self.by_id.get(cob_id)
+        if spec is not None:
+            return spec.name
+        if cob_id == 0x000:
+            return "NMT"
+        if 0x701 <= cob_id <= 0x77F:
+            return f"HB_{cob_id - 0x700}"
+        return ""
+
+
+def id_text(cob_id: int, extended: bool = False) -> str:
+    return f"0x{cob_id:08X}" if extended else f"0x{cob_id:03X}"
+
+
+def frame_data(payload: dict[str, Any]) -> bytes:
+    return base64.b64decode(payload["data"])
+
+
+def fmt(v: Any, digits: int = 4) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return str(v)
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return str(v)
+        return f"{v:.{digits}g}"
+    return str(v)
+
+
+def fmt_stats(d: dict[str, Any], unit: str = "us", digits: int = 4) -> str:
+    if not d or not d.get("n"):
+        return "-"
+    return f"p50 {fmt(d['p50'], digits)} / p99 {fmt(d['p99'], digits)} / max {fmt(d['max'], digits)} {unit}"

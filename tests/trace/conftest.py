@@ -1,0 +1,42 @@
+"""Fixtures of the review-tool tests: the committed golden trace and a fresh run of its config."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+DATA = Path(__file__).resolve().parent / "data"
+GOLDEN = DATA / "golden.mcap"
+GOLDEN_CONFIG = DATA / "golden.yaml"
+
+
+def _make_golden():
+    spec = importlib.util.spec_from_file_location("make_golden", Path(__file__).with_name("make_golden.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="session")
+def golden() -> Path:
+    return GOLDEN
+
+
+@pytest.fixture(scope="session")
+def fresh_trace(tmp_path_factory) -> Path:
+    """The golden config simulated now, written the way make_golden.py writes the golden trace."""
+    return _make_golden().simulate_trace(tmp_path_factory.mktemp("fresh"))
+
+
+@pytest.fixture(scope="session")
+def sim():
+    from hil import config
+    from hil.simulate import run_virtual, summary_of, timeseries
+
+    cfg = config.load(GOLDEN_CONFIG)
+    plant, fw, design = run_virtual(cfg)
+    ts = timeseries(cfg, plant, fw)
+    return SimpleNamespace(cfg=cfg, ts=ts, summary=summary_of(cfg, ts, design, fw))
