@@ -22,8 +22,12 @@ from .writer import TraceWriter
 TRACE_NAME = "trace.mcap"
 
 
-def record_simulation(out_dir: str | Path, cfg, ts: dict[str, Any], summary: dict[str, Any]) -> Path:
-    """Write out_dir/trace.mcap for a `hil simulate` run (ts and summary as hil.simulate makes them)."""
+def record_simulation(out_dir: str | Path, cfg, ts: dict[str, Any], summary: dict[str, Any], **options) -> Path:
+    """Write out_dir/trace.mcap for a `hil simulate` run (ts and summary as hil.simulate makes them).
+
+    options: `write_simulation_trace`'s truth_decimation (default 1: every ground-truth sample of ts)
+    and chunk_size. About 7 MB per simulated second for 2 joints at 1 kHz with 0.1 ms ground truth.
+    """
     from .from_run import write_simulation_trace  # noqa: PLC0415
 
     layout = layout_for_config(cfg)
@@ -34,7 +38,7 @@ def record_simulation(out_dir: str | Path, cfg, ts: dict[str, Any], summary: dic
         if note:
             notes.append(note)
     path = Path(out_dir) / TRACE_NAME
-    write_simulation_trace(path, cfg, ts, summary, layout, notes=notes)
+    write_simulation_trace(path, cfg, ts, summary, layout, notes=notes, **options)
     return path
 
 

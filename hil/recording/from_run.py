@@ -36,7 +36,7 @@ from . import schemas as sc
 from .frames import FrameRecorder
 from .layouts import bitrates_for_config, protocol_metadata, scaling_for_config
 from .meta import write_run_facts
-from .writer import TraceWriter, _finite
+from .writer import DEFAULT_CHUNK_SIZE, TraceWriter, _finite
 
 FRAME_ID = "virtual"
 
@@ -140,12 +140,12 @@ def send_run_channels(sink, cfg, ts: dict[str, np.ndarray], summary: dict[str, A
 
 def write_simulation_trace(path: str | Path, cfg, ts: dict[str, np.ndarray], summary: dict[str, Any], layout: Layout,
                            *, scaling: Scaling | None = None, truth_decimation: int = 1,
-                           notes: list[str] | None = None) -> dict[str, int]:  # fmt: skip
+                           notes: list[str] | None = None, chunk_size: int = DEFAULT_CHUNK_SIZE) -> dict[str, int]:  # fmt: skip
     """Write the MCAP trace of a `hil simulate` run; returns the message count per topic."""
     scaling = scaling or scaling_for_config(cfg)
     bitrate, data_bitrate = bitrates_for_config(cfg)
     summary = _finite(summary)
-    with TraceWriter(path, layout=layout) as w:
+    with TraceWriter(path, layout=layout, chunk_size=chunk_size) as w:
         w.metadata("protocol", protocol_metadata(layout, scaling, bitrate, data_bitrate))
         write_run_facts(
             w, cfg, mode="simulate", time_base="virtual", design_table=summary.get("design"),

@@ -29,7 +29,8 @@ def sim():
 def sim_trace(sim, tmp_path_factory) -> Path:
     from hil.recording import record_simulation
 
-    return record_simulation(tmp_path_factory.mktemp("sim"), sim.cfg, sim.ts, sim.summary)
+    # small chunks: truncated copies then still hold complete chunks
+    return record_simulation(tmp_path_factory.mktemp("sim"), sim.cfg, sim.ts, sim.summary, chunk_size=8192)
 
 
 @pytest.fixture(scope="session")

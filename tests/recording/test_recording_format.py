@@ -90,6 +90,7 @@ def test_a_truncated_trace_is_read_up_to_where_it_stops(sim_trace, tmp_path):
     data = sim_trace.read_bytes()
     cut_path = tmp_path / "cut.mcap"
     last_count = -1
+    partial = 0
     for cut in sorted({9, 64, 1000, len(data) // 4, len(data) // 2, 3 * len(data) // 4, len(data) - 40,
                        len(data) - 1}):  # fmt: skip
         cut_path.write_bytes(data[:cut])
@@ -102,10 +103,12 @@ def test_a_truncated_trace_is_read_up_to_where_it_stops(sim_trace, tmp_path):
         else:
             assert "summary section" in t.note
         assert t.message_count >= last_count  # more file, never fewer messages
+        partial += 0 < t.message_count < full.message_count
         last_count = t.message_count
         for topic, msgs in t.messages.items():
             assert msgs == full.topic(topic)[: len(msgs)], f"{topic}: not a prefix of the full trace"
     assert last_count == full.message_count
+    assert partial >= 3, "cuts inside the data keep the complete chunks before them"
 
 
 @pytest.mark.parametrize("content", [b"", b"hello", b"not an mcap file at all, just text\n"])
