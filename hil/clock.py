@@ -26,12 +26,14 @@ Extension points (identity today):
   * Fault injection (stalls): advancing the clock inside a cycle (`clock.advance_to(now + stall)`)
     makes the next wait() skip and count exactly the ticks the stall covered, in both runtimes.
 
-Real-time waiting (see /work/shared/notes/measurements.md and tools/bench_loop.py): a SCHED_FIFO thread
-pinned to its own CPU wakes within ~1 us of its deadline when it sleeps until `spin_ns` before the
-deadline and busy-waits the rest; without FIFO, spinning collapses under load (the spinner gets
-preempted), so method="auto" spins only under SCHED_FIFO/RR on a machine with >= 2 CPUs. The spin is
-capped at half a period, so the thread sleeps at least half of every period: far from the RT
-throttling limit (sched_rt_runtime_us = 950000 per 1 s) that stops a FIFO thread which never sleeps.
+Real-time waiting (numbers: tools/bench_loop.py, DEFAULT_SPIN_NS below): a SCHED_FIFO thread pinned
+to its own CPU that sleeps until `spin_ns` before the deadline and busy-waits the rest wakes a few
+tens of ns after its deadline in the median (sleeping alone: ~30-65 us). Without FIFO, spinning
+collapses under load (the spinner is preempted for whole scheduler ticks), so method="auto" spins only
+under SCHED_FIFO/RR on a machine with >= 2 CPUs. The spin is capped at half a period, so the thread
+sleeps at least half of every period: far from the RT throttling limit (sched_rt_runtime_us = 950000
+per 1 s) that stops a FIFO thread which never sleeps. Stalls of the VM itself (ms, rarely 100+ ms)
+are beyond any margin: they show up as overruns.
 """
 
 from __future__ import annotations
@@ -63,9 +65,13 @@ __all__ = [
 CLOCK_MONOTONIC = time.CLOCK_MONOTONIC
 _clock_gettime_ns = time.clock_gettime_ns
 
-# spin margin before each deadline under SCHED_FIFO (chosen from tools/bench_loop.py runs; see README
-# of the module: p99 lateness stays < 1 us down to ~100 us, and the longest residual sleep overshoot
-# on these VMs is caught up to this margin)
+# Spin margin before each deadline under SCHED_FIFO, from tools/bench_loop.py on the 2-vCPU dev VMs
+# (0.5 ms period, 20k cycles, FIFO 80 pinned, six runs per setting, other users' load present):
+# a FIFO clock_nanosleep overshoots its deadline by ~20-65 us at p50 and 80-200 us at p95 (a halted
+# vCPU wakes slowly). Lateness p99 over the six runs: margin 100 us 4-145 us (median 60), 150 us
+# 3-360 us (median ~40), 250 us 5-64 us (median 25); p50 0.04 us for all three. CPU cost of the spin
+# = margin / period: 20 / 30 / 50 % at 0.5 ms. 150 us is the knee; ms stalls of the VM itself are
+# beyond any margin (~0.1-0.5 % of cycles > 250 us late in every setting).
 DEFAULT_SPIN_NS = 150_000
 
 METHODS = ("auto", "sleep", "timerfd", "spin")
