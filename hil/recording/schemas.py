@@ -8,6 +8,10 @@ schema encodings):
   ``"contentEncoding": "base64"``; time stamps are ``{"sec", "nsec"}`` objects (Foxglove's ``time``);
 - per-joint quantities are arrays indexed by joint (``theta[0]`` is joint 1), so Foxglove's Plot panel
   plots ``/plant/truth.theta[0]``;
+- the schemas stay within what Foxglove's JSON Schema reader accepts: one type per property (no type
+  lists, no null), every object with ``properties``, arrays of a single item type. A field that does
+  not apply to a run, or is not finite, is left out of the message (JSON has no NaN; the writer drops
+  None values from objects);
 - every MCAP message's ``log_time`` is when the event happened: virtual ns since t = 0 in `hil simulate`
   and lockstep runs, CLOCK_MONOTONIC ns since the run start in real-time runs (metadata ``run.time_base``
   says which); ``publish_time`` = ``log_time``.
@@ -74,11 +78,6 @@ def _vec(desc: str) -> dict[str, Any]:
     return {"type": "array", "items": {"type": "number"}, "description": desc}
 
 
-def _nullable(schema: dict[str, Any]) -> dict[str, Any]:
-    t = schema["type"]
-    return {**schema, "type": [t, "null"] if isinstance(t, str) else [*t, "null"]}
-
-
 FRAME_SCHEMA = {
     "type": "object",
     "title": "hil.can.Frame",
@@ -139,7 +138,7 @@ def decoded_schema(kind: str, layout: Layout | None) -> dict[str, Any]:
                        f"{kind} frames decoded through the hil codec",
         "properties": props,
         "required": ["frame", "cob_id", "node", "raw"],
-        "additionalProperties": {"type": ["number", "integer"]},
+        "additionalProperties": {"type": "number"},
     }
 
 
@@ -176,11 +175,10 @@ INTERNALS_SCHEMA = {
         "u": _vec("controller output u [N m]"),
         "torque_counts": {"type": "array", "items": {"type": "integer"},
                           "description": "torque command sent (torque counts)"},
-        "error_bound": _nullable(_num("the design bound the run is held to (summary error_bound)")),
-        "velocity_bound": _nullable(_num("the velocity bound, if the scheme has one")),
+        "error_bound": _num("the design bound the run is held to (summary error_bound)"),
+        "velocity_bound": _num("the velocity bound, if the scheme has one"),
     },
     "required": ["k", "e", "s", "switching_gain", "weight", "u_L", "u_R", "u"],
-    "additionalProperties": {"type": ["number", "array", "null"]},
 }
 
 TIMING_SCHEMA = {
@@ -191,7 +189,7 @@ TIMING_SCHEMA = {
         "k": {"type": "integer", "minimum": 0, "description": "cycle index"},
         "lateness_ns": {"type": "integer", "description": "wake-up time minus the cycle's absolute deadline"},
         "compute_ns": {"type": "integer", "minimum": 0, "description": "computation time of the cycle"},
-        "latency_ns": _nullable({"type": "integer", "description": "sensor sample -> torque applied (actuation)"}),
+        "latency_ns": {"type": "integer", "description": "sensor sample -> torque applied (actuation)"},
         "overrun": {"type": "boolean", "description": "the cycle missed its deadline (not replayed)"},
         "faults": {"type": "array", "items": {"type": "string"}, "description": "faults injected in this cycle"},
     },
@@ -208,15 +206,19 @@ SUMMARY_SCHEMA = {
         "scheme": {"type": "string"},
         "samples": {"type": "integer"},
         "duration_s": {"type": "number"},
-        "max_error_norm": _nullable(_num("max ||e(t)|| from bound_evaluated_from_s on")),
-        "error_bound": _nullable(_num("the design bound")),
-        "bound_holds": {"type": ["boolean", "null"]},
-        "max_error_velocity_norm": _nullable(_num("")),
-        "velocity_bound": _nullable(_num("")),
-        "velocity_bound_holds": {"type": ["boolean", "null"]},
+        "max_error_norm": _num("max ||e(t)|| from bound_evaluated_from_s on"),
+        "max_error_norm_at_s": _num("when it occurred [s]"),
+        "error_bound": _num("the design bound"),
+        "bound_holds": {"type": "boolean"},
+        "max_error_velocity_norm": _num("max ||dtheta - dtheta_d|| [rad/s]"),
+        "velocity_bound": _num("the velocity bound"),
+        "velocity_bound_holds": {"type": "boolean"},
+        "switching_gain_mean": _num(""),
+        "chattering": {"type": "object", "properties": {
+            "total_variation_per_s": _vec("sum |u[k+1] - u[k]| / duration per joint [N m/s]"),
+            "ripple_amplitude": _vec("mean |u - moving average| per joint [N m]")}},
         "torque_sequence_sha256": {"type": "string"},
     },
-    "required": ["max_error_norm", "error_bound", "bound_holds"],
 }
 
 EVENT_SCHEMA = {
@@ -231,7 +233,7 @@ EVENT_SCHEMA = {
     "required": ["level", "source", "text"],
 }
 
-GENERIC_SCHEMA = {"type": "object", "title": "hil.Generic", "description": "free-form JSON object"}
+GENERIC_SCHEMA = {"type": "object", "title": "hil.Generic", "description": "free-form JSON object", "properties": {}}
 
 
 def schema_for(topic: str, layout: Layout | None = None) -> dict[str, Any]:

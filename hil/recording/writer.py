@@ -65,12 +65,26 @@ def _finite(o: Any) -> Any:
         return o
 
 
+def _drop_none(o: Any) -> Any:
+    """The value with None-valued object members removed (list items stay, as null)."""
+    if isinstance(o, dict):
+        return {k: _drop_none(v) for k, v in o.items() if v is not None}
+    if isinstance(o, list):
+        return [_drop_none(v) for v in o]
+    return o
+
+
 def encode_json(payload: Any) -> bytes:
-    """Compact UTF-8 JSON of a payload; NaN / Infinity become null, numpy values plain numbers."""
+    """Compact UTF-8 JSON of a payload: numpy values become plain numbers; non-finite numbers become
+    None, and None members of objects are left out (Foxglove's schemas have no null type)."""
     try:
-        return json.dumps(payload, separators=(",", ":"), allow_nan=False, default=_default).encode()
+        data = json.dumps(payload, separators=(",", ":"), allow_nan=False, default=_default).encode()
     except ValueError:
-        return json.dumps(_finite(payload), separators=(",", ":"), allow_nan=False, default=_default).encode()
+        data = b"null"  # has non-finite numbers: take the slow path below
+    if b"null" in data:
+        data = json.dumps(_drop_none(_finite(payload)), separators=(",", ":"), allow_nan=False,
+                          default=_default).encode()  # fmt: skip
+    return data
 
 
 class TraceWriter:

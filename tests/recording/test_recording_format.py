@@ -32,6 +32,52 @@ def test_every_message_validates_against_its_channel_schema(sim_trace):
     assert checked == trace.message_count > 300
 
 
+def foxglove_errors(schema: dict, where: str = "$") -> list[str]:
+    """What Foxglove's JSON Schema reader (foxglove/studio packages/mcap-support parseJsonSchema.ts)
+    refuses: a non-object root, objects without properties, type lists or null, contentEncoding other
+    than base64 on strings, arrays of anything but boolean / string / number / integer / object."""
+    errors = []
+    if schema.get("type") != "object":
+        return [f"{where}: expected type object, got {schema.get('type')!r}"]
+    props = schema.get("properties")
+    if not isinstance(props, dict):
+        return [f"{where}: object without properties"]
+    for name, f in props.items():
+        t = f.get("type")
+        at = f"{where}.{name}"
+        if t == "string":
+            if f.get("contentEncoding") not in (None, "base64"):
+                errors.append(f"{at}: contentEncoding {f['contentEncoding']!r}")
+        elif t == "object":
+            errors += foxglove_errors(f, at)
+        elif t == "array":
+            it = f.get("items", {}).get("type")
+            if it == "object":
+                errors += foxglove_errors(f["items"], at + "[]")
+            elif it not in ("boolean", "string", "number", "integer"):
+                errors.append(f"{at}: array items of type {it!r}")
+            elif it == "string" and "contentEncoding" in f["items"]:
+                errors.append(f"{at}: contentEncoding on array items")
+        elif t not in ("boolean", "number", "integer"):
+            errors.append(f"{at}: unsupported type {t!r}")
+    return errors
+
+
+def test_every_schema_is_readable_by_foxglove(sim_trace):
+    from hil.protocol import LAYOUTS, Layout
+
+    trace = read_trace(sim_trace)
+    for topic, ch in trace.channels.items():
+        assert foxglove_errors(ch.schema) == [], topic
+    for name in LAYOUTS:
+        lay = Layout.build(3, name) if name != "packed" else Layout.build(3, name, pos_bits=20, vel_bits=20,
+                                                                           torque_bits=12)  # fmt: skip
+        for kind in ("sync", "time", "feedback", "command", "heartbeat", "emcy"):
+            assert foxglove_errors(sc.decoded_schema(kind, lay)) == [], (name, kind)
+    for topic in ("/timing/plant", "/something/else"):
+        assert foxglove_errors(sc.schema_for(topic)) == [], topic
+
+
 def test_validator_reports_violations():
     s = sc.FRAME_SCHEMA
     good = {"header": {"stamp": {"sec": 0, "nsec": 5}, "frame_id": "vcan0"}, "id": 0x181, "is_rtr": False,
@@ -77,12 +123,12 @@ def test_metadata_and_attachments_describe_the_run(sim, sim_trace):
     assert trace.layout() is not None and trace.scaling() is not None
 
 
-def test_non_finite_numbers_are_written_as_null(tmp_path):
+def test_non_finite_numbers_are_left_out_of_objects(tmp_path):
     p = tmp_path / "t.mcap"
     with TraceWriter(p) as w:
         w.write(sc.EVENT, 5, {"level": "info", "source": "test", "text": "x", "value": math.nan, "v": [math.inf, 1.0]})
     (t, payload), = read_trace(p).topic(sc.EVENT)
-    assert t == 5 and payload["value"] is None and payload["v"] == [None, 1.0]
+    assert t == 5 and "value" not in payload and payload["v"] == [None, 1.0]
 
 
 def test_a_truncated_trace_is_read_up_to_where_it_stops(sim_trace, tmp_path):
