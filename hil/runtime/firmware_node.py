@@ -94,8 +94,21 @@ class FirmwareNode:
         for m in msgs:
             self.bus.send(m)
 
+    def _update(self, k: int, t: int) -> list[int]:
+        """Upper loop (on the ticks it shares) then lower loop, each timed."""
+        core = self.core
+        c0 = time.perf_counter_ns()
+        if k % core.ratio == 0:
+            core.update_upper(k, t, self.fb.pos, self.fb.vel)
+            c1 = time.perf_counter_ns()
+            self.compute_upper.append(c1 - c0)
+            c0 = c1
+        cmd = core.update_lower(k, t, self.fb.pos, self.fb.vel)
+        self.compute_lower.append(time.perf_counter_ns() - c0)
+        return cmd
+
     def run_lockstep(self) -> None:
-        lay, core, T, d = self.layout, self.core, self.cfg.lower_period_ns, self.cfg.computation_delay_ns
+        lay, T, d = self.layout, self.cfg.lower_period_ns, self.cfg.computation_delay_ns
         for k in range(self.n_ticks):
             if self.stop_requested:
                 break
@@ -106,21 +119,14 @@ class FirmwareNode:
             self.bus.send(lay.encode_sync(k & 0xFF))
             if not self._collect(None):
                 break
-            c0 = time.perf_counter_ns()
-            if k % core.ratio == 0:
-                core.update_upper(k, t, self.fb.pos, self.fb.vel)
-                c1 = time.perf_counter_ns()
-                self.compute_upper.append(c1 - c0)
-                c0 = c1
-            cmd = core.update_lower(k, t, self.fb.pos, self.fb.vel)
-            self.compute_lower.append(time.perf_counter_ns() - c0)
+            cmd = self._update(k, t)
             self.bus.send(lay.encode_time(t + d))
             self._send(lay.encode_command(cmd))
 
     def run_realtime(self, spin_ns: int, timeout_fraction: float) -> None:
         from ..clock import RealtimeTicker
 
-        lay, core, T = self.layout, self.core, self.cfg.lower_period_ns
+        lay, T = self.layout, self.cfg.lower_period_ns
         start = time.monotonic_ns() + 20 * T  # time for the TIME frame to reach the plant
         self.bus.send(lay.encode_time(start))  # real time: the shared CLOCK_MONOTONIC origin
         ticker = RealtimeTicker(T, start, spin_ns=spin_ns)
@@ -138,14 +144,7 @@ class FirmwareNode:
             if not self._collect(timeout):
                 self.missed_feedback += 1
                 continue
-            c0 = time.perf_counter_ns()
-            if k % core.ratio == 0:
-                core.update_upper(k, t, self.fb.pos, self.fb.vel)
-                c1 = time.perf_counter_ns()
-                self.compute_upper.append(c1 - c0)
-                c0 = c1
-            cmd = core.update_lower(k, t, self.fb.pos, self.fb.vel)
-            self.compute_lower.append(time.perf_counter_ns() - c0)
+            cmd = self._update(k, t)
             self._send(lay.encode_command(cmd))
 
     def stop_plant(self) -> None:
