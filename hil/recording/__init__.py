@@ -3,7 +3,8 @@
     record_simulation(out_dir, cfg, ts, summary)   the trace of a `hil simulate` run (called by simulate())
     TraceWriter(path)                              MCAP writer with the trace's channels and schemas
     read_trace(path)                               reader tolerant of truncated files (all trace tools use it)
-    python -m hil.recording.recorder ...           the recorder process of bus runs (see `recorder`)
+    BusRunRecording.start(out_dir, cfg, ...)       the recorder process around a `hil run` (see `bus_run`)
+    python -m hil.recording.recorder ...           the recorder process itself (see `recorder`)
     SideChannel(path)                              non-blocking telemetry client for the nodes
 
 Channel list and payloads: `hil.recording.schemas`.
@@ -14,6 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from .bus_run import BusRunRecording
 from .layouts import fit_layout, layout_for_config
 from .reader import Trace, TraceError, read_trace
 from .side import SideChannel
@@ -42,4 +44,4 @@ def record_simulation(out_dir: str | Path, cfg, ts: dict[str, Any], summary: dic
     return path
 
 
-__all__ = ["TRACE_NAME", "SideChannel", "Trace", "TraceError", "TraceWriter", "read_trace", "record_simulation"]
+__all__ = ["TRACE_NAME", "BusRunRecording", "SideChannel", "Trace", "TraceError", "TraceWriter", "read_trace", "record_simulation"]

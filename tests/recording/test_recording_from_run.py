@@ -112,6 +112,9 @@ def test_channel_events_are_sorted_and_can_be_sent_to_any_sink(sim):
     n = send_run_channels(s, sim.cfg, sim.ts, sim.summary)
     assert n == len(ev) == len(sim.ts["t_ns"]) + 2 * len(sim.ts["fw_t_ns"]) + 1
     assert s.got[-1] == (sc.SUMMARY, sim.cfg.duration_ns)
+    s = Sink()
+    send_run_channels(s, sim.cfg, sim.ts, sim.summary, time_offset_ns=5_000)
+    assert s.got[0] == (sc.TRUTH, 5_000) and s.got[-1] == (sc.SUMMARY, sim.cfg.duration_ns + 5_000)
 
 
 def test_fit_layout_widens_only_when_needed():

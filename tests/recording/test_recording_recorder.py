@@ -15,6 +15,7 @@ import pytest
 
 from hil.recording import SideChannel, read_trace
 from hil.recording import schemas as sc
+from hil.recording.bus_run import BusRunRecording
 from hil.recording.from_run import frame_events, send_run_channels
 from hil.recording.layouts import layout_for_config
 from hil.recording.recorder import Recorder, RecorderProcess
@@ -63,6 +64,8 @@ def test_recorder_on_a_bus_gives_the_simulated_trace(sim, sim_trace, tmp_path):
     assert r["same"], format_compare(r)
     assert a.complete and a.time_base == "virtual" and a.metadata["run"]["mode"] == "lockstep"
     assert a.metadata["recorder"]["frames"] == "140"
+    assert set(a.attachments) == set(b.attachments) == {"config.resolved.yaml", "design.json", "summary.json"}
+    assert a.attachments["design.json"].data == b.attachments["design.json"].data
     n_side = len(sim.ts["t_ns"]) + 2 * len(sim.ts["fw_t_ns"]) + 1  # truth, internals + timing, summary
     assert a.metadata["side_channel"]["test"] == f'{{"sent": {n_side}, "dropped": 0}}'
     assert not os.path.exists(side)
@@ -206,24 +209,26 @@ def test_lockstep_bus_run_trace_equals_simulate_and_info_counts_its_frames(sim, 
     p = tmp_path / "golden_bus.yaml"
     p.write_text(yaml.safe_dump(doc))
     cfg = config.load(p)
-    side = str(tmp_path / "s.sock")
     hub = HubProcess(ch).start()
     try:
-        rec = RecorderProcess.start(tmp_path / "bus.mcap", transport="local", channel=ch, side_path=side,
-                                    config=str(p), clock="virtual", mode="lockstep", timeout=120)  # fmt: skip
+        # what the launcher does: recorder after the hub and before the nodes, channels after collect
+        rec = BusRunRecording.start(tmp_path / "run", cfg, transport="local", channel=ch, mode="lockstep")
         try:
             summary = launcher.run(cfg, "lockstep", "local", tmp_path / "run")
             npz = np.load(tmp_path / "run" / "timeseries.npz")
             ts = {k: npz[k] for k in npz.files}
-            with SideChannel(side, "launcher", blocking=True) as s:
-                send_run_channels(s, cfg, ts, json.loads((tmp_path / "run" / "summary.json").read_text()))
+            path = rec.finish(ts, json.loads((tmp_path / "run" / "summary.json").read_text()))
         finally:
-            assert rec.stop() == 0
+            rec.stop()
     finally:
         hub.stop()
-    bus_trace = read_trace(tmp_path / "bus.mcap")
+    assert path == tmp_path / "run" / "trace.mcap"
+    bus_trace = read_trace(path)
     r = compare(bus_trace, read_trace(sim_trace))
-    assert r["same"] or (r["timeline"]["same"] and not [s for s in r["signals"] if s["diverges"]]), format_compare(r)
+    assert r["same"], format_compare(r)
+    assert r["timeline"]["other_frames_a"].keys() == {"0x701 HB_1", "0x702 HB_2", "0x000 NMT"}  # start-up, stop
+    assert {"config.resolved.yaml", "design.json", "summary.json"} <= set(bus_trace.attachments)
+    assert bus_trace.metadata["run"]["mode"] == "lockstep" and bus_trace.complete
     # trace info reports exactly the frames the run sent (the launcher's own listener counted them)
     counted = summary["bus"]["frames_per_id"]
     per_id = {i["id"]: i["count"] for i in info(bus_trace)["frames"]["per_id"]}

@@ -1,0 +1,83 @@
+"""Recording a bus run (`hil run`): the recorder process around the two nodes, then the run's channels.
+
+    rec = BusRunRecording.start(out_dir, cfg, transport=transport, channel=channel, mode=mode)
+    ...                                # spawn plant and firmware, wait, collect ts and summary
+    rec.finish(ts, summary)            # truth / internals / timing / summary + attachments, finalize
+    # on any failure path instead:  rec.stop()   (finalizes what was recorded so far)
+
+start() returns once the recorder is listening (explicit handshake), so start it after the local bus
+hub and before the nodes: the trace then has every frame, heartbeats included. Lockstep runs record
+with the virtual clock (log_time = the TIME frames' t_ns, identical to `hil simulate`'s trace);
+real-time runs with CLOCK_MONOTONIC since `t0_ns` (the moment start() was called unless given).
+finish() sends the non-frame channels over the side channel (blocking: it is after the run) with
+`hil.recording.from_run.send_run_channels`; for a real-time run pass `origin_monotonic_ns`, the
+CLOCK_MONOTONIC instant of the run's t = 0 (the firmware's first TIME frame), so the plant's and
+firmware's times land on the recorder's time base, and `timing` rows with measured per-cycle values.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import time
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+from .from_run import send_run_channels
+from .recorder import RecorderProcess
+from .side import SideChannel
+
+TRACE_NAME = "trace.mcap"
+
+
+class BusRunRecording:
+    def __init__(self, proc: RecorderProcess, cfg, workdir: Path, t0_ns: int, path: Path) -> None:
+        self.proc = proc
+        self.cfg = cfg
+        self.workdir = workdir
+        self.t0_ns = t0_ns
+        self.path = path
+        self.side_path = str(workdir / "side.sock")
+
+    @classmethod
+    def start(cls, out_dir: str | Path, cfg, *, transport: str, channel: str | None, mode: str,
+              t0_ns: int | None = None, timeout: float = 60.0) -> BusRunRecording:  # fmt: skip
+        from ..config import dump  # noqa: PLC0415
+
+        # a short private directory: AF_UNIX socket paths are limited to 107 bytes
+        work = Path(tempfile.mkdtemp(prefix="hil-rec-"))
+        cfg_file = work / "config.resolved.yaml"
+        cfg_file.write_text(dump(cfg))  # what this run uses, CLI overrides included
+        out = Path(out_dir) / TRACE_NAME
+        t0 = time.monotonic_ns() if t0_ns is None else int(t0_ns)
+        try:
+            proc = RecorderProcess.start(out, transport=transport, channel=channel, side_path=str(work / "side.sock"),
+                                         config=str(cfg_file), clock="virtual" if mode == "lockstep" else "monotonic",
+                                         t0_ns=t0, mode=mode, timeout=timeout)  # fmt: skip
+        except BaseException:
+            shutil.rmtree(work, ignore_errors=True)
+            raise
+        return cls(proc, cfg, work, t0, out)
+
+    def finish(self, ts: dict[str, Any], summary: dict[str, Any], *, timing: Iterable[dict[str, Any]] | None = None,
+               origin_monotonic_ns: int | None = None, truth_decimation: int = 1) -> Path:  # fmt: skip
+        """Send the run's channels and attachments, then finalize the trace; returns its path."""
+        offset = 0 if origin_monotonic_ns is None else int(origin_monotonic_ns) - self.t0_ns
+        try:
+            with SideChannel(self.side_path, "launcher", blocking=True) as side:
+                send_run_channels(side, self.cfg, ts, summary, timing=timing, time_offset_ns=offset,
+                                  truth_decimation=truth_decimation)  # fmt: skip
+        finally:
+            self.stop()
+        return self.path
+
+    def stop(self) -> int | None:
+        """Finalize the trace with what it has (SIGTERM, wait); idempotent. Returns the recorder's exit status."""
+        if self.proc is None:
+            return None
+        try:
+            return self.proc.stop()
+        finally:
+            self.proc = None
+            shutil.rmtree(self.workdir, ignore_errors=True)
