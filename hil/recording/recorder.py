@@ -37,6 +37,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -308,9 +309,14 @@ class RecorderProcess:
         rec.stop()               # SIGTERM, wait: the trace is finalized
     """
 
-    def __init__(self, proc: subprocess.Popen, out: Path) -> None:
+    def __init__(self, proc: subprocess.Popen, out: Path, errfile) -> None:
         self.proc = proc
         self.out = out
+        self._err = errfile  # the recorder's stderr (a file, not a pipe: a full pipe would block it)
+
+    def stderr_text(self) -> str:
+        self._err.seek(0)
+        return self._err.read().decode(errors="replace")
 
     @classmethod
     def start(cls, out: str | Path, *, transport: str | None = None, channel: str | None = None,
@@ -322,8 +328,9 @@ class RecorderProcess:
             if v is not None:
                 args += [flag, str(v)]
         r, w = os.pipe()
+        err = tempfile.TemporaryFile()
         try:
-            proc = subprocess.Popen([*args, "--ready-fd", str(w)], pass_fds=(w,), stderr=subprocess.PIPE)
+            proc = subprocess.Popen([*args, "--ready-fd", str(w)], pass_fds=(w,), stderr=err)
         finally:
             os.close(w)
         try:
@@ -334,11 +341,13 @@ class RecorderProcess:
         if line != b"R\n":
             if proc.poll() is None:
                 proc.kill()
-            _, err = proc.communicate(timeout=5)
-            text = (err or b"").decode(errors="replace").strip().splitlines()
+            proc.wait(timeout=10)
+            err.seek(0)
+            text = err.read().decode(errors="replace").strip().splitlines()
+            err.close()
             why = text[-1] if text else (f"no ready signal within {timeout:g} s" if not ready else "exited")
             raise HilError(f"recorder did not start: {why}")
-        return cls(proc, Path(out))
+        return cls(proc, Path(out), err)
 
     def stop(self, timeout: float = 20.0) -> int:
         """SIGTERM and wait for the trace to be finalized; returns the exit status."""
@@ -349,13 +358,20 @@ class RecorderProcess:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
-        if self.proc.stderr is not None:
-            self.proc.stderr.close()
+        if self.proc.returncode not in (0, None):
+            text = self.stderr_text().strip()
+            if text:
+                print(text, file=sys.stderr)
         return self.proc.returncode
 
     def kill(self) -> None:
         self.proc.kill()
         self.proc.wait()
+
+    def __del__(self) -> None:
+        err = getattr(self, "_err", None)
+        if err is not None:
+            err.close()
 
 
 def main(argv: list[str] | None = None) -> int:
