@@ -97,6 +97,7 @@ class Ch5DigitalRobust:
 
     def reset(self) -> None:
         self._thM: list[float] | None = None  # theta_M,i
+        self._kM = 0  # tick index i of the stored x_M,i
         self._vM: list[float] | None = None  # lambda dtheta_M,i
         self._cache_t_ns: int | None = None  # x_d at the next sample, evaluated last tick
         self._cache_xd: tuple[list[float], list[float]] | None = None
@@ -126,6 +127,10 @@ class Ch5DigitalRobust:
             thM, vM = list(qd0), list(vd0)
         else:
             thM, vM = self._thM, self._vM  # type: ignore[assignment]
+            if k > self._kM:
+                # ticks were skipped (real-time overruns): the reference model (5.32) runs on the
+                # sample grid, not per executed update, so step it through the missed samples
+                thM, vM = self._catch_up(thM, vM, self._kM, k, t_ns)
 
         a11, a12, a21, a22 = self._A_M
         b1, b2 = self._b1, self._b2
@@ -168,6 +173,7 @@ class Ch5DigitalRobust:
         # (5.32): x_M,i+1 = A_M x_M,i + B u_M,i
         self._thM = [a11 * thM[j] + a12 * vM[j] + b1 * uM[j] for j in range(n)]
         self._vM = [a21 * thM[j] + a22 * vM[j] + b2 * uM[j] for j in range(n)]
+        self._kM = k + 1
 
         inv_lam = 1.0 / lam
         self._tel = {
@@ -184,6 +190,22 @@ class Ch5DigitalRobust:
             "u_M": uM,
         }
         return list(u)
+
+    def _catch_up(self, thM, vM, k_from: int, k_to: int, t_ns: int):
+        """x_M at tick k_to from x_M at tick k_from < k_to, by (5.32) with the least-squares u_M."""
+        a11, a12, a21, a22 = self._A_M
+        b1, b2 = self._b1, self._b2
+        inv_den = 1.0 / (b1 * b1 + b2 * b2)
+        T = self.lower_period_ns
+        for kk in range(k_from, k_to):
+            t = t_ns - (k_to - kk) * T
+            qd0, vd0 = self._xd(t)
+            qd1, vd1 = self._xd(t + T)
+            uM = [(b1 * (qd1[j] - (a11 * qd0[j] + a12 * vd0[j])) + b2 * (vd1[j] - (a21 * qd0[j] + a22 * vd0[j])))
+                  * inv_den for j in range(self.n)]  # fmt: skip
+            thM, vM = ([a11 * thM[j] + a12 * vM[j] + b1 * uM[j] for j in range(self.n)],
+                       [a21 * thM[j] + a22 * vM[j] + b2 * uM[j] for j in range(self.n)])  # fmt: skip
+        return thM, vM
 
     def telemetry(self) -> dict[str, Any]:
         """Values of the last sample i; theta_M, dtheta_M are x_M,i (the model state e_i refers to)."""

@@ -331,8 +331,9 @@ def search(
         ]
         v = np.where(np.isnan(v), -np.inf, v)
         k = min(k, len(v))
-        idx = np.argpartition(-v, k - 1)[:k]
-        idx = idx[np.argsort(-v[idx])]
+        # stable sort, not argpartition: numpy's SIMD argpartition segfaults on the emulated CPU of
+        # the vcan VM (X86_V3 dispatch), and 20k elements sort in about a millisecond anyway
+        idx = np.argsort(-v, kind="stable")[:k]
         return zz[idx], v[idx]
 
     for r in range(rounds):
