@@ -184,4 +184,8 @@ def simulate(cfg: RunConfig, out_dir: Path | None, fmt: str = "npz") -> tuple[di
     ts = timeseries(cfg, plant, fw)
     summary = summary_of(cfg, ts, design, fw)
     written = write_outputs(out_dir, cfg, ts, summary, fmt) if out_dir is not None else []
+    if out_dir is not None:
+        from .recording import record_simulation
+
+        written.append(record_simulation(out_dir, cfg, ts, summary))  # out_dir/trace.mcap
     return summary, written

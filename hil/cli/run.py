@@ -36,5 +36,5 @@ def run(args) -> int:
     else:
         print(format_summary(summary))
         print(launcher.print_timing(summary))
-        print(f"wrote {out}/summary.json, {out}/timeseries.npz")
+        print(f"wrote {out}/summary.json, {out}/timeseries.npz, {out}/trace.mcap")
     return 130 if summary["run"]["interrupted"] else 0

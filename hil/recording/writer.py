@@ -96,7 +96,8 @@ class TraceWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.layout = layout
         self._stream = open(self.path, "wb")  # noqa: SIM115  (closed in finish)
-        self._mcap = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.NONE)
+        # zstd (mcap's own dependency): a 6 s run's trace is ~10x smaller than uncompressed
+        self._mcap = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._mcap.start(profile="", library=LIBRARY)
         self._schema_ids: dict[str, int] = {}
         self._channels: dict[str, int] = {}

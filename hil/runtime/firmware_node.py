@@ -46,6 +46,7 @@ class FirmwareNode:
         self.lateness = array("q")
         self.compute_lower = array("q")
         self.compute_upper = array("q")
+        self.computed_k = array("q")  # ticks whose update ran (a real-time tick may miss its feedback)
         self.missed_feedback = 0
         self.overruns = 0
         self.foreign_frames = 0
@@ -105,6 +106,7 @@ class FirmwareNode:
             c0 = c1
         cmd = core.update_lower(k, t, self.fb.pos, self.fb.vel)
         self.compute_lower.append(time.perf_counter_ns() - c0)
+        self.computed_k.append(k)
         return cmd
 
     def run_lockstep(self) -> None:
@@ -158,7 +160,7 @@ class FirmwareNode:
                 "log_t": c.log_t, "log_pos": c.log_pos, "log_vel": c.log_vel, "log_cmd": c.log_cmd,
                 "log_telemetry": c.log_telemetry, "sync_tx_mono": list(self.sync_tx), "tick_k": list(self.tick_k),
                 "lateness_ns": list(self.lateness), "compute_lower_ns": list(self.compute_lower),
-                "compute_upper_ns": list(self.compute_upper), "missed_feedback": self.missed_feedback,
+                "compute_upper_ns": list(self.compute_upper), "computed_k": list(self.computed_k), "missed_feedback": self.missed_feedback,
                 "overruns": self.overruns, "foreign_frames": self.foreign_frames, "ticks_planned": self.n_ticks,
             },
         )  # fmt: skip

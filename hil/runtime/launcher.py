@@ -100,6 +100,7 @@ def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
         (out / stale).unlink(missing_ok=True)
 
     hub = None
+    rec = None
     children: list[subprocess.Popen] = []
     counter = None
     interrupted = False
@@ -115,6 +116,11 @@ def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
                 hub.start()
                 if mode == "realtime" and fifo and hub.pid:
                     _fifo(hub.pid, max(1, fifo - 10))  # below the nodes, above ordinary load
+        from ..recording import BusRunRecording
+
+        # the recorder is a node of its own (its MCAP chunk flushes never touch a control loop);
+        # started before the nodes so the trace holds every frame, heartbeats included
+        rec = BusRunRecording.start(out, cfg, transport=transport, channel=channel, mode=mode)
         listen = common.open_bus(transport, channel, cfg, fd=layout.name == "fd")
         counter = FrameCounter(listen)
         counter.start()
@@ -152,16 +158,40 @@ def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
                     p.wait(timeout=10)
                 except subprocess.TimeoutExpired:
                     p.kill()
+        if rec is not None and (interrupted or any(p.returncode not in (0, None) for p in children)):
+            rec.stop()  # finalize what was recorded
+            rec = None
         if counter is not None:
             counter.stop_flag = True
             counter.join(timeout=2)
             counter.bus.shutdown()
-        if hub is not None:
-            hub.stop()
+        if sys.exc_info()[0] is not None:  # start-up or run failure: tear down the rest now
+            if rec is not None:
+                rec.stop()
+                rec = None
+            if hub is not None:
+                hub.stop()
+                hub = None
     for role, p in zip(("plant", "firmware"), children):
         if p.returncode not in (0, None) and not interrupted:
+            if hub is not None:
+                hub.stop()
             raise HilError(f"the {role} process failed (exit status {p.returncode}); see its message above")
-    return collect(cfg, design, out, mode, transport, channel, layout, load, counter.counts if counter else {}, interrupted)
+    try:
+        summary, ts, P, F = collect(cfg, design, out, mode, transport, channel, layout, load,
+                                    counter.counts if counter else {}, interrupted)  # fmt: skip
+        if rec is not None:
+            if mode == "realtime":
+                rec.finish(ts, summary, timing=timing_rows(cfg, P, F), origin_monotonic_ns=P["start_mono"])
+            else:
+                rec.finish(ts, summary)
+            rec = None
+    finally:
+        if rec is not None:
+            rec.stop()
+        if hub is not None:
+            hub.stop()  # last: the recorder is still a node of this bus until it finishes
+    return summary
 
 
 def _fifo(pid: int, prio: int) -> None:
@@ -209,7 +239,39 @@ def collect(cfg, design, out: Path, mode, transport, channel, layout, load, coun
     summary["timing"] = timing(cfg, P, F)
     summary["bus"] = {**load, "frames_per_id": {f"0x{k:03X}": v for k, v in sorted(counts.items())}}
     write_outputs(out, cfg, ts, summary, "npz")
-    return summary
+    return summary, ts, P, F
+
+
+def _latency_by_tick(P, F) -> dict[int, int]:
+    """tick k -> SYNC sent (firmware) to torque applied (plant), ns, on the shared CLOCK_MONOTONIC."""
+    tx = np.asarray(F["sync_tx_mono"], dtype=np.int64)
+    rx = np.asarray(P["sync_rx_mono"], dtype=np.int64)
+    ap = np.asarray(P["apply_mono"], dtype=np.int64)
+    ks = F["tick_k"]
+    out: dict[int, int] = {}
+    if tx.size and rx.size and ap.size:
+        idx = np.searchsorted(rx, ap, side="right") - 1
+        for a, i in zip(ap.tolist(), idx.tolist()):
+            if 0 <= i < tx.size:
+                out[ks[i]] = a - int(tx[i])
+    return out
+
+
+def timing_rows(cfg, P, F) -> list[dict[str, Any]]:
+    """One row per executed lower-loop tick for the trace's /timing channel."""
+    T = cfg.lower_period_ns
+    comp = dict(zip(F["computed_k"], F["compute_lower_ns"]))
+    lat = _latency_by_tick(P, F)
+    rows, prev = [], -1
+    for k, late in zip(F["tick_k"], F["lateness_ns"]):
+        row = {"t_ns": k * T, "k": k, "lateness_ns": late, "overrun": k - prev - 1}
+        if k in comp:
+            row["compute_ns"] = comp[k]
+        if k in lat:
+            row["latency_ns"] = lat[k]
+        rows.append(row)
+        prev = k
+    return rows
 
 
 def timing(cfg, P, F) -> dict[str, Any]:

@@ -30,7 +30,7 @@ def sim_trace(sim, tmp_path_factory) -> Path:
     from hil.recording import record_simulation
 
     # small chunks: truncated copies then still hold complete chunks
-    return record_simulation(tmp_path_factory.mktemp("sim"), sim.cfg, sim.ts, sim.summary, chunk_size=8192)
+    return record_simulation(tmp_path_factory.mktemp("sim"), sim.cfg, sim.ts, sim.summary, chunk_size=2048)
 
 
 @pytest.fixture(scope="session")

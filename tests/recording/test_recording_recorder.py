@@ -15,7 +15,6 @@ import pytest
 
 from hil.recording import SideChannel, read_trace
 from hil.recording import schemas as sc
-from hil.recording.bus_run import BusRunRecording
 from hil.recording.from_run import frame_events, send_run_channels
 from hil.recording.layouts import layout_for_config
 from hil.recording.recorder import Recorder, RecorderProcess
@@ -190,9 +189,7 @@ def test_recorder_process_reports_a_bad_bus_in_one_line(tmp_path):
 @pytest.mark.slow
 def test_lockstep_bus_run_trace_equals_simulate_and_info_counts_its_frames(sim, sim_trace, bus_dir, tmp_path):
     """The real two-process lockstep runtime over the local bus, recorded by the recorder process."""
-    import json
 
-    import numpy as np
     import yaml
 
     from hil import config
@@ -211,18 +208,11 @@ def test_lockstep_bus_run_trace_equals_simulate_and_info_counts_its_frames(sim, 
     cfg = config.load(p)
     hub = HubProcess(ch).start()
     try:
-        # what the launcher does: recorder after the hub and before the nodes, channels after collect
-        rec = BusRunRecording.start(tmp_path / "run", cfg, transport="local", channel=ch, mode="lockstep")
-        try:
-            summary = launcher.run(cfg, "lockstep", "local", tmp_path / "run")
-            npz = np.load(tmp_path / "run" / "timeseries.npz")
-            ts = {k: npz[k] for k in npz.files}
-            path = rec.finish(ts, json.loads((tmp_path / "run" / "summary.json").read_text()))
-        finally:
-            rec.stop()
+        # the launcher records itself: recorder after the hub and before the nodes, channels after collect
+        summary = launcher.run(cfg, "lockstep", "local", tmp_path / "run")
     finally:
         hub.stop()
-    assert path == tmp_path / "run" / "trace.mcap"
+    path = tmp_path / "run" / "trace.mcap"
     bus_trace = read_trace(path)
     r = compare(bus_trace, read_trace(sim_trace))
     assert r["same"], format_compare(r)
