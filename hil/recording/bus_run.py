@@ -53,7 +53,7 @@ class BusRunRecording:
         t0 = time.monotonic_ns() if t0_ns is None else int(t0_ns)
         try:
             proc = RecorderProcess.start(out, transport=transport, channel=channel, side_path=str(work / "side.sock"),
-                                         config=str(cfg_file), clock="virtual" if mode == "lockstep" else "monotonic",
+                                         config=str(cfg_file), clock="virtual" if mode == "lockstep" else "time_origin",
                                          t0_ns=t0, mode=mode, timeout=timeout)  # fmt: skip
         except BaseException:
             shutil.rmtree(work, ignore_errors=True)

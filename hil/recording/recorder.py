@@ -64,8 +64,12 @@ class Recorder:
                  side_path: str | None = None, cfg=None, layout=None, scaling=None, clock: str = "monotonic",
                  t0_ns: int | None = None, mode: str | None = None, flush_interval_s: float = 0.5,
                  bus: can.BusABC | None = None) -> None:  # fmt: skip
-        if clock not in ("virtual", "monotonic"):
-            raise ValueError(f"clock must be 'virtual' or 'monotonic', got {clock!r}")
+        if clock not in ("virtual", "monotonic", "time_origin"):
+            raise ValueError(f"clock must be 'virtual', 'monotonic' or 'time_origin', got {clock!r}")
+        # time_origin: CLOCK_MONOTONIC with t = 0 at the run start carried by the first TIME frame
+        # (hil run's real-time firmware sends its start instant there); frames before it are held
+        # and logged at t = 0
+        self._early: list | None = [] if clock == "time_origin" else None
         self.out = Path(out)
         self.transport, self.channel = transport, channel
         self.side_path = side_path
@@ -117,7 +121,7 @@ class Recorder:
             w.metadata("protocol", protocol_metadata(self.layout, self.scaling, *rates))
         extra = {"clock": self.clock, "t0_monotonic_ns": str(self.t0_ns), "transport": str(self.transport),
                  "channel": str(self.channel), "frame_id": frame_id}
-        time_base = "virtual" if self.clock == "virtual" else "monotonic"
+        time_base = {"virtual": "virtual", "monotonic": "monotonic", "time_origin": "monotonic since run start"}[self.clock]
         if self.cfg is not None:
             write_run_facts(w, self.cfg, mode=self.mode, time_base=time_base, extra=extra)
         else:
@@ -163,6 +167,10 @@ class Recorder:
             except queue.Empty:
                 break
             self._handle(item)
+        if self._early:  # no run start seen: keep the frames on the recorder's own time base
+            early, self._early = self._early, None
+            for m, st in early:
+                self.frames.record(m, max(0, st - self._offset_ns - self.t0_ns), st)
         fr = self.frames
         self.stats = {"frames": fr.frames, "undecoded_frames": fr.undecoded, "side_messages": self.side_messages,
                       "bad_datagrams": self.bad_datagrams}  # fmt: skip
@@ -242,9 +250,18 @@ class Recorder:
                 self._vt = int.from_bytes(msg.data, "little")
             log_time = self._vt
         else:
+            if self._early is not None:
+                if msg.arbitration_id == COB_TIME and not msg.is_extended_id and len(msg.data) == 8:
+                    self.t0_ns = int.from_bytes(msg.data, "little")
+                    early, self._early = self._early, None
+                    for m, st in early:
+                        self.frames.record(m, 0, st)
+                else:
+                    self._early.append((msg, stamp_ns))
+                    return
             recv = recv_mono_ns - self.t0_ns
             mapped = stamp_ns - self._offset_ns - self.t0_ns
-            log_time = mapped if abs(mapped - recv) < 1_000_000_000 else recv
+            log_time = max(0, mapped if abs(mapped - recv) < 1_000_000_000 else recv)
         self.frames.record(msg, log_time, stamp_ns)
 
     def _side(self, data: bytes) -> None:
@@ -381,7 +398,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--channel", help="bus channel")
     p.add_argument("--side", help="AF_UNIX datagram socket path for node telemetry")
     p.add_argument("--config", help="run config (for the frame layout, units and run facts)")
-    p.add_argument("--clock", choices=("virtual", "monotonic"), default="monotonic")
+    p.add_argument("--clock", choices=("virtual", "monotonic", "time_origin"), default="monotonic",
+                   help="time_origin: monotonic, t = 0 at the first TIME frame (real-time hil run)")
     p.add_argument("--t0-ns", type=int, default=None, help="CLOCK_MONOTONIC ns of the run start")
     p.add_argument("--mode", default=None, help="run mode for the metadata (lockstep, realtime)")
     p.add_argument("--ready-fd", type=int, default=None, help="write b'R\\n' here when ready, then close it")

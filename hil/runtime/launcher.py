@@ -182,7 +182,7 @@ def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
                                     counter.counts if counter else {}, interrupted)  # fmt: skip
         if rec is not None:
             if mode == "realtime":
-                rec.finish(ts, summary, timing=timing_rows(cfg, P, F), origin_monotonic_ns=P["start_mono"])
+                rec.finish(ts, summary, timing=timing_rows(cfg, P, F))  # trace t = 0 is the run start
             else:
                 rec.finish(ts, summary)
             rec = None
