@@ -176,6 +176,7 @@ SCHEMA = F(
             default={},
             children={
                 "mode": F("enum", choices=("lockstep", "realtime"), default="lockstep"),
+                "trace": F("bool", default=True, doc="record trace.mcap through the recorder node"),
                 "fifo_priority": F("int", default=80, nullable=True, minimum=1),
                 "cpus": F("ints", default=None, nullable=True, doc="[plant CPU, firmware CPU]"),
                 "spin_us": F("float", default=150.0, minimum=0.0),

@@ -17,6 +17,7 @@ def add_parser(sub) -> None:
                         "(any python-can interface); default: bus.transport of the config (auto)")  # fmt: skip
     p.add_argument("--channel", default=None, help="bus channel (default vcan0 / hil0)")
     p.add_argument("--out", type=Path, default=None, help="output directory (default: runs/<config name>-<mode>)")
+    p.add_argument("--no-trace", action="store_true", help="do not record trace.mcap (no recorder node on the bus)")
     p.add_argument("--json", action="store_true", help="print summary.json")
     p.set_defaults(func=run)
 
@@ -29,6 +30,8 @@ def run(args) -> int:
     if args.channel:
         cfg.raw["bus"]["channel"] = args.channel
     mode = args.mode or cfg.raw["run"]["mode"]
+    if args.no_trace:
+        cfg.raw["run"]["trace"] = False
     out = args.out if args.out is not None else Path("runs") / f"{cfg.name}-{mode}"
     summary = launcher.run(cfg, mode, args.transport, out)
     if args.json:
@@ -36,5 +39,6 @@ def run(args) -> int:
     else:
         print(format_summary(summary))
         print(launcher.print_timing(summary))
-        print(f"wrote {out}/summary.json, {out}/timeseries.npz, {out}/trace.mcap")
+        trace = f", {out}/trace.mcap" if cfg.raw["run"]["trace"] else ""
+        print(f"wrote {out}/summary.json, {out}/timeseries.npz{trace}")
     return 130 if summary["run"]["interrupted"] else 0

@@ -120,7 +120,11 @@ def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
 
         # the recorder is a node of its own (its MCAP chunk flushes never touch a control loop);
         # started before the nodes so the trace holds every frame, heartbeats included
-        rec = BusRunRecording.start(out, cfg, transport=transport, channel=channel, mode=mode)
+        if cfg.raw["run"]["trace"]:
+            rec = BusRunRecording.start(out, cfg, transport=transport, channel=channel, mode=mode)
+            if mode == "realtime" and fifo:
+                # a listener that falls behind stalls a lossless bus: let it drain promptly, below the hub
+                _fifo(rec.proc.proc.pid, max(1, fifo - 20))
         listen = common.open_bus(transport, channel, cfg, fd=layout.name == "fd")
         counter = FrameCounter(listen)
         counter.start()

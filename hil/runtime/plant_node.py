@@ -205,5 +205,6 @@ def _realtime_setup(mode: str, cpu: int | None, fifo: int | None) -> list[str]:
         from .. import rt
     except ImportError:  # pragma: no cover
         return ["real-time setup unavailable"]
-    rep = rt.configure(cpu=cpu, fifo_priority=fifo)
+    # cpu_latency_us=0: keep idle CPUs out of deep halt; waking a halted vCPU costs 20-65 us here
+    rep = rt.configure(cpu=cpu, fifo_priority=fifo, cpu_latency_us=0)
     return list(getattr(rep, "warnings", []))
