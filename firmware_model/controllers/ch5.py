@@ -132,23 +132,14 @@ class Ch5DigitalRobust:
                 # sample grid, not per executed update, so step it through the missed samples
                 thM, vM = self._catch_up(thM, vM, self._kM, k, t_ns)
 
-        a11, a12, a21, a22 = self._A_M
-        b1, b2 = self._b1, self._b2
-        inv_den = 1.0 / (b1 * b1 + b2 * b2)
         c1, c2 = self._c
         k1, k2 = self._k1, self._k2
-        uM = [0.0] * n
+        uM = self._u_M(qd0, vd0, qd1, vd1)
         e = [0.0] * n
         ev = [0.0] * n  # lambda (dtheta - dtheta_M)
         s = [0.0] * n
         acc = [0.0] * n  # u_M,i + K x_i: the acceleration the reference model asks for
         for j in range(n):
-            # least-squares u_M,i = argmin |B u - (x_d,i+1 - A_M x_d,i)| per joint: (5.35) asks for
-            # an exact one, which a 2-vector in the 1-D range of B does not admit; the O(T^3)
-            # residual per step is filtered by A_M
-            r_p = qd1[j] - (a11 * qd0[j] + a12 * vd0[j])
-            r_v = vd1[j] - (a21 * qd0[j] + a22 * vd0[j])
-            uM[j] = (b1 * r_p + b2 * r_v) * inv_den
             e[j] = q[j] - thM[j]
             ev[j] = lam * dq[j] - vM[j]
             s[j] = c1 * e[j] + c2 * ev[j]  # (5.39)
@@ -170,9 +161,7 @@ class Ch5DigitalRobust:
             u_R = [f * sum(M[r][c] * s[c] for c in range(n)) for r in range(n)]  # (5.106)
         u = [u_L[r] + u_R[r] for r in range(n)]  # (5.37)
 
-        # (5.32): x_M,i+1 = A_M x_M,i + B u_M,i
-        self._thM = [a11 * thM[j] + a12 * vM[j] + b1 * uM[j] for j in range(n)]
-        self._vM = [a21 * thM[j] + a22 * vM[j] + b2 * uM[j] for j in range(n)]
+        self._thM, self._vM = self._step_M(thM, vM, uM)
         self._kM = k + 1
 
         inv_lam = 1.0 / lam
@@ -191,20 +180,30 @@ class Ch5DigitalRobust:
         }
         return list(u)
 
-    def _catch_up(self, thM, vM, k_from: int, k_to: int, t_ns: int):
-        """x_M at tick k_to from x_M at tick k_from < k_to, by (5.32) with the least-squares u_M."""
+    def _u_M(self, qd0, vd0, qd1, vd1) -> list[float]:
+        """Least-squares u_M,i = argmin |B u - (x_d,i+1 - A_M x_d,i)| per joint: (5.35) asks for an
+        exact one, which a 2-vector in the 1-D range of B does not admit; the O(T^3) residual per
+        step is filtered by A_M."""
         a11, a12, a21, a22 = self._A_M
         b1, b2 = self._b1, self._b2
         inv_den = 1.0 / (b1 * b1 + b2 * b2)
+        return [(b1 * (qd1[j] - (a11 * qd0[j] + a12 * vd0[j])) + b2 * (vd1[j] - (a21 * qd0[j] + a22 * vd0[j])))
+                * inv_den for j in range(self.n)]  # fmt: skip
+
+    def _step_M(self, thM, vM, uM) -> tuple[list[float], list[float]]:
+        """(5.32): x_M,i+1 = A_M x_M,i + B u_M,i."""
+        a11, a12, a21, a22 = self._A_M
+        b1, b2 = self._b1, self._b2
+        n = self.n
+        return ([a11 * thM[j] + a12 * vM[j] + b1 * uM[j] for j in range(n)],
+                [a21 * thM[j] + a22 * vM[j] + b2 * uM[j] for j in range(n)])  # fmt: skip
+
+    def _catch_up(self, thM, vM, k_from: int, k_to: int, t_ns: int):
+        """x_M at tick k_to from x_M at tick k_from < k_to, stepping (5.32) through the missed samples."""
         T = self.lower_period_ns
         for kk in range(k_from, k_to):
             t = t_ns - (k_to - kk) * T
-            qd0, vd0 = self._xd(t)
-            qd1, vd1 = self._xd(t + T)
-            uM = [(b1 * (qd1[j] - (a11 * qd0[j] + a12 * vd0[j])) + b2 * (vd1[j] - (a21 * qd0[j] + a22 * vd0[j])))
-                  * inv_den for j in range(self.n)]  # fmt: skip
-            thM, vM = ([a11 * thM[j] + a12 * vM[j] + b1 * uM[j] for j in range(self.n)],
-                       [a21 * thM[j] + a22 * vM[j] + b2 * uM[j] for j in range(self.n)])  # fmt: skip
+            thM, vM = self._step_M(thM, vM, self._u_M(*self._xd(t), *self._xd(t + T)))
         return thM, vM
 
     def telemetry(self) -> dict[str, Any]:

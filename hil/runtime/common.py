@@ -63,3 +63,40 @@ def save(path: Path, obj: Any) -> None:
 def load(path: Path) -> Any:
     with path.open("rb") as f:
         return pickle.load(f)
+
+
+def start_node(role: str, cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, make,
+               ready_fd: int | None, cpu: int | None, fifo: int | None, on_signal):  # fmt: skip
+    """Open the bus, build the node, then (real time) the RT set-up, signals and the ready byte.
+
+    The RT set-up comes after the node is built: its design computation must not run under
+    SCHED_FIFO on one pinned CPU (BLAS worker threads spin-waiting at RT priority there starve each
+    other until RT throttling). Warnings (no SCHED_FIFO permission, ...) go to stderr, one line each.
+    """
+    import signal
+    import sys
+
+    out.mkdir(parents=True, exist_ok=True)
+    bus = open_bus(transport, channel, cfg, fd=cfg.bus["layout"] == "fd")
+    try:
+        node = make(bus)
+        for w in realtime_setup(mode, cpu, fifo):
+            print(f"hil {role}: warning: {w}", file=sys.stderr, flush=True)
+    except BaseException:
+        bus.shutdown()
+        raise
+    signal.signal(signal.SIGTERM, lambda signum, frame: on_signal(node))
+    signal.signal(signal.SIGINT, lambda signum, frame: on_signal(node))
+    if ready_fd is not None:
+        os.write(ready_fd, b"R")
+        os.close(ready_fd)
+    return node, bus
+
+
+def realtime_setup(mode: str, cpu: int | None, fifo: int | None) -> list[str]:
+    if mode != "realtime":
+        return []
+    from .. import rt
+
+    # cpu_latency_us=0: keep idle CPUs out of deep halt; waking a halted vCPU costs 20-65 us here
+    return list(rt.configure(cpu=cpu, fifo_priority=fifo, cpu_latency_us=0).warnings)

@@ -13,7 +13,6 @@ slow-starting plant must not miss the first SYNC). At the end it sends NMT stop.
 
 from __future__ import annotations
 
-import signal
 import time
 from array import array
 from pathlib import Path
@@ -173,25 +172,11 @@ def _next(ticker) -> tuple[int, int, int, int]:
 
 def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, ready_fd: int | None,
          cpu: int | None = None, fifo: int | None = None, handshake_s: float = 60.0) -> int:  # fmt: skip
-    import os
-
-    from .plant_node import _realtime_setup
-
-    out.mkdir(parents=True, exist_ok=True)
-    bus = common.open_bus(transport, channel, cfg, fd=cfg.bus["layout"] == "fd")
-    node = FirmwareNode(cfg, bus, mode, out)
-    # only now: the design computation must not run under SCHED_FIFO on one pinned CPU (BLAS
-    # worker threads spin-waiting at RT priority there starve each other until RT throttling)
-    _realtime_setup(mode, cpu, fifo)
-
-    def stop(signum, frame):
+    def stop(node):
         node.stop_requested = True
 
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
-    if ready_fd is not None:
-        os.write(ready_fd, b"R")
-        os.close(ready_fd)
+    node, bus = common.start_node("firmware", cfg, transport, channel, mode, out,
+                                  lambda bus: FirmwareNode(cfg, bus, mode, out), ready_fd, cpu, fifo, stop)  # fmt: skip
     try:
         node.wait_for_drives(handshake_s)
         if mode == "lockstep":

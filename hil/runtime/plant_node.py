@@ -15,7 +15,6 @@ An NMT stop from the firmware ends the run: integrate to the duration, save the 
 
 from __future__ import annotations
 
-import signal
 import time
 from array import array
 from pathlib import Path
@@ -176,35 +175,13 @@ class PlantNode:
 
 def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, ready_fd: int | None,
          cpu: int | None = None, fifo: int | None = None) -> int:  # fmt: skip
-    import os
-
-    out.mkdir(parents=True, exist_ok=True)
-    bus = common.open_bus(transport, channel, cfg, fd=cfg.bus["layout"] == "fd")
-    node = PlantNode(cfg, bus, mode, out)
-    node.warnings = _realtime_setup(mode, cpu, fifo)  # after set-up work, see firmware_node.main
-
-    def stop(signum, frame):
+    def stop(node):
         node.stopped = True
 
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
-    if ready_fd is not None:
-        os.write(ready_fd, b"R")
-        os.close(ready_fd)
+    node, bus = common.start_node("plant", cfg, transport, channel, mode, out,
+                                  lambda bus: PlantNode(cfg, bus, mode, out), ready_fd, cpu, fifo, stop)  # fmt: skip
     try:
         node.run()
     finally:
         bus.shutdown()
     return 0
-
-
-def _realtime_setup(mode: str, cpu: int | None, fifo: int | None) -> list[str]:
-    if mode != "realtime":
-        return []
-    try:
-        from .. import rt
-    except ImportError:  # pragma: no cover
-        return ["real-time setup unavailable"]
-    # cpu_latency_us=0: keep idle CPUs out of deep halt; waking a halted vCPU costs 20-65 us here
-    rep = rt.configure(cpu=cpu, fifo_priority=fifo, cpu_latency_us=0)
-    return list(getattr(rep, "warnings", []))
