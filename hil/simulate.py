@@ -95,7 +95,9 @@ def timeseries(cfg: RunConfig, plant: PlantCore, fw: FirmwareCore) -> dict[str, 
     return out
 
 
-def summary_of(cfg: RunConfig, ts: dict[str, np.ndarray], design: compose.Design, fw: FirmwareCore) -> dict[str, Any]:
+def summary_of(cfg: RunConfig, ts: dict[str, np.ndarray], design: compose.Design, fw: FirmwareCore,
+               duration_ns: int | None = None) -> dict[str, Any]:
+    """duration_ns: what was actually run (an interrupted bus run), default the configured duration."""
     m = cfg.raw["metrics"]
     s = summarize(
         truth_t_ns=ts["t_ns"],
@@ -104,7 +106,7 @@ def summary_of(cfg: RunConfig, ts: dict[str, np.ndarray], design: compose.Design
         fw_t_ns=ts["fw_t_ns"],
         u_applied=ts["u_command"],
         switching_gain=ts.get("fw_switching_gain", np.zeros(0)),
-        duration_s=cfg.duration_ns * 1e-9,
+        duration_s=(cfg.duration_ns if duration_ns is None else duration_ns) * 1e-9,
         bound=design.bound,
         bound_after_s=m["bound_after_s"],
         ripple_window_s=m["ripple_window_s"],

@@ -67,7 +67,7 @@ class FrameCounter(threading.Thread):
 
 
 def _spawn(role: str, cfg: RunConfig, transport: str, channel: str, mode: str, out: Path,
-           cpu: int | None, fifo: int | None) -> subprocess.Popen:  # fmt: skip
+           cpu: int | None, fifo: int | None, children: list) -> subprocess.Popen:  # fmt: skip
     r, w = os.pipe()
     cmd = [sys.executable, "-m", "hil", role, cfg.path, "--transport", transport, "--channel", channel,
            "--mode", mode, "--out", str(out), "--ready-fd", str(w)]  # fmt: skip
@@ -78,6 +78,7 @@ def _spawn(role: str, cfg: RunConfig, transport: str, channel: str, mode: str, o
     # one BLAS thread: the nodes do tiny linear algebra, and extra spinning threads only steal the CPU
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     p = subprocess.Popen(cmd, pass_fds=(w,), stdin=subprocess.DEVNULL, start_new_session=True, env=env)
+    children.append(p)  # before waiting: a Ctrl-C during start-up must stop it too
     os.close(w)
     with os.fdopen(r, "rb") as f:
         ok = f.read(1)
@@ -128,10 +129,8 @@ def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
         listen = common.open_bus(transport, channel, cfg, fd=layout.name == "fd")
         counter = FrameCounter(listen)
         counter.start()
-        plant = _spawn("plant", cfg, transport, channel, mode, out, cpus[0], fifo)
-        children.append(plant)
-        fw = _spawn("firmware", cfg, transport, channel, mode, out, cpus[1], fifo)
-        children.append(fw)
+        plant = _spawn("plant", cfg, transport, channel, mode, out, cpus[0], fifo, children)
+        fw = _spawn("firmware", cfg, transport, channel, mode, out, cpus[1], fifo, children)
         budget = None if mode == "lockstep" else cfg.duration_ns * 1e-9 + 60.0
         t0 = time.monotonic()
         while fw.poll() is None:
@@ -148,7 +147,9 @@ def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
         interrupted = True
         for p in children:
             if p.poll() is None:
-                p.send_signal(signal.SIGINT)
+                # SIGTERM, not SIGINT: the nodes treat both alike, and a child still starting
+                # Python dies quietly on SIGTERM instead of printing a fatal import error
+                p.send_signal(signal.SIGTERM)
         for p in children:
             try:
                 p.wait(timeout=30)
@@ -181,6 +182,10 @@ def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
             if hub is not None:
                 hub.stop()
             raise HilError(f"the {role} process failed (exit status {p.returncode}); see its message above")
+    if interrupted and not ((out / "plant.pkl").exists() and (out / "firmware.pkl").exists()):
+        if hub is not None:
+            hub.stop()
+        raise Interrupted("interrupted before the run started: nothing to summarize")
     try:
         summary, ts, P, F = collect(cfg, design, out, mode, transport, channel, layout, load,
                                     counter.counts if counter else {}, interrupted)  # fmt: skip
@@ -196,6 +201,10 @@ def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
         if hub is not None:
             hub.stop()  # last: the recorder is still a node of this bus until it finishes
     return summary
+
+
+class Interrupted(HilError):
+    exit_status = 130
 
 
 def _fifo(pid: int, prio: int) -> None:
@@ -237,7 +246,9 @@ def collect(cfg, design, out: Path, mode, transport, channel, layout, load, coun
     fw = SimpleNamespace(log_t=F["log_t"], log_pos=F["log_pos"], log_vel=F["log_vel"], log_cmd=F["log_cmd"],
                          log_telemetry=F["log_telemetry"])  # fmt: skip
     ts = timeseries(cfg, plant, fw)
-    summary = summary_of(cfg, ts, design, fw)
+    # an interrupted run is summarized over what ran (the plant stops where it was)
+    ran_ns = int(tr["t_ns"][-1]) if interrupted and tr["t_ns"] else None
+    summary = summary_of(cfg, ts, design, fw, ran_ns)
     summary["run"] = {"mode": mode, "transport": transport, "channel": channel, "interrupted": interrupted,
                       "ticks_planned": F["ticks_planned"], "ticks_executed": len(F["tick_k"])}  # fmt: skip
     summary["timing"] = timing(cfg, P, F)

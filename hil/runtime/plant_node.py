@@ -52,6 +52,7 @@ class PlantNode:
         self.apply_wall = array("q")
         self.frames_in = 0
         self.stopped = False
+        self.interrupted = False  # stopped by a signal, not by the firmware's NMT stop
 
     # --- helpers
 
@@ -151,7 +152,8 @@ class PlantNode:
 
     def finish(self) -> None:
         end = self.cfg.duration_ns
-        if self.core.plant.t_ns < end:
+        # interrupted: stay where the run stopped rather than drift open-loop to the duration
+        if self.core.plant.t_ns < end and not self.interrupted:
             self.core.finish(end)
         self.heartbeat(common.NMT_STATE_STOPPED)
         self.save()
@@ -176,6 +178,7 @@ class PlantNode:
 def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, ready_fd: int | None,
          cpu: int | None = None, fifo: int | None = None) -> int:  # fmt: skip
     def stop(node):
+        node.interrupted = True
         node.stopped = True
 
     node, bus = common.start_node("plant", cfg, transport, channel, mode, out,

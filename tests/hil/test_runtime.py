@@ -120,3 +120,33 @@ def test_no_vcan_message_gives_the_commands(capsys):
     assert rc != 0 and err.count("\n") == 1
     assert "modprobe vcan" in err and "ip link add dev vcan0 type vcan" in err and "ip link set up vcan0" in err
     assert os.environ.get("HIL_BUS_DIR")
+
+
+def test_sigint_stops_everything_and_keeps_what_ran(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from hil.recording.reader import read_trace
+
+    cfg = short_config(tmp_path, "ch5_fig5_4", 60.0, bus__channel="tint")
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-m", "hil", "run", cfg.path, "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    trace = out / "trace.mcap"
+    deadline = time.monotonic() + 180
+    while not (trace.exists() and trace.stat().st_size > 200_000):  # frames are flowing
+        assert p.poll() is None and time.monotonic() < deadline, p.communicate()
+        time.sleep(0.2)
+    p.send_signal(signal.SIGINT)
+    stdout, stderr = p.communicate(timeout=120)
+    assert p.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    s = yaml.safe_load((out / "summary.json").read_text())
+    assert s["run"]["interrupted"] is True
+    assert 0 < s["run"]["ticks_executed"] < s["run"]["ticks_planned"]
+    assert s["duration_s"] < 60.0 and s["bound_holds"] is True
+    t = read_trace(trace)
+    assert t.complete  # finalized with its index
+    assert s["bus"]["frames_per_id"]["0x080"] == s["run"]["ticks_executed"]
