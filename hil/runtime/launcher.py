@@ -163,8 +163,8 @@ def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
                     p.wait(timeout=10)
                 except subprocess.TimeoutExpired:
                     p.kill()
-        if rec is not None and (interrupted or any(p.returncode not in (0, None) for p in children)):
-            rec.stop()  # finalize what was recorded
+        if rec is not None and any(p.returncode not in (0, None) for p in children) and not interrupted:
+            rec.stop()  # a node failed: finalize what was recorded
             rec = None
         if counter is not None:
             counter.stop_flag = True
@@ -183,6 +183,8 @@ def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
                 hub.stop()
             raise HilError(f"the {role} process failed (exit status {p.returncode}); see its message above")
     if interrupted and not ((out / "plant.pkl").exists() and (out / "firmware.pkl").exists()):
+        if rec is not None:
+            rec.stop()
         if hub is not None:
             hub.stop()
         raise Interrupted("interrupted before the run started: nothing to summarize")

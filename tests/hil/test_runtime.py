@@ -149,4 +149,5 @@ def test_sigint_stops_everything_and_keeps_what_ran(tmp_path):
     assert s["duration_s"] < 60.0 and s["bound_holds"] is True
     t = read_trace(trace)
     assert t.complete  # finalized with its index
+    assert len(t.topic("/plant/truth")) > 0 and len(t.topic("/firmware/internals")) == s["run"]["ticks_executed"]
     assert s["bus"]["frames_per_id"]["0x080"] == s["run"]["ticks_executed"]
