@@ -47,6 +47,11 @@ class FirmwareNode:
         self.compute_upper = array("q")
         self.computed_k = array("q")  # ticks whose update ran (a real-time tick may miss its feedback)
         self.missed_feedback = 0
+        # TPDO sets owed by the plant: one per SYNC sent. After a feedback timeout the late set of
+        # that SYNC still arrives (lossless bus) and must be discarded, or every later sample
+        # would use the measurement of the period before (TPDOs carry no SYNC counter)
+        self.outstanding = 0
+        self.stale_feedback = 0
         self.overruns = 0
         self.foreign_frames = 0
 
@@ -86,6 +91,11 @@ class FirmwareNode:
                     return False
             if msg.arbitration_id in ids and not msg.is_extended_id:
                 if fb.add(msg):
+                    self.outstanding -= 1
+                    if self.outstanding > 0:  # the late answer to an earlier SYNC
+                        self.stale_feedback += 1
+                        fb.reset()
+                        continue
                     return True
             else:
                 self.foreign_frames += 1
@@ -118,6 +128,7 @@ class FirmwareNode:
             self.sync_tx.append(time.monotonic_ns())
             self.tick_k.append(k)
             self.bus.send(lay.encode_sync(k & 0xFF))
+            self.outstanding += 1
             if not self._collect(None):
                 break
             cmd = self._update(k, t)
@@ -142,6 +153,7 @@ class FirmwareNode:
             t = k * T
             self.sync_tx.append(time.monotonic_ns())
             self.bus.send(lay.encode_sync(k & 0xFF))
+            self.outstanding += 1
             if not self._collect(timeout):
                 self.missed_feedback += 1
                 continue
@@ -159,7 +171,7 @@ class FirmwareNode:
                 "log_t": c.log_t, "log_pos": c.log_pos, "log_vel": c.log_vel, "log_cmd": c.log_cmd,
                 "log_telemetry": c.log_telemetry, "sync_tx_mono": list(self.sync_tx), "tick_k": list(self.tick_k),
                 "lateness_ns": list(self.lateness), "compute_lower_ns": list(self.compute_lower),
-                "compute_upper_ns": list(self.compute_upper), "computed_k": list(self.computed_k), "missed_feedback": self.missed_feedback,
+                "compute_upper_ns": list(self.compute_upper), "computed_k": list(self.computed_k), "missed_feedback": self.missed_feedback, "stale_feedback": self.stale_feedback,
                 "overruns": self.overruns, "foreign_frames": self.foreign_frames, "ticks_planned": self.n_ticks,
             },
         )  # fmt: skip

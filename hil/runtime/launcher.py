@@ -297,7 +297,8 @@ def timing(cfg, P, F) -> dict[str, Any]:
     lat = np.asarray(F["lateness_ns"], dtype=np.int64)
     out: dict[str, Any] = {
         "lower": {"lateness": _percentiles_us(lat), "computation": _percentiles_us(F["compute_lower_ns"]),
-                  "overruns": int(F["overruns"]), "missed_feedback": int(F["missed_feedback"])},  # fmt: skip
+                  "overruns": int(F["overruns"]), "missed_feedback": int(F["missed_feedback"]),
+                  "stale_feedback_discarded": int(F.get("stale_feedback", 0))},  # fmt: skip
     }
     if ratio > 1:
         up = lat[(k % ratio) == 0] if lat.size == k.size else lat[:0]
@@ -330,7 +331,8 @@ def print_timing(summary: dict) -> str:
         la, co = d["lateness"], d["computation"]
         lines.append(f"  {loop:5s} loop: lateness p50/p99/max {_f(la['p50_us'])}/{_f(la['p99_us'])}/{_f(la['max_us'])} us, "
                      f"computation p50/p99/max {_f(co['p50_us'])}/{_f(co['p99_us'])}/{_f(co['max_us'])} us, "
-                     f"overruns {d['overruns']}")  # fmt: skip
+                     f"overruns {d['overruns']}" + (f", feedback timeouts {d['missed_feedback']}"
+                                                    if d.get("missed_feedback") else ""))  # fmt: skip
     s = t.get("sensor_to_actuation")
     if s:
         lines.append(f"  sensor->actuation: p50/p99/max {_f(s['p50_us'])}/{_f(s['p99_us'])}/{_f(s['max_us'])} us")
