@@ -47,11 +47,12 @@ class FirmwareNode:
         self.compute_upper = array("q")
         self.computed_k = array("q")  # ticks whose update ran (a real-time tick may miss its feedback)
         self.missed_feedback = 0
-        # TPDO sets owed by the plant: one per SYNC sent. After a feedback timeout the late set of
-        # that SYNC still arrives (lossless bus) and must be discarded, or every later sample
-        # would use the measurement of the period before (TPDOs carry no SYNC counter)
-        self.outstanding = 0
-        self.stale_feedback = 0
+        # TPDOs owed by the plant, per frame: one of each per SYNC sent. After a feedback timeout the
+        # late frames of that SYNC still arrive (lossless bus) and must be dropped, or later samples
+        # would mix in measurements of the period before (TPDOs carry no SYNC counter). Counted per
+        # frame, not per set: a timeout can fall between two frames of one set.
+        self.owed = dict.fromkeys(self.fb_ids, 0)
+        self.stale_feedback = 0  # frames dropped
         self.overruns = 0
         self.foreign_frames = 0
 
@@ -89,16 +90,21 @@ class FirmwareNode:
                 msg = recv(left * 1e-9)
                 if msg is None:
                     return False
-            if msg.arbitration_id in ids and not msg.is_extended_id:
+            cid = msg.arbitration_id
+            if cid in ids and not msg.is_extended_id:
+                owed = self.owed[cid] - 1
+                self.owed[cid] = owed
+                if owed > 0:  # the late answer to an earlier SYNC
+                    self.stale_feedback += 1
+                    continue
                 if fb.add(msg):
-                    self.outstanding -= 1
-                    if self.outstanding > 0:  # the late answer to an earlier SYNC
-                        self.stale_feedback += 1
-                        fb.reset()
-                        continue
                     return True
             else:
                 self.foreign_frames += 1
+
+    def _owe(self) -> None:
+        for cid in self.owed:
+            self.owed[cid] += 1
 
     def _send(self, msgs) -> None:
         for m in msgs:
@@ -128,7 +134,7 @@ class FirmwareNode:
             self.sync_tx.append(time.monotonic_ns())
             self.tick_k.append(k)
             self.bus.send(lay.encode_sync(k & 0xFF))
-            self.outstanding += 1
+            self._owe()
             if not self._collect(None):
                 break
             cmd = self._update(k, t)
@@ -153,7 +159,7 @@ class FirmwareNode:
             t = k * T
             self.sync_tx.append(time.monotonic_ns())
             self.bus.send(lay.encode_sync(k & 0xFF))
-            self.outstanding += 1
+            self._owe()
             if not self._collect(timeout):
                 self.missed_feedback += 1
                 continue

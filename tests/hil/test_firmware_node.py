@@ -16,16 +16,17 @@ def test_late_feedback_of_a_timed_out_sync_is_discarded(tmp_path):
     try:
         node = FirmwareNode(cfg, fw_bus, "realtime", tmp_path)
         lay = common.layout_of(cfg)
-        node.outstanding += 1  # SYNC k-1 sent ...
-        assert node._collect(1_000_000) is False  # ... and its feedback did not come in time
-        node.outstanding += 1  # SYNC k sent
-        for m in lay.encode_feedback([111, 112], [0, 0]):  # the late answer to SYNC k-1
-            plant_bus.send(m)
+        node._owe()  # SYNC k-1 sent ...
+        late = lay.encode_feedback([111, 112], [0, 0])
+        plant_bus.send(late[0])  # ... only its first TPDO came in time
+        assert node._collect(20_000_000) is False
+        node._owe()  # SYNC k sent
+        plant_bus.send(late[1])  # the rest of the late answer to SYNC k-1
         for m in lay.encode_feedback([211, 212], [5, 6]):  # the answer to SYNC k
             plant_bus.send(m)
         assert node._collect(None) is True
         assert node.fb.pos == (211, 212) and node.fb.vel == (5, 6)
-        assert node.stale_feedback == 1 and node.outstanding == 0
+        assert node.stale_feedback == 1 and set(node.owed.values()) == {0}
     finally:
         fw_bus.shutdown()
         plant_bus.shutdown()
