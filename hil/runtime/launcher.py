@@ -99,6 +99,8 @@ def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     for stale in ("plant.pkl", "firmware.pkl"):
         (out / stale).unlink(missing_ok=True)
+    if transport == "virtual":
+        return _run_in_process(cfg, design, mode, channel, out, layout, load)
 
     hub = None
     rec = None
@@ -207,6 +209,73 @@ def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
 
 class Interrupted(HilError):
     exit_status = 130
+
+
+def _run_in_process(cfg, design, mode: str, channel: str, out: Path, layout, load) -> dict[str, Any]:
+    """python-can `virtual` reaches only buses of the same process: the plant, the firmware and the
+    recorder run as threads here (same node code, same frames; one GIL, so real time is only indicative)."""
+    import tempfile
+
+    import can
+
+    from ..recording.from_run import send_run_channels
+    from ..recording.recorder import Recorder
+    from ..recording.side import SideChannel
+    from .firmware_node import FirmwareNode
+    from .plant_node import PlantNode
+
+    def bus():
+        return can.Bus(interface="virtual", channel=channel, **cfg.bus["options"])
+
+    buses = [bus() for _ in range(4)]
+    counter = FrameCounter(buses[3])
+    counter.start()
+    work = Path(tempfile.mkdtemp(prefix="hil-vrun-"))
+    rec = rec_thread = None
+    if cfg.raw["run"]["trace"]:
+        rec = Recorder(out / "trace.mcap", bus=buses[2], side_path=str(work / "side.sock"), cfg=cfg,
+                       clock="virtual" if mode == "lockstep" else "time_origin", mode=mode)  # fmt: skip
+        rec.start()
+        rec_thread = threading.Thread(target=rec.run, name="recorder", daemon=True)
+        rec_thread.start()
+    plant = PlantNode(cfg, buses[0], mode, out)
+    fw = FirmwareNode(cfg, buses[1], mode, out)
+    plant_thread = threading.Thread(target=plant.run, name="plant", daemon=True)
+    plant_thread.start()
+    interrupted = False
+    try:
+        fw.wait_for_drives(60.0)
+        if mode == "lockstep":
+            fw.run_lockstep()
+        else:
+            r = cfg.raw["run"]
+            fw.run_realtime(int(r["spin_us"] * 1000), r["feedback_timeout_fraction"])
+    except KeyboardInterrupt:
+        interrupted = True
+        plant.interrupted = True
+    finally:
+        fw.stop_requested = True
+        fw.stop_plant()
+        fw.save()
+        plant.stopped = True
+        plant_thread.join(timeout=60)
+        counter.stop_flag = True
+        counter.join(timeout=2)
+    try:
+        summary, ts, P, F = collect(cfg, design, out, mode, "virtual", channel, layout, load, counter.counts, interrupted)
+        if rec is not None:
+            with SideChannel(str(work / "side.sock"), "launcher", blocking=True) as side:
+                send_run_channels(side, cfg, ts, summary, timing=timing_rows(cfg, P, F) if mode == "realtime" else None)
+    finally:
+        if rec is not None:
+            rec.request_stop()
+            rec_thread.join(timeout=60)
+        for b in buses:
+            b.shutdown()
+        import shutil
+
+        shutil.rmtree(work, ignore_errors=True)
+    return summary
 
 
 def _fifo(pid: int, prio: int) -> None:

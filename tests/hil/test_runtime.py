@@ -74,6 +74,12 @@ def test_lockstep_on_receipt_with_delay(tmp_path):
     lockstep_equals_simulate(cfg, "local", tmp_path / "out")
 
 
+def test_lockstep_python_can_virtual_in_one_process_reproduces_simulate(tmp_path):
+    cfg = short_config(tmp_path, "ch6_case_ii", 0.05, bus__channel="tvirt")
+    run = lockstep_equals_simulate(cfg, "virtual", tmp_path / "out")
+    assert run["run"]["transport"] == "virtual" and (tmp_path / "out" / "trace.mcap").exists()
+
+
 @pytest.mark.vcan
 @pytest.mark.skipif(not vcan_available("vcan0"), reason="no SocketCAN vcan0 here: run inside ../shared/tools/vcan-vm (see README)")
 def test_lockstep_socketcan_reproduces_simulate(tmp_path):
