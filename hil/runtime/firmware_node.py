@@ -166,6 +166,16 @@ class FirmwareNode:
             cmd = self._update(k, t)
             self._send(lay.encode_command(cmd))
 
+    def run(self, handshake_s: float = 60.0) -> None:
+        """Handshake, the run in this node's mode, then NMT stop."""
+        self.wait_for_drives(handshake_s)
+        if self.mode == "lockstep":
+            self.run_lockstep()
+        else:
+            r = self.cfg.raw["run"]
+            self.run_realtime(int(r["spin_us"] * 1000), r["feedback_timeout_fraction"])
+        self.stop_plant()
+
     def stop_plant(self) -> None:
         self.bus.send(can.Message(arbitration_id=common.NMT_COB, data=[common.NMT_STOP, 0], is_extended_id=False))
 
@@ -196,13 +206,7 @@ def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, rea
     node, bus = common.start_node("firmware", cfg, transport, channel, mode, out,
                                   lambda bus: FirmwareNode(cfg, bus, mode, out), ready_fd, cpu, fifo, stop)  # fmt: skip
     try:
-        node.wait_for_drives(handshake_s)
-        if mode == "lockstep":
-            node.run_lockstep()
-        else:
-            run = cfg.raw["run"]
-            node.run_realtime(int(run["spin_us"] * 1000), run["feedback_timeout_fraction"])
-        node.stop_plant()
+        node.run(handshake_s)
     finally:
         node.save()
         bus.shutdown()

@@ -244,18 +244,13 @@ def _run_in_process(cfg, design, mode: str, channel: str, out: Path, layout, loa
     plant_thread.start()
     interrupted = False
     try:
-        fw.wait_for_drives(60.0)
-        if mode == "lockstep":
-            fw.run_lockstep()
-        else:
-            r = cfg.raw["run"]
-            fw.run_realtime(int(r["spin_us"] * 1000), r["feedback_timeout_fraction"])
+        fw.run()
     except KeyboardInterrupt:
         interrupted = True
         plant.interrupted = True
     finally:
-        fw.stop_requested = True
-        fw.stop_plant()
+        if interrupted:
+            fw.stop_plant()
         fw.save()
         plant.stopped = True
         plant_thread.join(timeout=60)
