@@ -252,8 +252,12 @@ def _run_in_process(cfg, design, mode: str, channel: str, out: Path, layout, loa
         if interrupted:
             fw.stop_plant()
         fw.save()
-        plant.stopped = True
+        # the plant stops on the NMT stop, after the frames before it: stopping it from here
+        # could drop the last command (a race the bit-identity test caught)
         plant_thread.join(timeout=60)
+        if plant_thread.is_alive():
+            plant.stopped = True
+            plant_thread.join(timeout=10)
         counter.stop_flag = True
         counter.join(timeout=2)
     try:
