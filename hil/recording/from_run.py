@@ -100,7 +100,7 @@ def channel_events(cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | Non
 
     def summary_events():
         if summary is not None:
-            yield cfg.duration_ns, P_SUMMARY, sc.SUMMARY, {k: v for k, v in summary.items() if k != "design"}
+            yield _end_ns(cfg, summary), P_SUMMARY, sc.SUMMARY, {k: v for k, v in summary.items() if k != "design"}
 
     key = lambda e: (e[0], e[1])  # noqa: E731
     yield from heapq.merge(truth_events(), internal_events(), sorted(timing_events(), key=key), summary_events(),
@@ -142,7 +142,7 @@ def send_run_channels(sink, cfg, ts: dict[str, np.ndarray], summary: dict[str, A
         if s.get("design") is not None:
             sink.attach("design.json", "application/json", json.dumps(s["design"], indent=2, default=str))
         sink.attach("summary.json", "application/json", json.dumps(s, indent=2, default=str),
-                    cfg.duration_ns + time_offset_ns)
+                    _end_ns(cfg, summary) + time_offset_ns)
     return n
 
 
@@ -174,5 +174,11 @@ def write_simulation_trace(path: str | Path, cfg, ts: dict[str, np.ndarray], sum
                 frames.record(obj, t, t)
             else:
                 w.write(topic, t, obj)
-        w.attach("summary.json", "application/json", json.dumps(summary, indent=2, default=str), cfg.duration_ns)
+        w.attach("summary.json", "application/json", json.dumps(summary, indent=2, default=str), _end_ns(cfg, summary))
         return dict(w.counts)
+
+
+def _end_ns(cfg, summary: dict[str, Any] | None) -> int:
+    """When the run ended: its summary's duration (an interrupted run ends early), else the configured one."""
+    d = (summary or {}).get("duration_s")
+    return int(round(d * 1e9)) if isinstance(d, int | float) else cfg.duration_ns

@@ -155,5 +155,9 @@ def test_sigint_stops_everything_and_keeps_what_ran(tmp_path):
     assert s["duration_s"] < 60.0 and s["bound_holds"] is True
     t = read_trace(trace)
     assert t.complete  # finalized with its index
-    assert len(t.topic("/plant/truth")) > 0 and len(t.topic("/firmware/internals")) == s["run"]["ticks_executed"]
+    # the last SYNC may have gone out without its sample being computed
+    assert s["samples"] in (s["run"]["ticks_executed"], s["run"]["ticks_executed"] - 1)
+    assert len(t.topic("/plant/truth")) > 0 and len(t.topic("/firmware/internals")) == s["samples"]
+    # nothing stamped after the run ended (the last SYNC may be one period past the plant's end)
+    assert t.last_ns <= round(s["duration_s"] * 1e9) + cfg.lower_period_ns
     assert s["bus"]["frames_per_id"]["0x080"] == s["run"]["ticks_executed"]
