@@ -9,7 +9,7 @@ from typing import Any
 
 from firmware_model.trajectory import Trajectory
 
-from .common import check_nonnegative, check_period, check_positive, norm
+from .common import bind_model, check_nonnegative, check_period, check_positive, norm
 
 
 @dataclass(frozen=True)
@@ -64,13 +64,7 @@ class _Ch2Base:
     def __init__(
         self, model: Any, phi_hat: Sequence[float], trajectory: Trajectory, period_ns: int, lam: float
     ):
-        if trajectory.n != model.n:
-            raise ValueError(f"trajectory has {trajectory.n} joints, the model {model.n}")
-        self.model = model
-        self.phi_hat = tuple(float(v) for v in phi_hat)
-        self.trajectory = trajectory
-        self.n = model.n
-        self.lower_period_ns = period_ns
+        bind_model(self, model, phi_hat, trajectory, period_ns)
         self._lam = lam
 
     def _reset_telemetry(self) -> None:

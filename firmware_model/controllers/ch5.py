@@ -16,7 +16,7 @@ import numpy as np
 from firmware_model.linear import Ch5Linear, ch5_linear
 from firmware_model.trajectory import Trajectory
 
-from .common import check_nonnegative, check_period, check_positive, norm, weight_z
+from .common import bind_model, check_nonnegative, check_period, check_positive, norm, weight_z
 
 
 @dataclass(frozen=True)
@@ -68,14 +68,9 @@ class Ch5DigitalRobust:
     upper_ratio = 1
 
     def __init__(self, model: Any, phi_hat: Sequence[float], trajectory: Trajectory, params: Ch5Params):
-        if trajectory.n != model.n:
-            raise ValueError(f"trajectory has {trajectory.n} joints, the model {model.n}")
-        self.model = model
-        self.phi_hat = tuple(float(v) for v in phi_hat)
-        self.trajectory = trajectory
+        bind_model(self, model, phi_hat, trajectory, params.period_ns)
         self.params = params
-        self.n = n = model.n
-        self.lower_period_ns = params.period_ns
+        n = self.n
         p = params
         T = p.period_ns * 1e-9
         self.linear: Ch5Linear = ch5_linear(n, T, p.lam, p.k1, p.k2, p.q1, p.q2, p.q3)

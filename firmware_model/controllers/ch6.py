@@ -14,6 +14,7 @@ from typing import Any
 from firmware_model.trajectory import Trajectory
 
 from .common import (
+    bind_model,
     block_norms_gain,
     check_nonnegative,
     check_period,
@@ -127,6 +128,18 @@ def _robust(M, s, ns: float, W_gain: float, n: int) -> list[float]:
     return [f * sum(M[r][c] * s[c] for c in range(n)) for r in range(n)]
 
 
+def _bind_robust(ctrl: Any, params: Any) -> None:
+    """What both Ch.6 schemes take from their parameters: the upper-loop computation (6.14)-(6.16),
+    (6.24), (6.53) and the constants of u_R (6.22)-(6.23)."""
+    ctrl.params = params
+    ctrl._upper = _UpperLoop(ctrl.model, ctrl.phi_hat, params.lam, params.a)
+    ctrl._lam = params.lam
+    ctrl._delta = params.delta
+    ctrl._p = params.p
+    ctrl._k = params.k
+    ctrl._inv_alpha = 1.0 / params.alpha
+
+
 class Ch6Hierarchical:
     """Two-rate controller of Fig. 6.1.
 
@@ -141,22 +154,10 @@ class Ch6Hierarchical:
     params_type = Ch6Params
 
     def __init__(self, model: Any, phi_hat: Sequence[float], trajectory: Trajectory, params: Ch6Params):
-        if trajectory.n != model.n:
-            raise ValueError(f"trajectory has {trajectory.n} joints, the model {model.n}")
-        self.model = model
-        self.phi_hat = tuple(float(v) for v in phi_hat)
-        self.trajectory = trajectory
-        self.params = params
-        self.n = model.n
-        self.lower_period_ns = params.lower_period_ns
+        bind_model(self, model, phi_hat, trajectory, params.lower_period_ns)
         self.upper_ratio = params.upper_ratio
         self.upper_period_ns = params.upper_period_ns
-        self._upper = _UpperLoop(model, self.phi_hat, params.lam, params.a)
-        self._lam = params.lam
-        self._delta = params.delta
-        self._p = params.p
-        self._k = params.k
-        self._inv_alpha = 1.0 / params.alpha
+        _bind_robust(self, params)
         self.reset()
 
     def reset(self) -> None:
@@ -260,20 +261,8 @@ class Ch6NonHierarchical:
     def __init__(
         self, model: Any, phi_hat: Sequence[float], trajectory: Trajectory, params: Ch6NonHierarchicalParams
     ):
-        if trajectory.n != model.n:
-            raise ValueError(f"trajectory has {trajectory.n} joints, the model {model.n}")
-        self.model = model
-        self.phi_hat = tuple(float(v) for v in phi_hat)
-        self.trajectory = trajectory
-        self.params = params
-        self.n = model.n
-        self.lower_period_ns = params.period_ns
-        self._upper = _UpperLoop(model, self.phi_hat, params.lam, params.a)
-        self._lam = params.lam
-        self._delta = params.delta
-        self._p = params.p
-        self._k = params.k
-        self._inv_alpha = 1.0 / params.alpha
+        bind_model(self, model, phi_hat, trajectory, params.period_ns)
+        _bind_robust(self, params)
         self._lag = bool(params.computation_lag)
         self.reset()
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 
 def norm(v: Sequence[float]) -> float:
@@ -67,3 +68,15 @@ def check_nonnegative(name: str, value: float) -> float:
     if not (value >= 0.0) or math.isinf(value):
         raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
     return float(value)
+
+
+def bind_model(ctrl: Any, model: Any, phi_hat: Sequence[float], trajectory: Any, period_ns: int) -> None:
+    """The attributes every controller has: the injected model at phi_hat, the desired trajectory,
+    n and the (lower-loop) period; refuses a trajectory for another number of joints."""
+    if trajectory.n != model.n:
+        raise ValueError(f"trajectory has {trajectory.n} joints, the model {model.n}")
+    ctrl.model = model
+    ctrl.phi_hat = tuple(float(v) for v in phi_hat)
+    ctrl.trajectory = trajectory
+    ctrl.n = model.n
+    ctrl.lower_period_ns = period_ns
