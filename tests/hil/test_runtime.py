@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import copy
 import os
-import uuid
 from pathlib import Path
 
 import pytest
@@ -20,15 +19,9 @@ EXAMPLES = Path(__file__).resolve().parents[2] / "hil" / "examples"
 
 
 @pytest.fixture(autouse=True)
-def private_bus_dir(tmp_path, monkeypatch):
-    # the local bus sockets of this test live in its own directory (children inherit the variable)
-    d = Path("/tmp") / f"hilt-{uuid.uuid4().hex[:8]}"
-    d.mkdir()
-    monkeypatch.setenv("HIL_BUS_DIR", str(d))
-    yield
-    for p in d.iterdir():
-        p.unlink()
-    d.rmdir()
+def _private_bus_dir(bus_dir):
+    # hubs of these tests live in the session's own socket directory (tests/conftest.py)
+    return bus_dir
 
 
 def short_config(tmp_path: Path, name: str, duration: float, **changes) -> config.RunConfig:

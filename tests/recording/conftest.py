@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -33,15 +30,3 @@ def sim_trace(sim, tmp_path_factory) -> Path:
     return record_simulation(tmp_path_factory.mktemp("sim"), sim.cfg, sim.ts, sim.summary, chunk_size=2048)
 
 
-@pytest.fixture(scope="session")
-def bus_dir():
-    """A private local-bus socket directory for the hub tests (short path: AF_UNIX limits)."""
-    d = tempfile.mkdtemp(prefix="hilrec")
-    old = os.environ.get("HIL_BUS_DIR")
-    os.environ["HIL_BUS_DIR"] = d
-    yield Path(d)
-    if old is None:
-        os.environ.pop("HIL_BUS_DIR", None)
-    else:
-        os.environ["HIL_BUS_DIR"] = old
-    shutil.rmtree(d, ignore_errors=True)

@@ -6,10 +6,8 @@ import itertools
 import json
 import os
 import select
-import shutil
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -22,17 +20,9 @@ _names = itertools.count()
 
 
 @pytest.fixture(scope="session", autouse=True)
-def bus_dir():
-    """Every hub and node of these tests (and their subprocesses) use a private, short socket directory."""
-    d = tempfile.mkdtemp(prefix="hilbus")
-    old = os.environ.get("HIL_BUS_DIR")
-    os.environ["HIL_BUS_DIR"] = d
-    yield Path(d)
-    if old is None:
-        os.environ.pop("HIL_BUS_DIR", None)
-    else:
-        os.environ["HIL_BUS_DIR"] = old
-    shutil.rmtree(d, ignore_errors=True)
+def _private_bus_dir(bus_dir):
+    """Every hub and node of these tests uses the session's private socket directory (tests/conftest.py)."""
+    return bus_dir
 
 
 @pytest.fixture
