@@ -195,29 +195,25 @@ class LocalBus(can.BusABC):
                 except BlockingIOError:
                     return
 
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+    def _take(self) -> can.Message | None:
+        """A frame queued during a blocked send, else one from the socket, else None (no waiting)."""
         with self._rlock:
             if self._pending:
-                return self._pending.popleft(), False
+                return self._pending.popleft()
             try:
-                return self._read_one(), False
+                return self._read_one()
             except BlockingIOError:
-                pass
-        if timeout is not None and timeout <= 0:
-            return None, False
+                return None
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        msg = self._take()
+        if msg is not None or (timeout is not None and timeout <= 0):
+            return msg, False
         try:
             events = self._rpoll.poll(None if timeout is None else timeout * 1000.0)
         except OSError as e:
             raise can.CanOperationError(f"{self.channel_info}: poll failed: {e.strerror}", e.errno) from None
-        if not events:
-            return None, False
-        with self._rlock:
-            if self._pending:
-                return self._pending.popleft(), False
-            try:
-                return self._read_one(), False
-            except BlockingIOError:
-                return None, False
+        return (self._take() if events else None), False
 
     # --- sending --------------------------------------------------------------------------------------
 
