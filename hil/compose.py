@@ -1,188 +1,184 @@
-"""Composition: builds the plant, the firmware's controller and its design table from a RunConfig.
-The only place where plant_sim and firmware_model meet."""
+"""Composition: builds the plant, the firmware's controller and its design from a RunConfig.
+The only place where plant_sim and firmware_model meet.
+
+The design is the expensive step (worst cases sampled over the parameter ranges: seconds). It is
+computed once per distinct design input and cached as JSON (`design_of(cfg)`; `HIL_CACHE_DIR`, else
+`$XDG_CACHE_HOME/hil-emulator`, else `~/.cache/hil-emulator`), keyed by the content hash of what the design
+reads (arm, trajectory, firmware constants, design options, duration) and of the design code itself,
+so a sweep over timing keys or a `hil run` never recomputes it. `hil run` computes it once and hands
+the JSON to its child processes (`load_design`).
+"""
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-from typing import Any
+import hashlib
+import json
+import os
+from pathlib import Path
 
-from firmware_model import controllers as ctl
 from firmware_model import trajectory as trj
-from firmware_model.design.table import DesignError, DesignTable
+from firmware_model.design.table import DesignError
 from plant_sim.models import get_model
 from plant_sim.sensors import Encoder, TorqueActuator
 
+from . import __version__
 from .config import RunConfig
-from .errors import ConfigError
+from .errors import ConfigError, HilError
 from .nodes import FirmwareCore, GroundTruth, PlantCore
-
-# design-table entry -> config key that the user would change, for one-line errors
-_DESIGN_KEYS = {"ch5_digital_robust": "firmware.omega_d", "ch6_hierarchical": "firmware.eps",
-                "ch6_nonhierarchical": "firmware.eps"}  # fmt: skip
+from .schemes import REGISTRY, Design, DesignInputs, Scheme
 
 
-@dataclass
-class Design:
-    table: DesignTable
-    bound: dict[str, Any]  # error_bound, velocity_bound, error_norm_definition, basis
-    controller_params: Any
+def scheme_of(cfg: RunConfig) -> Scheme:
+    return REGISTRY[cfg.scheme]
 
 
 def model_of(cfg: RunConfig):
-    return get_model(cfg.model_name)
+    return get_model(cfg.arm.model)
 
 
 def trajectory_of(cfg: RunConfig) -> trj.Trajectory:
-    spec = {k: v for k, v in cfg.raw["trajectory"].items() if v is not None}
     try:
-        return trj.build(spec, cfg.n)
+        return trj.build(dict(cfg.trajectory), cfg.n)
     except ValueError as e:
         raise ConfigError(f"{cfg.path}: trajectory: {e}") from None
 
 
 def encoders_of(cfg: RunConfig) -> list[Encoder]:
-    return [Encoder(c) for c in cfg.counts_per_rev]
+    return [Encoder(c) for c in cfg.drives.counts_per_rev]
 
 
 def actuators_of(cfg: RunConfig) -> list[TorqueActuator]:
-    return [TorqueActuator(r, cfg.torque_unit, max_counts=m) for r, m in zip(cfg.rated_torque_nm, cfg.max_torque_counts)]
+    d = cfg.drives
+    return [TorqueActuator(r, d.torque_unit, max_counts=m) for r, m in zip(d.rated_torque_nm, d.max_torque_counts)]
 
 
-def design_of(cfg: RunConfig) -> Design:
+def design_inputs(cfg: RunConfig) -> DesignInputs:
+    a, d = cfg.arm, cfg.design
+    return DesignInputs(
+        model=model_of(cfg), nominal=a.nominal_physical(), ranges=a.uncertain_ranges(), period_ns=cfg.lower_period_ns,
+        upper_ratio=cfg.upper_ratio, duration_s=cfg.duration_ns * 1e-9, trajectory=trajectory_of(cfg),
+        theta_max=a.limits.theta_max, dtheta_max=a.limits.dtheta_max, ddtheta_max=a.limits.ddtheta_max,
+        initial_error=a.initial_error, initial_velocity_error=a.initial_velocity_error, params=cfg.firmware.params,
+        overrides=d.overrides, printed=d.printed, samples=d.samples, seed=d.seed, accel_set=d.accel_set,
+    )  # fmt: skip
+
+
+# --- the design, computed once -------------------------------------------------------------------------------
+
+
+def design_of(cfg: RunConfig, *, cache: bool = True) -> Design:
+    """The design of `cfg`, from the cache when its inputs were designed before (cache=False: always compute)."""
+    path = _cache_path(cfg) if cache else None
+    if path is not None and path.is_file():
+        try:
+            return Design.from_json(json.loads(path.read_text()), scheme_of(cfg))
+        except (OSError, ValueError, KeyError, TypeError):
+            pass  # unreadable or from another format: recompute and replace it
+    design = compute_design(cfg)
+    if path is not None:
+        _write_atomic(path, json.dumps(design.to_json()))
+    return design
+
+
+def compute_design(cfg: RunConfig) -> Design:
+    scheme = scheme_of(cfg)
     try:
-        return _design(cfg)
+        return scheme.design(design_inputs(cfg))
     except DesignError as e:
-        key = _DESIGN_KEYS.get(cfg.scheme, "firmware")
-        raise ConfigError(f"{cfg.path}: {key}: {e}") from None
+        raise ConfigError(f"{cfg.path}: {scheme.design_key}: {e}") from None
     except ValueError as e:
         raise ConfigError(f"{cfg.path}: design: {e}") from None
 
 
-def _design(cfg: RunConfig) -> Design:
-    model = model_of(cfg)
-    traj = trajectory_of(cfg)
-    fw = cfg.firmware
-    d = cfg.raw["design"]
-    lim = cfg.raw["arm"]["limits"]
-    common = dict(overrides=d["overrides"], printed=d["printed"], samples=d["samples"], seed=d["seed"])
-    nominal, ranges = cfg.nominal_physical(), _uncertain_ranges(cfg)
-    T = cfg.lower_period_ns * 1e-9
-    duration = cfg.duration_ns * 1e-9
-    scheme = cfg.scheme
-    if scheme == "ch5_digital_robust":
-        from firmware_model.design.ch5 import design_ch5
-
-        lam = fw["lam"]
-        e0 = cfg.per_joint("arm.initial_error") + [lam * v for v in cfg.per_joint("arm.initial_velocity_error")]
-        tab = design_ch5(
-            model, nominal, ranges, T=T, lam=lam, k1=fw["k1"], k2=fw["k2"], q1=fw["q1"], q2=fw["q2"], q3=fw["q3"],
-            theta_max=lim["theta_max"], dtheta_max=lim["dtheta_max"], ddtheta_max=lim["ddtheta_max"],
-            omega_d=fw["omega_d"], omega_0=fw["omega_0"], e0=e0, trajectory=traj, duration=duration,
-            w=fw["w"], kappa=fw["kappa"], zeta=fw["zeta"], accel_set=d["accel_set"], **common,
-        )  # fmt: skip
-        zeta = fw["zeta"] if fw["zeta"] is not None else tab.value("zeta_bound")
-        params = ctl.Ch5Params(
-            period_ns=cfg.lower_period_ns, lam=lam, k1=fw["k1"], k2=fw["k2"], q1=fw["q1"], q2=fw["q2"], q3=fw["q3"],
-            alpha_m=tab.value("alpha_m"), g_bar=tab.value("g_bar"), w=tab.value("w"), zeta=zeta, kappa=fw["kappa"],
-        )  # fmt: skip
-        bound = {
-            "error_bound": tab.value("omega"),
-            "velocity_bound": None,
-            "error_norm_definition": "||[theta - theta_M; lam (dtheta - dtheta_M)]||, continuous time",
-            "basis": "Theorem 5.2 (5.101): ||e(t)|| < omega = max(omega_d, eps_0 + eps_t)",
-        }
-        return Design(tab, bound, params)
-    if scheme in ("ch6_hierarchical", "ch6_nonhierarchical"):
-        from firmware_model.design.ch6 import design_ch6
-
-        hier = scheme == "ch6_hierarchical"
-        T_low = T * cfg.upper_ratio if hier else T
-        tab = design_ch6(
-            model, nominal, ranges, T=T_low, T_high=T if hier else None, lam=fw["lam"], eps=fw["eps"], k=fw["k"],
-            p=fw["p"], theta_max=lim["theta_max"], dtheta_max=lim["dtheta_max"], ddtheta_max=lim["ddtheta_max"],
-            trajectory=traj, duration=duration, **common,
-        )  # fmt: skip
-        a = tuple(tab.value("a"))
-        if hier:
-            params = ctl.Ch6Params(
-                lower_period_ns=cfg.lower_period_ns, upper_ratio=cfg.upper_ratio, lam=fw["lam"], alpha=tab.value("alpha"),
-                a=a, k=fw["k"], eps=fw["eps"], rho=tab.value("rho"), p=fw["p"],
-            )  # fmt: skip
-            basis = "Theorem 6.1 (6.46)-(6.47), lower loop assumed continuous"
-        else:
-            params = ctl.Ch6NonHierarchicalParams(
-                period_ns=cfg.lower_period_ns, lam=fw["lam"], alpha=tab.value("alpha"), a=a, k=fw["k"], eps=fw["eps"],
-                rho=0.0, p=fw["p"], computation_lag=fw["computation_lag"],
-            )  # fmt: skip
-            basis = ("design precision of Theorem 6.1 applied to a single-rate sampled loop: "
-                     "not guaranteed by the theory (its lower loop is continuous)")  # fmt: skip
-        bound = {
-            "error_bound": fw["eps"],
-            "velocity_bound": 2.0 * fw["lam"] * fw["eps"],
-            "error_norm_definition": "||theta - theta_d||, continuous time; velocity ||dtheta - dtheta_d||",
-            "basis": basis,
-        }
-        return Design(tab, bound, params)
-    # Ch.2
-    from firmware_model.design.ch2 import design_ch2
-
-    adaptive = scheme == "ch2_adaptive_robust"
-    tab = design_ch2(model, nominal, ranges, eps_P=fw["eps_P"], eps_V=fw["eps_V"], theta_max=lim["theta_max"],
-                     adaptive=adaptive, **{**common, "overrides": {**d["overrides"],
-                     **({"gamma": fw["gamma"]} if fw.get("gamma") is not None else {})}})  # fmt: skip
-    if adaptive:
-        params = ctl.Ch2AdaptiveParams(
-            period_ns=cfg.lower_period_ns, eps_P=fw["eps_P"], eps_V=fw["eps_V"], eps=fw["adapt_eps"],
-            rho=fw["adapt_rho"], delta=fw["adapt_delta"], gamma0=fw["gamma0"],
-        )  # fmt: skip
-        basis = "Theorem 2.2 (2.25): after some finite time T (evaluated from metrics.bound_after_s)"
-    else:
-        params = ctl.Ch2Params(period_ns=cfg.lower_period_ns, eps_P=fw["eps_P"], eps_V=fw["eps_V"],
-                               gamma=tab.value("gamma"))  # fmt: skip
-        basis = "Theorem 2.1 (2.12), continuous-time analysis; run here as a naive sampled controller"
-    bound = {
-        "error_bound": fw["eps_P"],
-        "velocity_bound": fw["eps_V"],
-        "error_norm_definition": "||theta - theta_d||; velocity ||dtheta - dtheta_d||",
-        "basis": basis,
-    }
-    return Design(tab, bound, params)
+def save_design(design: Design, path: Path) -> None:
+    _write_atomic(path, json.dumps(design.to_json()))
 
 
-def _uncertain_ranges(cfg: RunConfig) -> dict[str, tuple[float, float]]:
-    return {k: (p.lo, p.hi) for k, p in cfg.parameters.items() if p.hi > p.lo}
+def load_design(cfg: RunConfig, path: str | Path) -> Design:
+    """A design handed over by `hil run` (the JSON `save_design` wrote for this very config)."""
+    try:
+        return Design.from_json(json.loads(Path(path).read_text()), scheme_of(cfg))
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise HilError(f"{path}: not a usable design file for {cfg.path}: {e}") from None
+
+
+def design_key(cfg: RunConfig) -> str:
+    """Content hash of everything the design reads, and of the design code."""
+    raw = cfg.raw
+    fw = {k: v for k, v in raw["firmware"].items() if k != "computation_delay_s"}  # not a design input
+    doc = {"version": __version__, "code": _code_digest(), "arm": raw["arm"], "trajectory": raw["trajectory"],
+           "firmware": fw, "design": raw["design"], "duration_s": raw["duration_s"]}  # fmt: skip
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=repr).encode()).hexdigest()
+
+
+def cache_dir() -> Path:
+    if os.environ.get("HIL_CACHE_DIR"):
+        return Path(os.environ["HIL_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "hil-emulator"
+
+
+def _cache_path(cfg: RunConfig) -> Path | None:
+    d = cache_dir() / "design"
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None  # no writable cache: compute every time
+    return d / f"{cfg.scheme}-{design_key(cfg)[:32]}.json"
+
+
+_CODE_DIGEST: list[str] = []
+
+
+def _code_digest() -> str:
+    """Digest of the design procedures' and schemes' source: a changed procedure never reuses old results."""
+    if not _CODE_DIGEST:
+        import firmware_model.design as fd
+
+        from . import schemes
+
+        h = hashlib.sha256()
+        for pkg in (fd, schemes):
+            for p in sorted(Path(pkg.__file__).parent.glob("*.py")):
+                h.update(p.name.encode())
+                h.update(p.read_bytes())
+        _CODE_DIGEST.append(h.hexdigest())
+    return _CODE_DIGEST[0]
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+
+
+# --- the two cores -------------------------------------------------------------------------------------------
 
 
 def controller_of(cfg: RunConfig, design: Design):
     model = model_of(cfg)
-    phi_hat = model.phi_from_physical(cfg.nominal_physical())
-    cls = ctl.SCHEMES[cfg.scheme]
-    return cls(model, phi_hat, trajectory_of(cfg), design.controller_params)
+    phi_hat = model.phi_from_physical(cfg.arm.nominal_physical())
+    return scheme_of(cfg).controller(model, phi_hat, trajectory_of(cfg), design.controller_params)
 
 
 def initial_state(cfg: RunConfig) -> tuple[list[float], list[float]]:
     q, dq, _ = trajectory_of(cfg).eval(0.0)
-    e = cfg.per_joint("arm.initial_error")
-    de = cfg.per_joint("arm.initial_velocity_error")
-    return [a + b for a, b in zip(q, e)], [a + b for a, b in zip(dq, de)]
+    return ([a + b for a, b in zip(q, cfg.arm.initial_error)], [a + b for a, b in zip(dq, cfg.arm.initial_velocity_error)])
 
 
 def plant_of(cfg: RunConfig, record: GroundTruth | None = None) -> PlantCore:
     model = model_of(cfg)
     q0, dq0 = initial_state(cfg)
-    friction = cfg.per_joint("plant.viscous_friction")
+    friction = list(cfg.plant.viscous_friction)
     return PlantCore(
-        model, model.phi_from_physical(cfg.real_physical()), integrator=cfg.raw["plant"]["integrator"],
-        substep_ns=cfg.substep_ns, q0=q0, dq0=dq0, encoders=encoders_of(cfg), actuators=actuators_of(cfg),
-        friction=friction if any(friction) else None, record=record,
+        model, model.phi_from_physical(cfg.arm.real_physical()), integrator=cfg.plant.integrator,
+        substep_ns=cfg.plant.substep_ns, q0=q0, dq0=dq0, encoders=encoders_of(cfg), actuators=actuators_of(cfg),
+        friction=friction if any(friction) else None, record=record, actuation=cfg.bus.actuation,
     )  # fmt: skip
 
 
 def firmware_of(cfg: RunConfig, design: Design, keep_telemetry: bool = True) -> FirmwareCore:
     return FirmwareCore(controller_of(cfg, design), encoders_of(cfg), actuators_of(cfg), keep_telemetry)
-
-
-def ticks(cfg: RunConfig) -> int:
-    """Number of lower-loop samples in [0, duration)."""
-    return math.ceil(cfg.duration_ns / cfg.lower_period_ns)

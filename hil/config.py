@@ -8,8 +8,9 @@ not a whole number of nanoseconds is an error, never silently rounded.
 
 from __future__ import annotations
 
+import copy
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -18,8 +19,9 @@ import yaml
 
 from .errors import ConfigError
 from .schema import Field, validate
+from .schemes import REGISTRY
 
-SCHEMES = ("ch5_digital_robust", "ch6_hierarchical", "ch6_nonhierarchical", "ch2_robust", "ch2_adaptive_robust")
+SCHEMES = tuple(REGISTRY)
 ARM_MODELS = ("two_link_planar", "three_dof")
 
 
@@ -155,6 +157,10 @@ SCHEMA = F(
             children={
                 "bound_after_s": F("float", default=0.0, minimum=0.0, doc="evaluate the bound from this time on"),
                 "ripple_window_s": _positive(default=0.040),
+                "max_overrun_fraction": F("float", default=0.001, minimum=0.0,
+                                          doc="bus runs: lower-loop overruns above this fraction of ticks degrade the verdict"),
+                "max_missed_feedback_fraction": F("float", default=0.001, minimum=0.0,
+                                                  doc="bus runs: feedback timeouts above this fraction of ticks degrade the verdict"),
             },
         ),
         "bus": F(
@@ -181,20 +187,12 @@ SCHEMA = F(
                 "cpus": F("ints", default=None, nullable=True, doc="[plant CPU, firmware CPU]"),
                 "spin_us": F("float", default=150.0, minimum=0.0),
                 "feedback_timeout_fraction": F("float", default=0.8, exclusive_minimum=0.0),
+                "handshake_timeout_s": _positive("longest wait for the other node at start-up", default=60.0),
+                "lockstep_timeout_s": _positive("lockstep: longest wait for the other node's frames of one tick", default=10.0),
             },
         ),
     },
 )
-
-# what each scheme needs from the `firmware` section
-REQUIRED_FIRMWARE_KEYS = {
-    "ch5_digital_robust": ("lam", "k1", "k2", "q1", "q2", "q3", "omega_d", "omega_0", "w"),
-    "ch6_hierarchical": ("upper_period_s", "lam", "eps", "k", "p"),
-    "ch6_nonhierarchical": ("lam", "eps", "k", "p"),
-    "ch2_robust": ("eps_P", "eps_V"),
-    "ch2_adaptive_robust": ("eps_P", "eps_V", "adapt_eps", "adapt_rho", "adapt_delta"),
-}
-
 
 @dataclass(frozen=True)
 class Parameter:
@@ -204,32 +202,23 @@ class Parameter:
     hi: float
 
 
-@dataclass
-class RunConfig:
-    path: str
-    raw: dict[str, Any]  # validated mapping, defaults filled in (the "fully resolved config")
-    name: str
-    n: int
-    model_name: str
+# --- typed sections: the only way the rest of the package reads a config --------------------------------
+
+
+@dataclass(frozen=True)
+class Limits:
+    theta_max: tuple[float, ...]  # rad, per joint
+    dtheta_max: tuple[float, ...]  # rad/s
+    ddtheta_max: tuple[float, ...]  # rad/s^2
+
+
+@dataclass(frozen=True)
+class ArmSection:
+    model: str
     parameters: dict[str, Parameter]
-    duration_ns: int
-    lower_period_ns: int
-    upper_ratio: int
-    substep_ns: int
-    computation_delay_ns: int
-    counts_per_rev: list[int]
-    rated_torque_nm: list[float]
-    torque_unit: float
-    max_torque_counts: list[int]
-    scheme: str
-
-    @property
-    def bus(self) -> dict[str, Any]:
-        return self.raw["bus"]
-
-    @property
-    def firmware(self) -> dict[str, Any]:
-        return self.raw["firmware"]
+    limits: Limits
+    initial_error: tuple[float, ...]
+    initial_velocity_error: tuple[float, ...]
 
     def real_physical(self) -> dict[str, float]:
         return {k: p.real for k, p in self.parameters.items()}
@@ -237,20 +226,151 @@ class RunConfig:
     def nominal_physical(self) -> dict[str, float]:
         return {k: p.nominal for k, p in self.parameters.items()}
 
-    def ranges(self) -> dict[str, tuple[float, float]]:
-        return {k: (p.lo, p.hi) for k, p in self.parameters.items()}
+    def uncertain_ranges(self) -> dict[str, tuple[float, float]]:
+        return {k: (p.lo, p.hi) for k, p in self.parameters.items() if p.hi > p.lo}
 
-    def per_joint(self, key_path: str) -> list[float]:
-        node: Any = self.raw
-        for part in key_path.split("."):
-            node = node[part]
-        return broadcast(node, self.n, f"{self.path}: {key_path}")
+
+@dataclass(frozen=True)
+class PlantSection:
+    integrator: str
+    substep_ns: int
+    viscous_friction: tuple[float, ...]
+    record_decimation: int
+
+
+@dataclass(frozen=True)
+class DriveSection:
+    """Sensors and actuators: the integers on the bus and their scaling."""
+
+    counts_per_rev: tuple[int, ...]
+    rated_torque_nm: tuple[float, ...]
+    torque_unit: float  # fraction of the rated torque per count
+    max_torque_counts: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class FirmwareSection:
+    scheme: str
+    period_ns: int  # lower-loop (or only) period T
+    upper_ratio: int  # upper period / lower period (1: single rate)
+    computation_delay_ns: int
+    params: dict[str, Any]  # the scheme's own constants (lam, k1, eps, ...), validated against its descriptor
+
+    @property
+    def upper_period_ns(self) -> int:
+        return self.period_ns * self.upper_ratio
+
+    def get(self, key: str, default: Any = None) -> Any:
+        v = self.params.get(key)
+        return default if v is None else v
+
+
+@dataclass(frozen=True)
+class DesignSection:
+    overrides: dict[str, Any]
+    printed: dict[str, Any]
+    samples: int
+    accel_set: str
+    seed: int
+
+
+@dataclass(frozen=True)
+class MetricsSection:
+    bound_after_ns: int
+    ripple_window_s: float
+    max_overrun_fraction: float
+    max_missed_feedback_fraction: float
+
+
+@dataclass(frozen=True)
+class BusSection:
+    transport: str
+    channel: str | None
+    bitrate: int
+    data_bitrate: int | None
+    layout: str
+    actuation: str  # on_receipt | next_sync
+    options: dict[str, Any]
+
+    @property
+    def fd(self) -> bool:
+        return self.layout == "fd"
+
+
+@dataclass(frozen=True)
+class RunSection:
+    mode: str
+    trace: bool
+    fifo_priority: int | None
+    cpus: tuple[int, ...] | None
+    spin_ns: int
+    feedback_timeout_fraction: float
+    handshake_timeout_s: float
+    lockstep_timeout_s: float
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    path: str
+    name: str
+    n: int
+    duration_ns: int
+    arm: ArmSection
+    trajectory: dict[str, Any]  # the trajectory spec (firmware_model.trajectory.build reads it)
+    plant: PlantSection
+    drives: DriveSection
+    firmware: FirmwareSection
+    design: DesignSection
+    metrics: MetricsSection
+    bus: BusSection
+    run: RunSection
+    raw: dict[str, Any] = field(repr=False)  # the validated mapping, defaults filled in: dump() and overrides only
+
+    # shorthands used on every path
+    @property
+    def scheme(self) -> str:
+        return self.firmware.scheme
+
+    @property
+    def lower_period_ns(self) -> int:
+        return self.firmware.period_ns
+
+    @property
+    def upper_ratio(self) -> int:
+        return self.firmware.upper_ratio
+
+    @property
+    def computation_delay_ns(self) -> int:
+        return self.firmware.computation_delay_ns
+
+    @property
+    def ticks(self) -> int:
+        """Number of lower-loop samples in [0, duration)."""
+        return -(-self.duration_ns // self.firmware.period_ns)
+
+    def with_overrides(self, overrides: dict[str, Any]) -> RunConfig:
+        """A new config with dotted keys replaced (`{"bus.channel": "x", "run.trace": False}`), validated
+        again from scratch, so an override can never produce a config a file could not."""
+        doc = copy.deepcopy(self.raw)
+        for key, value in overrides.items():
+            node = doc
+            parts = key.split(".")
+            for part in parts[:-1]:
+                if not isinstance(node.get(part), dict):
+                    raise ConfigError(f"{self.path}: {key}: no such config section")
+                node = node[part]
+            node[parts[-1]] = value
+        return from_mapping(doc, self.path)
 
 
 def seconds_to_ns(value: float, where: str) -> int:
+    """Seconds -> integer ns; a value that is not a whole number of ns is an error (only the float
+    representation error of the decimal the user wrote is absorbed, a few ulps of value * 1e9)."""
     ns = value * 1e9
+    if not math.isfinite(ns):
+        raise ConfigError(f"{where}: expected a finite number of seconds, got {value!r}")
     r = round(ns)
-    if abs(ns - r) > 1e-6 * max(1.0, abs(ns)) and abs(ns - r) > 1e-3:
+    if abs(ns - r) > max(1e-3, 4 * math.ulp(ns)):
         raise ConfigError(f"{where}: {value} s is not a whole number of nanoseconds")
     return int(r)
 
@@ -306,20 +426,46 @@ def shipped_examples() -> list[str]:
     return sorted(p.name for p in d.iterdir() if p.name.endswith(".yaml"))
 
 
-def load(path: str | Path) -> RunConfig:
-    p = resolve_path(path)
+class _StrictLoader(yaml.SafeLoader):
+    """safe_load that refuses a key given twice in one mapping (YAML says keys are unique; PyYAML keeps the last)."""
+
+
+def _no_duplicates(loader: _StrictLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
+    seen: dict[Any, yaml.Node] = {}
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        if key in seen:
+            m = key_node.start_mark
+            raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r} (first given on line "
+                                                    f"{seen[key].start_mark.line + 1})", m)  # fmt: skip
+        seen[key] = key_node
+    return loader.construct_mapping(node, deep=deep)
+
+
+_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _no_duplicates)
+
+
+def read_yaml(path: str | Path, shown: str | Path | None = None) -> Any:
+    """Parse a YAML file strictly (UTF-8, no duplicate keys); every problem is one ConfigError line."""
+    shown = path if shown is None else shown
     try:
-        text = p.read_text()
+        text = Path(path).read_bytes().decode("utf-8")
     except OSError as e:
-        raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+        raise ConfigError(f"{shown}: cannot read: {e.strerror}") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{shown}: not UTF-8 text (byte {e.start}: {e.reason})") from None
     try:
-        doc = yaml.safe_load(text)
+        return yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f":{mark.line + 1}:{mark.column + 1}" if mark else ""
         problem = getattr(e, "problem", None) or str(e).splitlines()[0]
-        raise ConfigError(f"{path}{where}: YAML syntax error: {problem}") from None
-    return from_mapping(doc, str(path))
+        what = "" if isinstance(e, yaml.constructor.ConstructorError) else "YAML syntax error: "
+        raise ConfigError(f"{shown}{where}: {what}{problem}") from None
+
+
+def load(path: str | Path) -> RunConfig:
+    return from_mapping(read_yaml(resolve_path(path), path), str(path))
 
 
 def from_mapping(doc: Any, path: str = "<config>") -> RunConfig:
@@ -354,12 +500,12 @@ def from_mapping(doc: Any, path: str = "<config>") -> RunConfig:
 
     fw = raw["firmware"]
     scheme = fw["scheme"]
-    for key in REQUIRED_FIRMWARE_KEYS[scheme]:
+    for key in REGISTRY[scheme].required:
         if fw.get(key) is None:
             raise ConfigError(f"{where('firmware.' + key)}: missing required field for scheme {scheme}")
     lower_ns = seconds_to_ns(fw["period_s"], where("firmware.period_s"))
     upper_ratio = 1
-    if scheme == "ch6_hierarchical":
+    if REGISTRY[scheme].multirate:
         upper_ns = seconds_to_ns(fw["upper_period_s"], where("firmware.upper_period_s"))
         if upper_ns % lower_ns != 0:
             raise ConfigError(
@@ -390,23 +536,50 @@ def from_mapping(doc: Any, path: str = "<config>") -> RunConfig:
     max_nm_list = broadcast(max_nm, n, where("actuators.max_torque_nm")) if max_nm is not None else rated
     max_counts = [int(math.floor(m / (r * unit) + 1e-9)) for m, r in zip(max_nm_list, rated)]
 
+    arm_raw = raw["arm"]
+    lim = arm_raw["limits"]
+    arm = ArmSection(
+        model=model.name,
+        parameters=parameters,
+        limits=Limits(*(tuple(broadcast(lim[k], n, where("arm.limits." + k))) for k in ("theta_max", "dtheta_max", "ddtheta_max"))),
+        initial_error=tuple(broadcast(arm_raw["initial_error"], n, where("arm.initial_error"))),
+        initial_velocity_error=tuple(broadcast(arm_raw["initial_velocity_error"], n, where("arm.initial_velocity_error"))),
+    )
+    pl = raw["plant"]
+    plant = PlantSection(pl["integrator"], substep_ns, tuple(broadcast(pl["viscous_friction"], n, where("plant.viscous_friction"))),
+                         pl["record_decimation"])  # fmt: skip
+    drives = DriveSection(tuple(cpr_list), tuple(rated), unit, tuple(max_counts))
+    params = {k: v for k, v in fw.items() if k not in ("scheme", "period_s", "upper_period_s", "computation_delay_s")}
+    firmware = FirmwareSection(scheme, lower_ns, upper_ratio, delay_ns, params)
+    d = raw["design"]
+    design = DesignSection(dict(d["overrides"]), dict(d["printed"]), d["samples"], d["accel_set"], d["seed"])
+    m = raw["metrics"]
+    metrics = MetricsSection(seconds_to_ns(m["bound_after_s"], where("metrics.bound_after_s")), m["ripple_window_s"],
+                             m["max_overrun_fraction"], m["max_missed_feedback_fraction"])
+    if metrics.bound_after_ns >= duration_ns:
+        raise ConfigError(f"{where('metrics.bound_after_s')}: {m['bound_after_s']} s leaves no samples to evaluate "
+                          f"(duration_s is {raw['duration_s']} s)")  # fmt: skip
+    b = raw["bus"]
+    bus = BusSection(b["transport"], b["channel"], b["bitrate"], b["data_bitrate"], b["layout"], b["actuation"], dict(b["options"]))
+    r = raw["run"]
+    run = RunSection(r["mode"], r["trace"], r["fifo_priority"], tuple(r["cpus"]) if r["cpus"] is not None else None,
+                     round(r["spin_us"] * 1000), r["feedback_timeout_fraction"], r["handshake_timeout_s"],
+                     r["lockstep_timeout_s"])  # fmt: skip
     return RunConfig(
         path=path,
-        raw=raw,
         name=raw["name"] or Path(path).stem,
         n=n,
-        model_name=model.name,
-        parameters=parameters,
         duration_ns=duration_ns,
-        lower_period_ns=lower_ns,
-        upper_ratio=upper_ratio,
-        substep_ns=substep_ns,
-        computation_delay_ns=delay_ns,
-        counts_per_rev=list(cpr_list),
-        rated_torque_nm=rated,
-        torque_unit=unit,
-        max_torque_counts=max_counts,
-        scheme=scheme,
+        arm=arm,
+        trajectory={k: v for k, v in raw["trajectory"].items() if v is not None},
+        plant=plant,
+        drives=drives,
+        firmware=firmware,
+        design=design,
+        metrics=metrics,
+        bus=bus,
+        run=run,
+        raw=raw,
     )
 
 

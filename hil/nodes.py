@@ -1,4 +1,4 @@
-"""Transport-agnostic cores of the two nodes. `hil simulate` drives them directly on a virtual
+"""Transport-agnostic cores of the two nodes, each owning its side of the tick (`hil.schedule`). `hil simulate` drives them directly on a virtual
 clock; the bus nodes (`hil plant`, `hil firmware`) drive the very same objects from frames, so a
 lockstep run makes the same calls in the same order and gives bit-identical numbers.
 
@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
+from time import perf_counter_ns
 from typing import Any
 
 from plant_sim.plant import Plant
@@ -42,9 +44,13 @@ class GroundTruth:
 
 
 class PlantCore:
+    """The plant's side of the schedule (`hil.schedule`): on_sync (SAMPLE) and on_command (ACTUATE)."""
+
     def __init__(self, model: Any, phi: Sequence[float], *, integrator: str, substep_ns: int, q0, dq0,
                  encoders: Sequence[Encoder], actuators: Sequence[TorqueActuator], friction=None,
-                 record: GroundTruth | None = None) -> None:  # fmt: skip
+                 record: GroundTruth | None = None, actuation: str = "on_receipt") -> None:  # fmt: skip
+        if actuation not in ("on_receipt", "next_sync"):
+            raise ValueError(f"actuation must be on_receipt or next_sync, got {actuation!r}")
         self.truth = record
         self.plant = Plant(
             model, phi, integrator=integrator, substep_ns=substep_ns, q0=q0, dq0=dq0, friction=friction,
@@ -52,26 +58,53 @@ class PlantCore:
         )  # fmt: skip
         if record is not None:
             record(0, list(q0), list(dq0), [0.0] * model.n)
-        #: (t_ns, counts, applied N*m) for every command applied
-        self.applied: list[tuple[int, list[int], list[float]]] = []
+        self.at_next_sync = actuation == "next_sync"
+        self.held: list[int] | None = None  # next_sync: the command waiting for the next SYNC
+        self.applied_t: list[int] = []  # instants at which a command took effect
 
-    def sample(self, t_ns: int) -> tuple[list[int], list[int]]:
-        """Integrate to t_ns and read the encoders (what a TPDO carries at SYNC)."""
+    @property
+    def t_ns(self) -> int:
+        return self.plant.t_ns
+
+    def on_sync(self, t_ns: int) -> tuple[list[int], list[int]]:
+        """SAMPLE at SYNC t_ns: apply the held command (CiA 402 synchronous mode: the command received in
+        period k-1 takes effect at SYNC k), integrate to t_ns, read the encoders (what the TPDOs carry)."""
+        if self.held is not None:
+            self._apply(t_ns, self.held)
+            self.held = None
         self.plant.advance_to(t_ns)
         return self.plant.sample()
 
-    def apply(self, t_ns: int, counts: Sequence[int]) -> None:
-        """The torque command takes effect at t_ns (arrival, or the SYNC after it)."""
+    def on_command(self, t_ns: int, counts: Sequence[int]) -> bool:
+        """ACTUATE: a complete torque command received at t_ns. Returns True if it took effect now."""
+        if self.at_next_sync:
+            self.held = list(counts)
+            return False
+        self._apply(t_ns, counts)
+        return True
+
+    def _apply(self, t_ns: int, counts: Sequence[int]) -> None:
         self.plant.advance_to(t_ns)
         self.plant.apply_torque_counts(counts)
-        self.applied.append((t_ns, list(counts), self.plant.u))
+        self.applied_t.append(t_ns)
 
     def finish(self, t_ns: int) -> None:
         self.plant.advance_to(t_ns)
 
 
+@dataclass(frozen=True)
+class StepTiming:
+    """Measured compute time of one tick's phases (ns, perf_counter); upper_ns is None on ticks without it."""
+
+    upper_ns: int | None
+    lower_ns: int
+
+
+TELEMETRY_KEYS = ("e", "de", "s", "switching_gain", "weight", "u_linearizing", "u_robust", "u")
+
+
 class FirmwareCore:
-    """The firmware's sample: counts in, controller update(s), counts out."""
+    """The firmware's side of the schedule (COMPUTE): counts in, controller update(s), counts out."""
 
     def __init__(self, controller: Any, encoders: Sequence[Encoder], actuators: Sequence[TorqueActuator],
                  keep_telemetry: bool = True) -> None:  # fmt: skip
@@ -81,6 +114,7 @@ class FirmwareCore:
         self.ratio = controller.upper_ratio
         self.period_ns = controller.lower_period_ns
         self.keep = keep_telemetry
+        self.log_k: list[int] = []
         self.log_t: list[int] = []
         self.log_pos: list[list[int]] = []
         self.log_vel: list[list[int]] = []
@@ -93,27 +127,28 @@ class FirmwareCore:
         dq = [e.counts_s_to_rad_s(v) for e, v in zip(self.encoders, vel)]
         return q, dq
 
-    def update_upper(self, k: int, t_ns: int, pos: Sequence[int], vel: Sequence[int]) -> None:
+    def step(self, k: int, t_ns: int, pos: Sequence[int], vel: Sequence[int]) -> tuple[list[int], StepTiming]:
+        """One lower-loop tick: the upper loop first on the ticks it shares, then the lower loop; each timed."""
         q, dq = self.measure(pos, vel)
-        self.controller.update_upper(k // self.ratio, t_ns, q, dq)
-
-    def update_lower(self, k: int, t_ns: int, pos: Sequence[int], vel: Sequence[int]) -> list[int]:
-        q, dq = self.measure(pos, vel)
-        u = self.controller.update_lower(k, t_ns, q, dq)
+        ctrl = self.controller
+        c0 = perf_counter_ns()
+        upper = None
+        if k % self.ratio == 0:
+            ctrl.update_upper(k // self.ratio, t_ns, q, dq)
+            c1 = perf_counter_ns()
+            upper = c1 - c0
+            c0 = c1
+        u = ctrl.update_lower(k, t_ns, q, dq)
         for x in u:
             if not math.isfinite(x):
                 raise FloatingPointError(f"controller produced a non-finite torque {u} at t={t_ns} ns")
         cmd = [a.from_nm(x) for a, x in zip(self.actuators, u)]
+        lower = perf_counter_ns() - c0
         if self.keep:
+            self.log_k.append(k)
             self.log_t.append(t_ns)
             self.log_pos.append(list(pos))
             self.log_vel.append(list(vel))
             self.log_cmd.append(cmd)
-            self.log_telemetry.append(self.controller.telemetry())
-        return cmd
-
-    def step(self, k: int, t_ns: int, pos: Sequence[int], vel: Sequence[int]) -> list[int]:
-        """One lower-loop tick, running the upper loop first on the ticks it shares."""
-        if k % self.ratio == 0:
-            self.update_upper(k, t_ns, pos, vel)
-        return self.update_lower(k, t_ns, pos, vel)
+            self.log_telemetry.append(ctrl.telemetry())
+        return cmd, StepTiming(upper, lower)

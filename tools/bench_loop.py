@@ -1,4 +1,4 @@
-"""Periodic-loop timing benchmark (not a test): wake-up lateness of hil.clock.RealtimeTicker.
+"""Periodic-loop timing benchmark (not a test): wake-up lateness of hil.runtime.clock.RealtimeTicker.
 
     python -m tools.bench_loop                                  # 0.5 ms, 20k cycles, method auto
     python -m tools.bench_loop --method sleep --spin-us 0       # plain absolute sleep
@@ -7,7 +7,7 @@
 
 Prints lateness p50/p99/max (woke - absolute deadline), cycles later than --late-us, overruns
 (skipped ticks), and the loop's CPU use (process CPU time / wall time). Real-time settings are
-best-effort (hil.rt.configure): what could not be applied is printed, the run goes on.
+best-effort (hil.runtime.rt.configure): what could not be applied is printed, the run goes on.
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ import subprocess
 import sys
 import time
 
-from hil import rt
-from hil.clock import DEFAULT_SPIN_NS, LoopStats, RealtimeTicker, monotonic_ns
+from hil.runtime import rt
+from hil.runtime.clock import DEFAULT_SPIN_NS, LoopStats, RealtimeTicker, monotonic_ns
 
 
 def _busy_neighbour(cpu: int | None) -> subprocess.Popen:

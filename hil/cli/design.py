@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 from .. import compose
@@ -19,9 +20,9 @@ def run(args) -> int:
     cfg = cfgmod.load(args.config)
     d = compose.design_of(cfg)
     if args.json:
-        print(json.dumps({"config": cfg.name, "scheme": cfg.scheme, "bound": d.bound, **d.table.to_dict()}, indent=2))
+        print(json.dumps({"config": cfg.name, "scheme": cfg.scheme, "bound": dataclasses.asdict(d.bound), **d.table.to_dict()}, indent=2))
     else:
         print(d.table.format_text())
         print()
-        print(f"bound for runs: {d.bound['error_bound']}  ({d.bound['basis']})")
+        print(f"bound for runs: {d.bound.error_bound}  ({d.bound.basis})")
     return 0 if d.table.ok else 1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from .. import config as cfgmod
@@ -13,17 +14,13 @@ def _add(sub, role: str, helptext: str) -> None:
     p.add_argument("--transport", default="config", help="auto | socketcan | local | virtual | NAME")
     p.add_argument("--channel", default=None)
     p.add_argument("--mode", choices=("lockstep", "realtime"), default=None)
-    p.add_argument("--out", type=Path, default=Path("."), help="where the node saves its log (plant.pkl / firmware.pkl)")
-    p.add_argument("--ready-fd", type=int, default=None, help=argparse_suppress())
+    p.add_argument("--out", type=Path, default=Path("."), help="where the node saves its log (plant.log.npz / firmware.log.npz)")
+    p.add_argument("--ready-fd", type=int, default=None, help=argparse.SUPPRESS)
     p.add_argument("--cpu", type=int, default=None, help="pin to this CPU (real time)")
     p.add_argument("--fifo", type=int, default=None, help="SCHED_FIFO priority (real time)")
+    if role == "firmware":
+        p.add_argument("--design", type=Path, default=None, help="design.json written by `hil run` (default: compute or use the cache)")
     p.set_defaults(func=lambda a: run(role, a))
-
-
-def argparse_suppress():
-    import argparse
-
-    return argparse.SUPPRESS
 
 
 def add_parser(sub) -> None:
@@ -32,15 +29,25 @@ def add_parser(sub) -> None:
 
 
 def run(role: str, args) -> int:
+    import can
+
+    from ..errors import HilError
     from ..runtime import launcher
 
     cfg = cfgmod.load(args.config)
     if args.channel:
-        cfg.raw["bus"]["channel"] = args.channel
+        cfg = cfg.with_overrides({"bus.channel": args.channel})
     transport, channel, _ = launcher.resolve_transport(args.transport, cfg)
-    mode = args.mode or cfg.raw["run"]["mode"]
-    if role == "plant":
-        from ..runtime.plant_node import main
-    else:
+    mode = args.mode or cfg.run.mode
+    try:
+        if role == "plant":
+            from ..runtime.plant_node import main
+
+            return main(cfg, transport, channel, mode, args.out, args.ready_fd, args.cpu, args.fifo)
+        from .. import compose
         from ..runtime.firmware_node import main
-    return main(cfg, transport, channel, mode, args.out, args.ready_fd, args.cpu, args.fifo)
+
+        design = compose.load_design(cfg, args.design) if args.design else None
+        return main(cfg, transport, channel, mode, args.out, args.ready_fd, args.cpu, args.fifo, design)
+    except can.CanError as e:
+        raise HilError(f"bus failure on {channel}: {e}") from None

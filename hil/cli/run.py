@@ -15,30 +15,50 @@ def add_parser(sub) -> None:
     p.add_argument("--transport", default="config",
                    help="auto (socketcan if vcan0 exists, else local) | socketcan | local | virtual | NAME "
                         "(any python-can interface); default: bus.transport of the config (auto)")  # fmt: skip
-    p.add_argument("--channel", default=None, help="bus channel (default vcan0 / hil0)")
+    p.add_argument("--channel", default=None,
+                   help="join this shared channel (default: a private channel per run on the local bus, vcan0 on SocketCAN)")
     p.add_argument("--out", type=Path, default=None, help="output directory (default: runs/<config name>-<mode>)")
     p.add_argument("--no-trace", action="store_true", help="do not record trace.mcap (no recorder node on the bus)")
-    p.add_argument("--json", action="store_true", help="print summary.json")
+    p.add_argument("--no-cache", action="store_true", help="compute the design even if an identical one is cached")
+    p.add_argument("--json", action="store_true", help="print summary.json (only it) on stdout")
+    p.add_argument("--check", action="store_true", help="exit status 3 unless the verdict is ok (for scripts)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
+    from .. import compose
     from ..runtime import launcher
-    from .simulate import format_summary
+    from .simulate import check_status, format_summary, verdict_line
 
     cfg = cfgmod.load(args.config)
+    overrides = {}
     if args.channel:
-        cfg.raw["bus"]["channel"] = args.channel
-    mode = args.mode or cfg.raw["run"]["mode"]
+        from ..transports import TransportError, check_channel
+
+        try:
+            check_channel(args.channel)
+        except TransportError as e:
+            from ..errors import ConfigError
+
+            raise ConfigError(f"--channel: {e}") from None
+        overrides["bus.channel"] = args.channel
     if args.no_trace:
-        cfg.raw["run"]["trace"] = False
+        overrides["run.trace"] = False
+    if args.mode:
+        overrides["run.mode"] = args.mode
+    cfg = cfg.with_overrides(overrides) if overrides else cfg
+    mode = cfg.run.mode
     out = args.out if args.out is not None else Path("runs") / f"{cfg.name}-{mode}"
-    summary = launcher.run(cfg, mode, args.transport, out)
+    design = compose.design_of(cfg, cache=not args.no_cache)
+    summary = launcher.run(cfg, mode, args.transport, out, design=design, channel_given=bool(args.channel))
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
         print(format_summary(summary))
-        print(launcher.print_timing(summary))
-        trace = f", {out}/trace.mcap" if cfg.raw["run"]["trace"] else ""
+        from ..runtime.report import timing_text
+
+        print(timing_text(summary))
+        trace = f", {out}/trace.mcap" if cfg.run.trace else ""
         print(f"wrote {out}/summary.json, {out}/timeseries.npz{trace}")
-    return 130 if summary["run"]["interrupted"] else 0
+        print(verdict_line(summary))
+    return check_status(summary, args.check, summary["run"].get("exit_status", 0))

@@ -15,20 +15,36 @@ def add_parser(sub) -> None:
     p.add_argument("config", help="config YAML (or the name of a shipped example, see `hil examples`)")
     p.add_argument("--out", type=Path, default=None, help="output directory (default: runs/<config name>)")
     p.add_argument("--format", choices=("npz", "csv"), default="npz", help="time-series format (default npz)")
+    p.add_argument("--no-cache", action="store_true", help="compute the design even if an identical one is cached")
     p.add_argument("--json", action="store_true", help="print summary.json instead of the text summary")
+    p.add_argument("--check", action="store_true", help="exit status 3 unless the verdict is ok (for scripts)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
+    from .. import compose
+
     cfg = cfgmod.load(args.config)
     out = args.out if args.out is not None else Path("runs") / cfg.name
-    summary, written = simulate(cfg, out, args.format)
+    summary, written = simulate(cfg, out, args.format, design=compose.design_of(cfg, cache=not args.no_cache))
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
         print(format_summary(summary))
         print(f"wrote {', '.join(str(p) for p in written)}")
-    return 0
+        print(verdict_line(summary))
+    return check_status(summary, args.check)
+
+
+def verdict_line(summary: dict) -> str:
+    from ..verdict import line
+
+    return line(summary)
+
+
+def check_status(summary: dict, check: bool, default: int = 0) -> int:
+    """--check: 3 unless the verdict is ok."""
+    return 3 if check and summary.get("verdict") != "ok" else default
 
 
 def format_summary(s: dict) -> str:

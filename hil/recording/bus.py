@@ -1,13 +1,11 @@
-"""Opening a bus for the recorder and `hil trace replay`: the project's transport selector if it is
-installed (`hil.transports.select.open_bus`), else python-can directly (`can.Bus(interface=..., channel=...)`)."""
+"""Opening a bus for the recorder and `hil trace replay`, through the project's transport selector."""
 
 from __future__ import annotations
-
-import importlib
 
 import can
 
 from ..errors import HilError
+from ..transports.select import open_bus as _open_bus
 
 
 class BusOpenError(HilError):
@@ -16,15 +14,7 @@ class BusOpenError(HilError):
 
 def open_bus(transport: str, channel: str | None, **kwargs) -> can.BusABC:
     try:
-        select = importlib.import_module("hil.transports.select")
-    except ModuleNotFoundError as e:
-        if e.name not in ("hil.transports", "hil.transports.select"):
-            raise
-        select = None
-    try:
-        if select is not None and hasattr(select, "open_bus"):
-            return select.open_bus(transport, channel, **kwargs)
-        return can.Bus(interface=transport, channel=channel, **kwargs)
+        return _open_bus(transport, channel, **kwargs)
     except HilError:
         raise
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as e:

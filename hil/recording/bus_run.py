@@ -24,7 +24,8 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from .from_run import send_run_channels
+from . import schemas as sc
+from .from_run import _end_ns, send_run_channels
 from .recorder import RecorderProcess
 from .side import SideChannel
 
@@ -61,13 +62,27 @@ class BusRunRecording:
         return cls(proc, cfg, work, t0, out)
 
     def finish(self, ts: dict[str, Any], summary: dict[str, Any], *, timing: Iterable[dict[str, Any]] | None = None,
-               origin_monotonic_ns: int | None = None, truth_decimation: int = 1) -> Path:  # fmt: skip
-        """Send the run's channels and attachments, then finalize the trace; returns its path."""
+               origin_monotonic_ns: int | None = None, truth_decimation: int = 1,
+               events: Iterable[dict[str, Any]] = ()) -> Path:  # fmt: skip
+        """Send the run's channels, attachments and events, then finalize the trace; returns its path."""
         offset = 0 if origin_monotonic_ns is None else int(origin_monotonic_ns) - self.t0_ns
         try:
             with SideChannel(self.side_path, "launcher", blocking=True) as side:
                 send_run_channels(side, self.cfg, ts, summary, timing=timing, time_offset_ns=offset,
                                   truth_decimation=truth_decimation)  # fmt: skip
+                end = _end_ns(self.cfg, summary) + offset
+                for e in events:
+                    side.send(sc.EVENT, end, dict(e))
+        finally:
+            self.stop()
+        return self.path
+
+    def finish_events(self, events: Iterable[dict[str, Any]]) -> Path:
+        """A run that produced no results: record why, then finalize the frames recorded so far."""
+        try:
+            with SideChannel(self.side_path, "launcher", blocking=True) as side:
+                for e in events:
+                    side.send(sc.EVENT, 0, dict(e))
         finally:
             self.stop()
         return self.path

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from ..protocol import Layout, Scaling
+from ..schedule import LockstepFrames, Phase, Schedule
 from . import schemas as sc
 from .frames import FrameRecorder
 from .layouts import bitrates_for_config, protocol_metadata, scaling_for_config
@@ -56,9 +57,8 @@ def _lists(ts: dict[str, np.ndarray], pairs) -> list[tuple[str, list]]:
 def lockstep_timing(cfg, ts: dict[str, np.ndarray]) -> list[dict[str, Any]]:
     """The lockstep timing model per sample (see the module doc), with "t_ns" = the sample instant."""
     d = cfg.computation_delay_ns
-    T = cfg.lower_period_ns
-    return [{"t_ns": t, "k": t // T, "lateness_ns": 0, "compute_ns": d, "latency_ns": d, "overrun": False}
-            for t in np.asarray(ts["fw_t_ns"], dtype=np.int64).tolist()]
+    return [{"t_ns": t, "k": k, "lateness_ns": 0, "compute_ns": d, "latency_ns": d, "overrun": False}
+            for k, t in zip(_ticks(cfg, ts), np.asarray(ts["fw_t_ns"], dtype=np.int64).tolist())]
 
 
 def channel_events(cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | None, *,
@@ -69,7 +69,6 @@ def channel_events(cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | Non
     hil.timing.Cycle fields; None = the lockstep model."""
     if truth_decimation < 1:
         raise ValueError(f"truth_decimation must be >= 1, got {truth_decimation}")
-    T = cfg.lower_period_ns
     summary = _finite(summary) if summary is not None else None
     eb = summary.get("error_bound") if summary else None
     vb = summary.get("velocity_bound") if summary else None
@@ -85,9 +84,11 @@ def channel_events(cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | Non
     cmd = np.asarray(ts["torque_counts"], dtype=np.int64).tolist()
     fw_t = np.asarray(ts["fw_t_ns"], dtype=np.int64).tolist()
 
+    ks = _ticks(cfg, ts)
+
     def internal_events():
         for i, t in enumerate(fw_t):
-            yield t, P_INTERNALS, sc.INTERNALS, {"k": t // T, **{name: vals[i] for name, vals in internals},
+            yield t, P_INTERNALS, sc.INTERNALS, {"k": ks[i], **{name: vals[i] for name, vals in internals},
                                                  "torque_counts": cmd[i], "error_bound": eb, "velocity_bound": vb}
 
     rows = lockstep_timing(cfg, ts) if timing is None else timing
@@ -108,20 +109,21 @@ def channel_events(cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | Non
 
 
 def frame_events(cfg, ts: dict[str, np.ndarray], layout: Layout) -> Iterator[tuple[int, int, Any]]:
-    """(log_time, order, can.Message) of the frames a lockstep run sends, in bus order."""
-    T = cfg.lower_period_ns
-    d = cfg.computation_delay_ns
+    """(log_time, order, can.Message) of the frames a lockstep run sends, in bus order (`LockstepFrames`)."""
+    frames = LockstepFrames(Schedule.of(cfg), layout)
     pos = np.asarray(ts["pos_counts"], dtype=np.int64).tolist()
     vel = np.asarray(ts["vel_counts"], dtype=np.int64).tolist()
     cmd = np.asarray(ts["torque_counts"], dtype=np.int64).tolist()
-    for i, t in enumerate(np.asarray(ts["fw_t_ns"], dtype=np.int64).tolist()):
-        yield t, P_SAMPLE_FRAMES, layout.encode_time(t)
-        yield t, P_SAMPLE_FRAMES, layout.encode_sync((t // T) % 256)
-        for m in layout.encode_feedback(pos[i], vel[i]):
-            yield t, P_SAMPLE_FRAMES, m
-        yield t + d, P_COMMAND_FRAMES, layout.encode_time(t + d)
-        for m in layout.encode_command(cmd[i]):
-            yield t + d, P_COMMAND_FRAMES, m
+    order = {Phase.SAMPLE: P_SAMPLE_FRAMES, Phase.RELEASE: P_COMMAND_FRAMES}
+    for i, k in enumerate(_ticks(cfg, ts)):
+        for phase, t, m in frames.tick(k, pos[i], vel[i], cmd[i]):
+            yield t, order[phase], m
+
+
+def _ticks(cfg, ts: dict[str, np.ndarray]) -> list[int]:
+    if "fw_k" in ts:
+        return np.asarray(ts["fw_k"], dtype=np.int64).tolist()
+    return (np.asarray(ts["fw_t_ns"], dtype=np.int64) // cfg.lower_period_ns).tolist()  # time series of older runs
 
 
 def send_run_channels(sink, cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | None, *,
@@ -157,8 +159,8 @@ def write_simulation_trace(path: str | Path, cfg, ts: dict[str, np.ndarray], sum
         w.metadata("protocol", protocol_metadata(layout, scaling, bitrate, data_bitrate))
         write_run_facts(
             w, cfg, mode="simulate", time_base="virtual", design_table=summary.get("design"),
-            extra={"truth_decimation": str(cfg.raw["plant"]["record_decimation"] * truth_decimation),
-                   "substep_ns": str(cfg.substep_ns), "frame_id": FRAME_ID},
+            extra={"truth_decimation": str(cfg.plant.record_decimation * truth_decimation),
+                   "substep_ns": str(cfg.plant.substep_ns), "frame_id": FRAME_ID},
         )  # fmt: skip
         for text in notes or []:
             w.write(sc.EVENT, 0, {"level": "warning", "source": "recorder", "text": text})

@@ -22,13 +22,13 @@ _WIDTH_KEYS = ("pos_bits", "vel_bits", "torque_bits")
 
 def scaling_for_config(cfg) -> Scaling:
     """Per joint: encoder increments per revolution and N m per torque count."""
-    return Scaling(tuple(float(c) for c in cfg.counts_per_rev),
-                   tuple(r * cfg.torque_unit for r in cfg.rated_torque_nm))
+    return Scaling(tuple(float(c) for c in cfg.drives.counts_per_rev),
+                   tuple(r * cfg.drives.torque_unit for r in cfg.drives.rated_torque_nm))
 
 
 def layout_for_config(cfg, *, reuse: bool = False) -> Layout:
     """The layout a bus run of `cfg` uses (one-line ConfigError if the counts do not fit any width)."""
-    from ..runtime.common import layout_of  # noqa: PLC0415
+    from ..protocol.from_config import layout_of  # noqa: PLC0415
 
     try:
         return layout_of(cfg, reuse=reuse)
@@ -37,9 +37,8 @@ def layout_for_config(cfg, *, reuse: bool = False) -> Layout:
 
 
 def bitrates_for_config(cfg) -> tuple[int, int]:
-    bus = cfg.raw.get("bus") or {}
-    br = bus.get("bitrate") or DEFAULT_BITRATE
-    return br, bus.get("data_bitrate") or br
+    br = cfg.bus.bitrate or DEFAULT_BITRATE
+    return br, cfg.bus.data_bitrate or br
 
 
 def fit_layout(layout: Layout, pos: int, vel: int, torque: int) -> tuple[Layout, str | None]:

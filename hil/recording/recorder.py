@@ -1,7 +1,7 @@
 """The recorder process of bus runs: a listener node on the bus plus a side-channel socket, writing one MCAP trace.
 
     python -m hil.recording.recorder --out run/trace.mcap --transport socketcan --channel vcan0 \\
-        --side /tmp/hil-run/side.sock --config CFG [--clock virtual|monotonic] [--t0-ns N] [--ready-fd N]
+        --side /tmp/hil-run/side.sock --config CFG [--clock virtual|monotonic|time_origin] [--t0-ns N] [--ready-fd N]
 
 It runs in its own process because an MCAP chunk flush blocks for 10-24 ms, which must never land in
 a control loop. Two reader threads (bus frames, side-channel datagrams) feed a queue; the main thread
@@ -22,7 +22,9 @@ log_time of frames (metadata ``run.time_base``):
                       processes; default: the recorder's start). The interface's receive stamp
                       (CLOCK_REALTIME) is mapped onto CLOCK_MONOTONIC with the offset measured at start;
                       if that disagrees with the time the recorder got the frame by more than 1 s (the
-                      wall clock stepped), the recorder's own receive time is used.
+                      wall clock stepped), the recorder's own receive time is used;
+  --clock time_origin real-time `hil run`: monotonic as above, with t = 0 at the run start that the
+                      firmware's first TIME frame carries (frames before it are held, logged at t = 0).
 header.stamp of each frame is the interface's receive stamp as is. Side-channel messages carry the
 log_time their sender gave (nodes use the same clock and t0).
 """
@@ -420,4 +422,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from ..runtime.lifeline import hold
+
+    hold()  # started by `hil run`: die with it
     sys.exit(main())

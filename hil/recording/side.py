@@ -167,11 +167,6 @@ class SideChannel:
         return self._send_blocking(b"A" + marshal.dumps((name, media_type, bytes(data), int(log_time_ns)),
                                                          MARSHAL_VERSION))
 
-    def stop_recorder(self) -> bool:
-        """Ask the recorder to finalize the trace and exit (same as SIGTERM)."""
-        self.flush()
-        return self._send_blocking(b"S")
-
     def close(self) -> tuple[int, int]:
         """Flush, report (sent, dropped) to the recorder, close. Returns (sent, dropped)."""
         if not self.closed:

@@ -1,16 +1,21 @@
-"""What both bus nodes derive from the config: the frame layout, the bus, and run-file locations."""
+"""What both bus nodes share: the layout and bus of a config, node start-up, the log file names,
+and the bookkeeping of frames a node ignored."""
 
 from __future__ import annotations
 
-import math
 import os
-import pickle
+from collections import Counter
 from pathlib import Path
-from typing import Any
+
+import can
 
 from ..config import RunConfig
 from ..errors import HilError
-from ..protocol.layout import Layout, pick_widths
+from ..protocol.codec import COB_HEARTBEAT_BASE
+from ..protocol.from_config import layout_of  # noqa: F401 - the nodes' layout rule, re-exported
+
+PLANT_LOG = "plant.log.npz"
+FIRMWARE_LOG = "firmware.log.npz"
 
 NMT_COB = 0x000
 NMT_START = 0x01
@@ -18,51 +23,51 @@ NMT_STOP = 0x02
 NMT_STATE_OPERATIONAL = 0x05
 NMT_STATE_STOPPED = 0x04
 
-
-def max_counts(cfg: RunConfig) -> tuple[int, int, int]:
-    """Largest |counts| a run can put on the bus: position over twice the joint range (a tracking error
-    beyond the limits still has to be representable), velocity with a 4x margin over dtheta_max."""
-    th = cfg.per_joint("arm.limits.theta_max")
-    dth = cfg.per_joint("arm.limits.dtheta_max")
-    pos = max(math.ceil(2.0 * t * c / (2 * math.pi)) + 1 for t, c in zip(th, cfg.counts_per_rev))
-    vel = max(math.ceil(4.0 * v * c / (2 * math.pi)) + 1 for v, c in zip(dth, cfg.counts_per_rev))
-    return pos, vel, max(cfg.max_torque_counts)
+MAX_ANOMALY_EVENTS = 200  # the first ones are kept with their time; every one is counted
 
 
-def layout_of(cfg: RunConfig, reuse: bool = False) -> Layout:
-    name = cfg.bus["layout"]
-    widths = pick_widths(*max_counts(cfg), layout=name)
-    return Layout.build(cfg.n, name, reuse=reuse, **widths)
+def heartbeat_id(node: int) -> int:
+    return COB_HEARTBEAT_BASE + node
 
 
-def channel_of(cfg: RunConfig, transport: str) -> str:
-    if cfg.bus["channel"]:
-        return cfg.bus["channel"]
-    from ..transports import DEFAULT_LOCAL_CHANNEL, DEFAULT_VCAN_CHANNEL
-
-    return DEFAULT_VCAN_CHANNEL if transport == "socketcan" else DEFAULT_LOCAL_CHANNEL
+def nmt_frame(command: int, node: int = 0) -> can.Message:
+    return can.Message(arbitration_id=NMT_COB, data=[command, node], is_extended_id=False)
 
 
-def open_bus(transport: str, channel: str, cfg: RunConfig, fd: bool):
+def heartbeat_frame(node: int, state: int) -> can.Message:
+    return can.Message(arbitration_id=heartbeat_id(node), data=[state], is_extended_id=False)
+
+
+class Anomalies:
+    """Frames a node ignored, counted by kind ("wrong_length", "unknown_id", "duplicate_pdo", ...);
+    the first MAX_ANOMALY_EVENTS with their schedule time and id, for the trace's events."""
+
+    __slots__ = ("_counts", "events")
+
+    def __init__(self) -> None:
+        self._counts: Counter[str] = Counter()
+        self.events: list[tuple[int, str, int]] = []
+
+    def add(self, kind: str, cob_id: int, t_ns: int) -> None:
+        self._counts[kind] += 1
+        if len(self.events) < MAX_ANOMALY_EVENTS:
+            self.events.append((t_ns, kind, cob_id))
+
+    def counts(self) -> dict[str, int]:
+        return dict(self._counts)
+
+    def __bool__(self) -> bool:
+        return bool(self._counts)
+
+
+def open_bus(transport: str, channel: str, cfg: RunConfig, fd: bool, **extra):
     from ..transports import TransportError
     from ..transports.select import open_bus as _open
 
     try:
-        return _open(transport, channel, fd=fd, **cfg.bus["options"])
+        return _open(transport, channel, fd=fd, **cfg.bus.options, **extra)
     except TransportError as e:
         raise HilError(str(e)) from None
-
-
-def save(path: Path, obj: Any) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with tmp.open("wb") as f:
-        pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
-    os.replace(tmp, path)
-
-
-def load(path: Path) -> Any:
-    with path.open("rb") as f:
-        return pickle.load(f)
 
 
 def start_node(role: str, cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, make,
@@ -77,7 +82,7 @@ def start_node(role: str, cfg: RunConfig, transport: str, channel: str, mode: st
     import sys
 
     out.mkdir(parents=True, exist_ok=True)
-    bus = open_bus(transport, channel, cfg, fd=cfg.bus["layout"] == "fd")
+    bus = open_bus(transport, channel, cfg, fd=cfg.bus.fd)
     try:
         node = make(bus)
         for w in realtime_setup(mode, cpu, fifo):
@@ -85,8 +90,8 @@ def start_node(role: str, cfg: RunConfig, transport: str, channel: str, mode: st
     except BaseException:
         bus.shutdown()
         raise
-    signal.signal(signal.SIGTERM, lambda signum, frame: on_signal(node))
-    signal.signal(signal.SIGINT, lambda signum, frame: on_signal(node))
+    for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+        signal.signal(sig, lambda signum, frame: on_signal(node))
     if ready_fd is not None:
         os.write(ready_fd, b"R")
         os.close(ready_fd)
@@ -96,7 +101,7 @@ def start_node(role: str, cfg: RunConfig, transport: str, channel: str, mode: st
 def realtime_setup(mode: str, cpu: int | None, fifo: int | None) -> list[str]:
     if mode != "realtime":
         return []
-    from .. import rt
+    from . import rt
 
     # cpu_latency_us=0: keep idle CPUs out of deep halt; waking a halted vCPU costs 20-65 us here
     return list(rt.configure(cpu=cpu, fifo_priority=fifo, cpu_latency_us=0).warnings)

@@ -1,220 +1,493 @@
-"""`hil run`: start the bus hub when needed, the plant and the firmware as separate OS processes,
-wait for the configured duration, stop everything cleanly (SIGINT included), then write and print
-the same summary.json as `hil simulate` plus timing statistics.
+"""`hil run`: a supervisor of the processes of one bus run.
 
-Start-up uses explicit handshakes, never sleeps: each child writes one byte on a pipe once its bus
-is open, and the firmware waits for every drive's heartbeat before its first SYNC.
+Start-up and teardown order, written once (an ExitStack; teardown runs in reverse on every path):
+
+    design (once, here)  ->  local bus hub (own private channel unless --channel)  ->  recorder
+    ->  frame counter  ->  plant  ->  firmware        ... run ...        firmware, plant stopped first,
+    results collected while the recorder still listens, the trace finished, then the recorder, the hub.
+
+Every child gets the resolved config and the design as files (`config.resolved.yaml`, `design.json` in
+the output directory), so nothing is recomputed and every process runs exactly the same config. Start-up
+uses explicit handshakes (a ready byte on a pipe, then the drives' heartbeats), never sleeps.
+
+Supervision: the launcher polls its children every SUPERVISE_S. Any child that dies (a node with a
+non-zero status, the hub, the recorder, a node killed by a signal) stops the others within a second;
+the run then fails with one line naming the process and its cause, after writing what the surviving
+logs allow and finalizing the trace with an event. SIGINT, SIGTERM and SIGHUP all stop the run the
+same way (exit status 130 / 143 / 129) with the summary of what ran. The children die with the
+launcher even if it is killed with SIGKILL (`lifeline`).
 """
 
 from __future__ import annotations
 
-import collections
-import json
+import contextlib
 import os
+import secrets
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
+from collections import Counter
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
-import numpy as np
-
-from .. import compose
-from ..config import RunConfig
+from .. import compose, results
+from ..config import RunConfig, dump
 from ..errors import HilError
-from ..simulate import summary_of, timeseries, write_outputs
-from . import common
+from ..schemes import Design
+from . import common, lifeline, report
+
+SUPERVISE_S = 0.05  # child poll interval
+STOP_GRACE_S = 0.8  # SIGTERM -> SIGKILL for a node that must stop because another process died
+END_GRACE_S = 60.0  # the plant's wait after a normal firmware end (it integrates to the duration, saves)
+REALTIME_SLACK_S = 60.0  # real time: budget = duration + this, then the run is declared hung
+FIFO_HUB_BELOW = 10  # SCHED_FIFO priority offsets below the nodes' (hub above the recorder, both below the loops)
+FIFO_RECORDER_BELOW = 20
+LISTEN_BEFORE_S = 0.3  # shared channels: how long to listen for another run's frames before starting
+
+
+class Interrupted(HilError):
+    """The run was stopped by a signal; exit status 128 + signal number."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(f"interrupted by {signal.Signals(signum).name}")
+        self.signum = signum
+        self.exit_status = 128 + signum
+
+
+class ChildFailed(HilError):
+    pass
 
 
 def resolve_transport(transport: str, cfg: RunConfig) -> tuple[str, str, str]:
     """(transport, channel, why): `config` means bus.transport of the config."""
     from ..transports import TransportError
     from ..transports.select import resolve
+    from ..transports.socketcan import vcan_missing_message, vcan_status
 
-    t = cfg.bus["transport"] if transport == "config" else transport
+    t = cfg.bus.transport if transport == "config" else transport
     try:
-        c = resolve(t, cfg.bus["channel"])
+        c = resolve(t, cfg.bus.channel)
     except TransportError as e:
         raise HilError(str(e)) from None
+    if c.transport == "socketcan":
+        ok, why = vcan_status(c.channel)
+        if not ok:  # say so before anything starts
+            raise HilError(vcan_missing_message(c.channel, why))
     return c.transport, c.channel, c.reason
 
 
-def _percentiles_us(values) -> dict[str, Any]:
-    a = np.asarray(values, dtype=float)
-    if a.size == 0:
-        return {"count": 0, "p50_us": None, "p99_us": None, "max_us": None}
-    return {"count": int(a.size), "p50_us": float(np.percentile(a, 50)) / 1e3,
-            "p99_us": float(np.percentile(a, 99)) / 1e3, "max_us": float(a.max()) / 1e3}  # fmt: skip
-
-
 class FrameCounter(threading.Thread):
-    """A listener node in the launcher process: frames per COB-ID and arrival times (not in any loop)."""
+    """A listener node in the launcher process: frames per (id, extended) (not in any loop)."""
 
     def __init__(self, bus) -> None:
-        super().__init__(daemon=True)
+        super().__init__(daemon=True, name="frame-counter")
         self.bus = bus
-        self.counts: collections.Counter[int] = collections.Counter()
+        self.counts: Counter[tuple[int, bool]] = Counter()
         self.stop_flag = False
 
     def run(self) -> None:
-        while not self.stop_flag:
-            msg = self.bus.recv(0.2)
-            if msg is not None:
-                self.counts[msg.arbitration_id] += 1
+        try:
+            while not self.stop_flag:
+                msg = self.bus.recv(0.2)
+                if msg is not None:
+                    self.counts[(msg.arbitration_id, bool(msg.is_extended_id))] += 1
+        except Exception:  # noqa: BLE001 - the bus went away (hub died): the supervisor reports that
+            return
+
+    def drain(self) -> FrameCounter:
+        """Stop reading in the thread and count what is still queued (the run's last frames)."""
+        self.stop_flag = True
+        self.join(timeout=2)
+        with contextlib.suppress(Exception):
+            while (msg := self.bus.recv(0.0)) is not None:
+                self.counts[(msg.arbitration_id, bool(msg.is_extended_id))] += 1
+        return self
+
+    def per_id(self) -> dict[str, int]:
+        return {(f"0x{cid:08X}x" if ext else f"0x{cid:03X}"): v for (cid, ext), v in sorted(self.counts.items())}
+
+    def __enter__(self) -> FrameCounter:
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop_flag = True
+        self.join(timeout=2)
+        with contextlib.suppress(Exception):
+            self.bus.shutdown()
 
 
-def _spawn(role: str, cfg: RunConfig, transport: str, channel: str, mode: str, out: Path,
-           cpu: int | None, fifo: int | None, children: list) -> subprocess.Popen:  # fmt: skip
-    r, w = os.pipe()
-    cmd = [sys.executable, "-m", "hil", role, cfg.path, "--transport", transport, "--channel", channel,
-           "--mode", mode, "--out", str(out), "--ready-fd", str(w)]  # fmt: skip
-    if cpu is not None:
-        cmd += ["--cpu", str(cpu)]
-    if fifo is not None and mode == "realtime":
-        cmd += ["--fifo", str(fifo)]
-    # one BLAS thread: the nodes do tiny linear algebra, and extra spinning threads only steal the CPU
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    p = subprocess.Popen(cmd, pass_fds=(w,), stdin=subprocess.DEVNULL, start_new_session=True, env=env)
-    children.append(p)  # before waiting: a Ctrl-C during start-up must stop it too
-    os.close(w)
-    with os.fdopen(r, "rb") as f:
-        ok = f.read(1)
-    if ok != b"R":
-        p.wait(timeout=30)
-        raise HilError(f"the {role} process exited during start-up (status {p.returncode}); see its message above")
-    return p
+class Child:
+    """One node process: spawned with a ready pipe and a lifeline, its stderr forwarded line by line
+    (the last line is kept: it is the cause when the node fails)."""
+
+    def __init__(self, role: str, cmd: list[str], env: dict[str, str]) -> None:
+        self.role = role
+        self.cmd = cmd
+        self.env = env
+        self.proc: subprocess.Popen | None = None
+        self.last_line = ""
+        self._reader: threading.Thread | None = None
+
+    def start(self, timeout_s: float) -> Child:
+        r, w = os.pipe()
+        try:
+            self.proc = subprocess.Popen([*self.cmd, "--ready-fd", str(w)], pass_fds=(w,), stdin=subprocess.DEVNULL,
+                                         stderr=subprocess.PIPE, start_new_session=True, env=self.env)  # fmt: skip
+        finally:
+            os.close(w)
+        self._reader = threading.Thread(target=self._forward, daemon=True, name=f"{self.role}-stderr")
+        self._reader.start()
+        try:
+            ok = _read_ready(r, timeout_s, self.proc)
+        finally:
+            os.close(r)
+        if not ok:
+            self.stop(STOP_GRACE_S)
+            raise ChildFailed(f"the {self.role} process did not start: {self.cause()}")
+        return self
+
+    def _forward(self) -> None:
+        for raw in self.proc.stderr:
+            line = raw.decode(errors="replace").rstrip()
+            if line:
+                self.last_line = line
+                print(line, file=sys.stderr, flush=True)
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    @property
+    def returncode(self) -> int | None:
+        return None if self.proc is None else self.proc.poll()
+
+    def cause(self) -> str:
+        rc = self.returncode
+        if rc is None:
+            return "still running"
+        if self._reader is not None:
+            self._reader.join(timeout=1)
+        if rc < 0:
+            return f"killed by {signal.Signals(-rc).name}"
+        tail = self.last_line
+        for prefix in (f"hil {self.role}: error: ", "hil: error: "):
+            if tail.startswith(prefix):
+                tail = tail[len(prefix):]
+        return f"exit status {rc}" + (f": {tail}" if tail else "")
+
+    def signal(self, sig: int) -> None:
+        if self.alive():
+            with contextlib.suppress(ProcessLookupError):
+                self.proc.send_signal(sig)
+
+    def stop(self, grace_s: float) -> None:
+        """SIGTERM (the node saves its log), SIGKILL after grace_s."""
+        if self.proc is None:
+            return
+        self.signal(signal.SIGTERM)
+        try:
+            self.proc.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+    def __enter__(self) -> Child:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop(STOP_GRACE_S)
+        if self._reader is not None:
+            self._reader.join(timeout=1)
 
 
-def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
-    design = compose.design_of(cfg)  # input errors surface here, before any process starts
+def _read_ready(fd: int, timeout_s: float, proc: subprocess.Popen) -> bool:
+    import select
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([fd], [], [], 0.2)
+        if ready:
+            return os.read(fd, 1) == b"R"
+        if proc.poll() is not None:
+            return False
+    return False
+
+
+class _Signals:
+    """SIGTERM / SIGHUP raise Interrupted like SIGINT does KeyboardInterrupt; one signal is enough."""
+
+    def __enter__(self) -> _Signals:
+        self.old = {}
+        self.fired: int | None = None
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+                self.old[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def _handler(self, signum, frame) -> None:  # noqa: ARG002
+        if self.fired is None:
+            self.fired = signum
+            raise Interrupted(signum)
+
+    def __exit__(self, *exc) -> None:
+        for sig, h in self.old.items():
+            signal.signal(sig, h)
+
+
+def private_channel() -> str:
+    """A fresh channel name for one run's own hub (runs never meet by accident)."""
+    return f"run-{os.getpid()}-{secrets.token_hex(3)}"
+
+
+def _check_channel_free(transport: str, channel: str, cfg: RunConfig, fd: bool) -> None:
+    """A shared channel that carries another run's SYNC or heartbeats: refuse with one line."""
+    from ..protocol.codec import COB_SYNC
+
+    bus = common.open_bus(transport, channel, cfg, fd=fd)
+    try:
+        end = time.monotonic() + LISTEN_BEFORE_S
+        while (left := end - time.monotonic()) > 0:
+            msg = bus.recv(left)
+            if msg is not None and not msg.is_extended_id and (msg.arbitration_id == COB_SYNC or
+                                                                0x700 < msg.arbitration_id <= 0x77F):  # fmt: skip
+                raise HilError(f"channel {channel!r} is in use by another run (frame 0x{msg.arbitration_id:03X} seen "
+                               f"before this run started): use another --channel, or none for a private one")  # fmt: skip
+    finally:
+        bus.shutdown()
+
+
+def run(cfg: RunConfig, mode: str, transport: str, out: Path, *, design: Design | None = None,
+        channel_given: bool = False) -> dict[str, Any]:  # fmt: skip
+    """Run plant and firmware as processes over `transport`; returns the summary (written to out)."""
+    design = design or compose.design_of(cfg)  # input errors surface here, before any process starts
     transport, channel, why = resolve_transport(transport, cfg)
+    private = transport == "local" and not channel_given
+    if private:
+        channel, why = private_channel(), "a private channel of this run (--channel to join a shared one)"
     layout = common.layout_of(cfg)
-    load = _bus_load(cfg, layout, mode)
-    print(f"hil: transport {transport} channel {channel} ({why}); layout {layout.name}; {load['headline']}", flush=True)
+    load = bus_load(cfg, layout, mode)
+    print(f"hil: transport {transport} channel {channel} ({why}); layout {layout.name}; {load['headline']}",
+          file=sys.stderr, flush=True)  # fmt: skip
     if not load["fits"]:
         print(f"hil: warning: {load['advice']}", file=sys.stderr, flush=True)
-    out.mkdir(parents=True, exist_ok=True)
-    for stale in ("plant.pkl", "firmware.pkl"):
-        (out / stale).unlink(missing_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        for stale in (common.PLANT_LOG, common.FIRMWARE_LOG):
+            (out / stale).unlink(missing_ok=True)
+        cfg_file, design_file = out / "config.resolved.yaml", out / "design.json"
+        cfg_file.write_text(dump(cfg))
+        compose.save_design(design, design_file)
+    except OSError as e:
+        raise HilError(f"cannot write to the output directory {out}: {e.strerror}") from None
     if transport == "virtual":
         return _run_in_process(cfg, design, mode, channel, out, layout, load)
+    return Supervisor(cfg, design, mode, transport, channel, private, out, layout, load).run(cfg_file, design_file)
 
-    hub = None
-    rec = None
-    children: list[subprocess.Popen] = []
-    counter = None
-    interrupted = False
-    cpus = cfg.raw["run"]["cpus"] or _default_cpus()
-    fifo = cfg.raw["run"]["fifo_priority"]
-    try:
-        if transport == "local":
-            from ..transports import hub_running
-            from ..transports.hub import HubProcess
 
-            if not hub_running(channel):
-                hub = HubProcess(channel)
-                hub.start()
-                if mode == "realtime" and fifo and hub.pid:
-                    _fifo(hub.pid, max(1, fifo - 10))  # below the nodes, above ordinary load
+class Supervisor:
+    def __init__(self, cfg, design, mode, transport, channel, private, out, layout, load) -> None:
+        self.cfg, self.design, self.mode = cfg, design, mode
+        self.transport, self.channel, self.private = transport, channel, private
+        self.out, self.layout, self.load = out, layout, load
+        self.hub = None
+        self.rec = None
+        self.counter: FrameCounter | None = None
+        self.nodes: list[Child] = []
+        self.t_start: float | None = None
+
+    def run(self, cfg_file: Path, design_file: Path) -> dict[str, Any]:
+        cfg = self.cfg
+        fifo = cfg.run.fifo_priority
+        cpus = list(cfg.run.cpus) if cfg.run.cpus else _default_cpus()
+        failure: str | None = None
+        interrupted: Interrupted | None = None
+        with contextlib.ExitStack() as stack, _Signals():
+            try:
+                try:
+                    os.environ[lifeline.ENV] = str(os.getpid())  # hub and recorder die with us too
+                    stack.callback(os.environ.pop, lifeline.ENV, None)
+                    if self.transport == "local":
+                        self.hub = stack.enter_context(self._start_hub(fifo))
+                    if not self.private:
+                        _check_channel_free(self.transport, self.channel, cfg, self.layout.name == "fd")
+                    if cfg.run.trace:
+                        self.rec = self._start_recorder(fifo)
+                        stack.callback(self._stop_recorder)
+                    listen = common.open_bus(self.transport, self.channel, cfg, fd=self.layout.name == "fd")
+                    self.counter = stack.enter_context(FrameCounter(listen))
+                    nodes = contextlib.ExitStack()
+                    stack.enter_context(nodes)
+                    for role, cpu in (("plant", cpus[0]), ("firmware", cpus[1])):
+                        child = Child(role, self._node_cmd(role, cfg_file, design_file, cpu, fifo),
+                                        _node_env())  # fmt: skip
+                        self.nodes.append(child)
+                        nodes.enter_context(child)
+                        child.start(cfg.run.handshake_timeout_s)
+                    self.t_start = time.monotonic()
+                    failure = self._supervise()
+                except Interrupted as e:
+                    interrupted = e
+                except KeyboardInterrupt:
+                    interrupted = Interrupted(signal.SIGINT)
+                # the nodes first (they save their logs on SIGTERM); the recorder and the hub stay up for
+                # the run's channels
+                for child in self.nodes:
+                    child.signal(signal.SIGTERM)
+                for child in self.nodes:
+                    child.stop(STOP_GRACE_S if failure else END_GRACE_S)
+                if failure is None and interrupted is None:
+                    failure = self._first_failure()
+                return self._finish(failure, interrupted)
+            except Interrupted as e:  # a second signal during the teardown: stop now
+                raise e from None
+
+    # --- start-up
+
+    def _start_hub(self, fifo):
+        from ..transports import hub_running
+        from ..transports.hub import HubProcess
+
+        if not self.private and hub_running(self.channel):
+            return contextlib.nullcontext()  # joining a hub somebody started (`hil bus`): not ours to stop
+        hub = HubProcess(self.channel)
+        hub.start()
+        if self.mode == "realtime" and fifo and hub.pid:
+            _fifo(hub.pid, max(1, fifo - FIFO_HUB_BELOW), "bus hub")
+        return hub
+
+    def _start_recorder(self, fifo):
         from ..recording import BusRunRecording
 
-        # the recorder is a node of its own (its MCAP chunk flushes never touch a control loop);
-        # started before the nodes so the trace holds every frame, heartbeats included
-        if cfg.raw["run"]["trace"]:
-            rec = BusRunRecording.start(out, cfg, transport=transport, channel=channel, mode=mode)
-            if mode == "realtime" and fifo:
-                # a listener that falls behind stalls a lossless bus: let it drain promptly, below the hub
-                _fifo(rec.proc.proc.pid, max(1, fifo - 20))
-        listen = common.open_bus(transport, channel, cfg, fd=layout.name == "fd")
-        counter = FrameCounter(listen)
-        counter.start()
-        plant = _spawn("plant", cfg, transport, channel, mode, out, cpus[0], fifo, children)
-        fw = _spawn("firmware", cfg, transport, channel, mode, out, cpus[1], fifo, children)
-        budget = None if mode == "lockstep" else cfg.duration_ns * 1e-9 + 60.0
-        t0 = time.monotonic()
-        while fw.poll() is None:
-            if budget is not None and time.monotonic() - t0 > budget:
-                raise HilError("the firmware did not finish in time")
-            time.sleep(0.05)
-        if fw.returncode != 0:
-            plant.send_signal(signal.SIGTERM)  # the firmware failed: its message says why
-        try:
-            plant.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            raise HilError("the plant did not stop within 60 s after the firmware finished") from None
-    except KeyboardInterrupt:
-        interrupted = True
-        for p in children:
-            if p.poll() is None:
-                # SIGTERM, not SIGINT: the nodes treat both alike, and a child still starting
-                # Python dies quietly on SIGTERM instead of printing a fatal import error
-                p.send_signal(signal.SIGTERM)
-        for p in children:
-            try:
-                p.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                p.kill()
-    finally:
-        for p in children:
-            if p.poll() is None:
-                p.terminate()
+        # the recorder is a node of its own (its MCAP chunk flushes never touch a control loop); started
+        # before the nodes so the trace holds every frame, heartbeats included
+        rec = BusRunRecording.start(self.out, self.cfg, transport=self.transport, channel=self.channel, mode=self.mode)
+        if self.mode == "realtime" and fifo:
+            _fifo(rec.proc.proc.pid, max(1, fifo - FIFO_RECORDER_BELOW), "recorder")
+        return rec
+
+    def _stop_recorder(self) -> None:
+        if self.rec is not None:
+            self.rec.stop()
+            self.rec = None
+
+    def _node_cmd(self, role: str, cfg_file: Path, design_file: Path, cpu, fifo) -> list[str]:
+        cmd = [sys.executable, "-m", "hil", role, str(cfg_file), "--transport", self.transport, "--channel", self.channel,
+               "--mode", self.mode, "--out", str(self.out)]  # fmt: skip
+        if role == "firmware":
+            cmd += ["--design", str(design_file)]
+        if cpu is not None:
+            cmd += ["--cpu", str(cpu)]
+        if fifo is not None and self.mode == "realtime":
+            cmd += ["--fifo", str(fifo)]
+        return cmd
+
+    # --- supervision
+
+    def _processes(self) -> list[tuple[str, Any]]:
+        procs: list[tuple[str, Any]] = [(c.role, c) for c in self.nodes]
+        if getattr(self.hub, "proc", None) is not None:
+            procs.append(("local bus hub", self.hub.proc))
+        if self.rec is not None and self.rec.proc is not None:
+            procs.append(("recorder", self.rec.proc.proc))
+        return procs
+
+    def _first_failure(self) -> str | None:
+        """One line naming a process that died and why, or None."""
+        for name, p in self._processes():
+            rc = p.returncode if isinstance(p, Child) else p.poll()
+            if rc is None or (rc == 0 and isinstance(p, Child)):
+                continue  # a node that ended normally (a plant stopped early shows as missing feedback)
+            if isinstance(p, Child):
+                return f"the {name} process failed ({p.cause()})"
+            how = f"killed by {signal.Signals(-rc).name}" if rc < 0 else f"exit status {rc}"
+            return f"the {name} process died ({how})"
+        return None
+
+    def _supervise(self) -> str | None:
+        """Wait for the firmware to end; the first failure of any process, or None."""
+        plant, fw = self.nodes
+        budget = None if self.mode == "lockstep" else self.cfg.duration_ns * 1e-9 + REALTIME_SLACK_S
+        while True:
+            failure = self._first_failure()
+            if failure:
+                return failure
+            if fw.returncode == 0:
+                break
+            if budget is not None and time.monotonic() - self.t_start > budget:
+                return f"the firmware did not finish within {budget:g} s"
+            time.sleep(SUPERVISE_S)
+        # the firmware ended normally and sent NMT stop: the plant integrates to the duration and saves
+        deadline = time.monotonic() + END_GRACE_S
+        while plant.alive():
+            if time.monotonic() > deadline:
+                return f"the plant did not stop within {END_GRACE_S:g} s after the firmware finished"
+            failure = self._first_failure()
+            if failure:
+                return failure
+            time.sleep(SUPERVISE_S)
+        return None
+
+    # --- the end
+
+    def _finish(self, failure: str | None, interrupted: Interrupted | None) -> dict[str, Any]:
+        out, cfg = self.out, self.cfg
+        if failure is None and self.rec is not None and self.rec.proc is not None and self.rec.proc.proc.poll() is not None:
+            failure = f"the recorder process died ({_how(self.rec.proc.proc.returncode)})"
+        have_logs = (out / common.PLANT_LOG).exists() and (out / common.FIRMWARE_LOG).exists()
+        summary = None
+        if have_logs:
+            P = results.load(out / common.PLANT_LOG, results.PlantLog)
+            F = results.load(out / common.FIRMWARE_LOG, results.FirmwareLog)
+            extra: dict[str, Any] = {}
+            if failure:
+                extra["failure"] = failure
+            if interrupted is not None:
+                extra.update(interrupted_by=signal.Signals(interrupted.signum).name, exit_status=interrupted.exit_status)
+            summary, ts = collect(cfg, self.design, out, self.mode, self.transport, self.channel, self.load,
+                                  self.counter.drain().per_id() if self.counter else {}, P, F,
+                                  stopped=interrupted is not None or failure is not None, run_extra=extra)  # fmt: skip
+        if self.rec is not None:
+            events = []
+            if failure:
+                events.append({"level": "error", "source": "launcher", "text": failure})
+            if interrupted:
+                events.append({"level": "warning", "source": "launcher", "text": str(interrupted)})
+            if self.rec.proc is not None and self.rec.proc.proc.poll() is None:
                 try:
-                    p.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-        if rec is not None and any(p.returncode not in (0, None) for p in children) and not interrupted:
-            rec.stop()  # a node failed: finalize what was recorded
-            rec = None
-        if counter is not None:
-            counter.stop_flag = True
-            counter.join(timeout=2)
-            counter.bus.shutdown()
-        if sys.exc_info()[0] is not None:  # start-up or run failure: tear down the rest now
-            if rec is not None:
-                rec.stop()
-                rec = None
-            if hub is not None:
-                hub.stop()
-                hub = None
-    for role, p in zip(("plant", "firmware"), children):
-        if p.returncode not in (0, None) and not interrupted:
-            if hub is not None:
-                hub.stop()
-            raise HilError(f"the {role} process failed (exit status {p.returncode}); see its message above")
-    if interrupted and not ((out / "plant.pkl").exists() and (out / "firmware.pkl").exists()):
-        if rec is not None:
-            rec.stop()
-        if hub is not None:
-            hub.stop()
-        raise Interrupted("interrupted before the run started: nothing to summarize")
-    try:
-        summary, ts, P, F = collect(cfg, design, out, mode, transport, channel, layout, load,
-                                    counter.counts if counter else {}, interrupted)  # fmt: skip
-        if rec is not None:
-            if mode == "realtime":
-                rec.finish(ts, summary, timing=timing_rows(cfg, P, F))  # trace t = 0 is the run start
-            else:
-                rec.finish(ts, summary)
-            rec = None
-    finally:
-        if rec is not None:
-            rec.stop()
-        if hub is not None:
-            hub.stop()  # last: the recorder is still a node of this bus until it finishes
-    return summary
+                    if summary is not None:
+                        timing = report.timing_rows(cfg, P, F) if self.mode == "realtime" else None
+                        self.rec.finish(ts, summary, timing=timing, events=events)
+                    else:
+                        self.rec.finish_events(events)
+                except (OSError, HilError) as e:
+                    failure = failure or f"the recorder could not finish the trace ({e})"
+            self._stop_recorder()
+        if failure:
+            kept = " (results of what ran are in " + str(out) + ")" if summary is not None else ""
+            raise ChildFailed(failure + kept)
+        if interrupted is not None and summary is None:
+            raise Interrupted(interrupted.signum)
+        return summary
 
 
-class Interrupted(HilError):
-    exit_status = 130
+def _how(rc: int | None) -> str:
+    if rc is None:
+        return "still running"
+    return f"killed by {signal.Signals(-rc).name}" if rc < 0 else f"exit status {rc}"
+
+
+def _node_env() -> dict[str, str]:
+    # one BLAS thread: the nodes do tiny linear algebra, and extra spinning threads only steal the CPU
+    return {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
 def _run_in_process(cfg, design, mode: str, channel: str, out: Path, layout, load) -> dict[str, Any]:
     """python-can `virtual` reaches only buses of the same process: the plant, the firmware and the
     recorder run as threads here (same node code, same frames; one GIL, so real time is only indicative)."""
-    import tempfile
+    import shutil
 
     import can
 
@@ -225,21 +498,21 @@ def _run_in_process(cfg, design, mode: str, channel: str, out: Path, layout, loa
     from .plant_node import PlantNode
 
     def bus():
-        return can.Bus(interface="virtual", channel=channel, **cfg.bus["options"])
+        return can.Bus(interface="virtual", channel=channel, **cfg.bus.options)
 
     buses = [bus() for _ in range(4)]
     counter = FrameCounter(buses[3])
     counter.start()
     work = Path(tempfile.mkdtemp(prefix="hil-vrun-"))
     rec = rec_thread = None
-    if cfg.raw["run"]["trace"]:
+    if cfg.run.trace:
         rec = Recorder(out / "trace.mcap", bus=buses[2], side_path=str(work / "side.sock"), cfg=cfg,
                        clock="virtual" if mode == "lockstep" else "time_origin", mode=mode)  # fmt: skip
         rec.start()
         rec_thread = threading.Thread(target=rec.run, name="recorder", daemon=True)
         rec_thread.start()
     plant = PlantNode(cfg, buses[0], mode, out)
-    fw = FirmwareNode(cfg, buses[1], mode, out)
+    fw = FirmwareNode(cfg, buses[1], mode, out, design)
     plant_thread = threading.Thread(target=plant.run, name="plant", daemon=True)
     plant_thread.start()
     interrupted = False
@@ -249,44 +522,39 @@ def _run_in_process(cfg, design, mode: str, channel: str, out: Path, layout, loa
         interrupted = True
         plant.interrupted = True
     finally:
-        if interrupted:
-            fw.stop_plant()
-        fw.save()
         # the plant stops on the NMT stop, after the frames before it: stopping it from here
         # could drop the last command (a race the bit-identity test caught)
-        plant_thread.join(timeout=60)
+        plant_thread.join(timeout=END_GRACE_S)
         if plant_thread.is_alive():
             plant.stopped = True
             plant_thread.join(timeout=10)
-        counter.stop_flag = True
-        counter.join(timeout=2)
     try:
-        summary, ts, P, F = collect(cfg, design, out, mode, "virtual", channel, layout, load, counter.counts, interrupted)
+        P, F = plant.log(), fw.log()
+        extra = {"interrupted_by": "SIGINT", "exit_status": 130} if interrupted else {}
+        summary, ts = collect(cfg, design, out, mode, "virtual", channel, load, counter.drain().per_id(), P, F, interrupted, extra)
         if rec is not None:
             with SideChannel(str(work / "side.sock"), "launcher", blocking=True) as side:
-                send_run_channels(side, cfg, ts, summary, timing=timing_rows(cfg, P, F) if mode == "realtime" else None)
+                send_run_channels(side, cfg, ts, summary, timing=report.timing_rows(cfg, P, F) if mode == "realtime" else None)
     finally:
         if rec is not None:
             rec.request_stop()
             rec_thread.join(timeout=60)
         for b in buses:
             b.shutdown()
-        import shutil
-
         shutil.rmtree(work, ignore_errors=True)
     return summary
 
 
-def _fifo(pid: int, prio: int) -> None:
+def _fifo(pid: int, prio: int, what: str) -> None:
     try:
         os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(prio))
     except (PermissionError, OSError) as e:
-        print(f"hil: warning: bus hub stays at normal priority ({e.strerror})", file=sys.stderr)
+        print(f"hil: warning: {what} stays at normal priority ({e.strerror})", file=sys.stderr)
 
 
 def _default_cpus() -> list[int | None]:
     try:
-        from ..rt import pick_cpus
+        from .rt import pick_cpus
 
         cpus = pick_cpus(2)
         return [cpus[0], cpus[1]] if len(cpus) >= 2 else [None, None]
@@ -295,125 +563,28 @@ def _default_cpus() -> list[int | None]:
         return [avail[0], avail[1]] if len(avail) >= 2 else [None, None]
 
 
-def _bus_load(cfg: RunConfig, layout, mode: str) -> dict[str, Any]:
+def bus_load(cfg: RunConfig, layout, mode: str) -> dict[str, Any]:
     from ..protocol import busload
+    from ..protocol.from_config import max_counts
 
-    bl = busload.bus_load(layout, cfg.lower_period_ns, cfg.bus["bitrate"], cfg.bus["data_bitrate"],
-                          time_frame=mode == "lockstep")  # fmt: skip
-    alts = busload.compare(cfg.n, cfg.lower_period_ns, cfg.bus["bitrate"], cfg.bus["data_bitrate"],
-                           max_counts=common.max_counts(cfg), time_frame=mode == "lockstep")  # fmt: skip
+    bl = busload.bus_load(layout, cfg.lower_period_ns, cfg.bus.bitrate, cfg.bus.data_bitrate, time_frame=mode == "lockstep")
+    alts = busload.compare(cfg.n, cfg.lower_period_ns, cfg.bus.bitrate, cfg.bus.data_bitrate,
+                           max_counts=max_counts(cfg), time_frame=mode == "lockstep")  # fmt: skip
     return {"layout": layout.name, "headline": bl.headline(), "fits": bool(bl.fits), "advice": busload.advise(bl, alts),
             "load_percent": float(bl.load) * 100.0 if hasattr(bl, "load") else None}  # fmt: skip
 
 
-def collect(cfg, design, out: Path, mode, transport, channel, layout, load, counts, interrupted) -> dict[str, Any]:
-    pf, ff = out / "plant.pkl", out / "firmware.pkl"
-    if not pf.exists() or not ff.exists():
-        raise HilError(f"no results in {out}: a node did not save its logs")
-    P, F = common.load(pf), common.load(ff)
-    tr = P["truth"]
-    plant = SimpleNamespace(truth=SimpleNamespace(**tr))
-    fw = SimpleNamespace(log_t=F["log_t"], log_pos=F["log_pos"], log_vel=F["log_vel"], log_cmd=F["log_cmd"],
-                         log_telemetry=F["log_telemetry"])  # fmt: skip
-    ts = timeseries(cfg, plant, fw)
-    # an interrupted run is summarized over what ran (the plant stops where it was)
-    ran_ns = int(tr["t_ns"][-1]) if interrupted and tr["t_ns"] else None
-    summary = summary_of(cfg, ts, design, fw, ran_ns)
-    summary["run"] = {"mode": mode, "transport": transport, "channel": channel, "interrupted": interrupted,
-                      "ticks_planned": F["ticks_planned"], "ticks_executed": len(F["tick_k"])}  # fmt: skip
-    summary["timing"] = timing(cfg, P, F)
-    summary["bus"] = {**load, "frames_per_id": {f"0x{k:03X}": v for k, v in sorted(counts.items())}}
-    write_outputs(out, cfg, ts, summary, "npz")
-    return summary, ts, P, F
-
-
-def _latency_by_tick(P, F) -> dict[int, int]:
-    """tick k -> SYNC sent (firmware) to torque applied (plant), ns, on the shared CLOCK_MONOTONIC."""
-    tx = np.asarray(F["sync_tx_mono"], dtype=np.int64)
-    rx = np.asarray(P["sync_rx_mono"], dtype=np.int64)
-    ap = np.asarray(P["apply_mono"], dtype=np.int64)
-    ks = F["tick_k"]
-    out: dict[int, int] = {}
-    if tx.size and rx.size and ap.size:
-        idx = np.searchsorted(rx, ap, side="right") - 1
-        for a, i in zip(ap.tolist(), idx.tolist()):
-            if 0 <= i < tx.size:
-                out[ks[i]] = a - int(tx[i])
-    return out
-
-
-def timing_rows(cfg, P, F) -> list[dict[str, Any]]:
-    """One row per executed lower-loop tick for the trace's /timing channel."""
-    T = cfg.lower_period_ns
-    comp = dict(zip(F["computed_k"], F["compute_lower_ns"]))
-    lat = _latency_by_tick(P, F)
-    rows, prev = [], -1
-    for k, late in zip(F["tick_k"], F["lateness_ns"]):
-        row = {"t_ns": k * T, "k": k, "lateness_ns": late, "overrun": k - prev - 1}
-        if k in comp:
-            row["compute_ns"] = comp[k]
-        if k in lat:
-            row["latency_ns"] = lat[k]
-        rows.append(row)
-        prev = k
-    return rows
-
-
-def timing(cfg, P, F) -> dict[str, Any]:
-    ratio = cfg.upper_ratio
-    k = np.asarray(F["tick_k"], dtype=np.int64)
-    lat = np.asarray(F["lateness_ns"], dtype=np.int64)
-    out: dict[str, Any] = {
-        "lower": {"lateness": _percentiles_us(lat), "computation": _percentiles_us(F["compute_lower_ns"]),
-                  "overruns": int(F["overruns"]), "missed_feedback": int(F["missed_feedback"]),
-                  "stale_feedback_discarded": int(F.get("stale_feedback", 0))},  # fmt: skip
-    }
-    if ratio > 1:
-        up = lat[(k % ratio) == 0] if lat.size == k.size else lat[:0]
-        out["upper"] = {"lateness": _percentiles_us(up), "computation": _percentiles_us(F["compute_upper_ns"]),
-                        "overruns": int(np.count_nonzero(np.diff(k // ratio) > 1)) if k.size > 1 else 0}  # fmt: skip
-    else:
-        out["lower"]["computation_including_upper_part"] = True
-    # sensor-to-actuation latency: SYNC sent (firmware clock) -> torque applied (plant), same CLOCK_MONOTONIC
-    tx = np.asarray(F["sync_tx_mono"], dtype=np.int64)
-    rx = np.asarray(P["sync_rx_mono"], dtype=np.int64)
-    ap = np.asarray(P["apply_mono"], dtype=np.int64)
-    if tx.size and rx.size and ap.size:
-        idx = np.searchsorted(rx, ap, side="right") - 1
-        ok = (idx >= 0) & (idx < tx.size)
-        out["sensor_to_actuation"] = _percentiles_us(ap[ok] - tx[idx[ok]])
-    else:
-        out["sensor_to_actuation"] = _percentiles_us([])
-    out["note"] = ("lateness: wake-up minus absolute deadline (real time only); computation: update time per loop; "
-                   "sensor_to_actuation: SYNC sent -> torque applied in the plant (wall clock, both modes)")  # fmt: skip
-    return out
-
-
-def print_timing(summary: dict) -> str:
-    lines = []
-    t = summary.get("timing", {})
-    for loop in ("upper", "lower"):
-        if loop not in t:
-            continue
-        d = t[loop]
-        la, co = d["lateness"], d["computation"]
-        lines.append(f"  {loop:5s} loop: lateness p50/p99/max {_f(la['p50_us'])}/{_f(la['p99_us'])}/{_f(la['max_us'])} us, "
-                     f"computation p50/p99/max {_f(co['p50_us'])}/{_f(co['p99_us'])}/{_f(co['max_us'])} us, "
-                     f"overruns {d['overruns']}" + (f", feedback timeouts {d['missed_feedback']}"
-                                                    if d.get("missed_feedback") else ""))  # fmt: skip
-    s = t.get("sensor_to_actuation")
-    if s:
-        lines.append(f"  sensor->actuation: p50/p99/max {_f(s['p50_us'])}/{_f(s['p99_us'])}/{_f(s['max_us'])} us")
-    b = summary.get("bus", {})
-    if b:
-        lines.append(f"  bus: {b.get('headline')}")
-        lines.append("  frames per id: " + ", ".join(f"{k}:{v}" for k, v in b.get("frames_per_id", {}).items()))
-    return "\n".join(lines)
-
-
-def _f(v) -> str:
-    return "-" if v is None else f"{v:.1f}"
-
-
-def dumps(summary: dict) -> str:
-    return json.dumps(summary, indent=2)
+def collect(cfg, design, out: Path, mode, transport, channel, load, counts: dict[str, int], P, F,
+            stopped: bool, run_extra: dict[str, Any] | None = None) -> tuple[dict[str, Any], dict]:  # fmt: skip
+    """The summary and time series of a bus run from the nodes' logs (written to out)."""
+    ts = results.timeseries(cfg, P, F)
+    # a stopped run is summarized over what ran (the plant stops where it was)
+    ran_ns = int(P.t_ns[-1]) if stopped and P.t_ns.size else None
+    summary = results.summary_of(cfg, ts, design, F, ran_ns)
+    summary["run"] = {"mode": mode, "transport": transport, "channel": channel, "interrupted": bool(stopped),
+                      "ticks_planned": int(F.ticks_planned), "ticks_executed": int(F.tick_k.size), **(run_extra or {})}  # fmt: skip
+    summary["timing"] = report.timing(cfg, P, F)
+    summary["bus"] = {**load, "frames_per_id": counts, "ignored_frames": {"plant": P.anomalies, "firmware": F.anomalies}}
+    results.finalize(summary, cfg)
+    results.write_outputs(out, cfg, ts, summary, "npz")
+    return summary, ts

@@ -1,16 +1,21 @@
 """The plant process (`hil plant CONFIG`): every joint's drive in one process.
 
-Lockstep: time comes from the bus. TIME(t) sets the bus time; at SYNC the plant integrates to it,
-(applies a command held for the SYNC in synchronous mode,) samples the encoders and answers with
-the TPDOs; a complete set of RPDOs takes effect at the latest TIME (on receipt) or at the next SYNC.
-It never integrates on its own, so its calls into PlantCore are exactly those of `hil simulate`.
+The tick is `hil.schedule`'s; the plant's part of it is `PlantCore.on_sync` (SAMPLE: apply a held
+command in `next_sync` actuation, integrate, sample -> TPDOs) and `PlantCore.on_command` (ACTUATE, on a
+complete RPDO set). Only where time comes from differs between the two modes:
+
+Lockstep: time comes from the bus. TIME(t) sets the bus time; SYNC and RPDO sets act at it. The plant
+never integrates on its own, so its calls into PlantCore are exactly those of `hil simulate`. Once the
+run started, no frame for `run.lockstep_timeout_s` ends the node with one line (the firmware died).
 
 Real time: t = CLOCK_MONOTONIC - start, where start comes in the first TIME frame. The plant keeps
 its integration current while idle (it wakes at every sub-step boundary) and integrates up to the
 actual arrival time of each frame (its kernel receive timestamp) before acting on it.
 
 Both: phase order per event is read (frame) -> update (integrate, apply/sample) -> write (TPDOs).
-An NMT stop from the firmware ends the run: integrate to the duration, save the logs, exit.
+An NMT stop ends the run: integrate to the duration, save the log, exit. Frames that do not belong
+(wrong length, foreign or extended ids, a second RPDO of one kind before the set is complete, RPDOs
+before the run's time origin) never crash the node: they are ignored and counted by kind.
 """
 
 from __future__ import annotations
@@ -23,10 +28,14 @@ import can
 
 from .. import compose
 from ..config import RunConfig
+from ..errors import HilError
 from ..nodes import GroundTruth
 from ..protocol.codec import COB_SYNC, COB_TIME
 from ..protocol.layout import Collector
+from ..results import PlantLog
 from . import common
+
+ANNOUNCE_S = 0.2  # heartbeat interval while waiting for the firmware
 
 
 class PlantNode:
@@ -36,29 +45,27 @@ class PlantNode:
         self.mode = mode
         self.out = out
         self.layout = common.layout_of(cfg, reuse=True)
-        self.truth = GroundTruth(cfg.raw["plant"]["record_decimation"])
+        self.truth = GroundTruth(cfg.plant.record_decimation)
         self.core = compose.plant_of(cfg, self.truth)
-        self.at_sync = cfg.bus["actuation"] == "next_sync"
         self.cmd = Collector(self.layout, "command")
-        self.command_ids = {f.cob_id for f in self.layout.command_frames}
+        self.command_ids = {f.cob_id: f.length for f in self.layout.command_frames}
+        self.cmd_seen: set[int] = set()
         self.bus_time: int | None = None
-        self.pending: list[int] | None = None
         self.start_mono: int | None = None
         self.rt_offset = time.time_ns() - time.monotonic_ns()  # CLOCK_REALTIME - CLOCK_MONOTONIC
-        # timing log (ns): SYNC counter and its arrival, torque application instants
+        # timing log (ns): SYNC arrivals, torque applications
         self.sync_rx = array("q")
-        self.sync_counter = array("H")
-        self.apply_t = array("q")
         self.apply_wall = array("q")
         self.frames_in = 0
+        self.anomalies = common.Anomalies()
         self.stopped = False
-        self.interrupted = False  # stopped by a signal, not by the firmware's NMT stop
+        self.interrupted = False  # stopped by a signal, not by an NMT stop
 
     # --- helpers
 
     def heartbeat(self, state: int = common.NMT_STATE_OPERATIONAL) -> None:
         for node in self.layout.nodes:
-            self.bus.send(can.Message(arbitration_id=0x700 + node, data=[state], is_extended_id=False))
+            self.bus.send(common.heartbeat_frame(node, state))
 
     def _arrival(self, msg: can.Message) -> int:
         """Plant time of a frame's arrival: kernel receive stamp mapped to CLOCK_MONOTONIC (real time)."""
@@ -66,117 +73,134 @@ class PlantNode:
             mono = int(msg.timestamp * 1e9) - self.rt_offset
         else:
             mono = time.monotonic_ns()
-        return max(mono - self.start_mono, self.core.plant.t_ns)
+        return max(mono - self.start_mono, self.core.t_ns)
 
-    def _apply(self, t: int, counts) -> None:
-        self.core.apply(t, counts)
-        self.apply_t.append(t)
-        self.apply_wall.append(time.monotonic_ns())
+    def _now(self, msg: can.Message) -> int | None:
+        """The plant time a frame acts at; None before the run's time origin."""
+        if self.mode == "realtime":
+            return None if self.start_mono is None else self._arrival(msg)
+        return self.bus_time
 
-    # --- event handlers
+    # --- event handler
 
     def on_frame(self, msg: can.Message) -> None:
         self.frames_in += 1
         cid = msg.arbitration_id
-        if msg.is_extended_id or msg.is_error_frame:
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            self.anomalies.add("error_frame" if msg.is_error_frame else "extended_id" if msg.is_extended_id else "remote_frame",
+                               cid, self.core.t_ns)  # fmt: skip
             return
         if cid == COB_TIME:
+            if len(msg.data) != 8:
+                self.anomalies.add("wrong_length", cid, self.core.t_ns)
+                return
             t = self.layout.decode(msg).values["t_ns"]
             if self.mode == "realtime":
                 if self.start_mono is None:
                     self.start_mono = t
+            elif self.bus_time is not None and t < self.bus_time:
+                self.anomalies.add("time_backwards", cid, self.core.t_ns)  # another run's TIME frame?
             else:
                 self.bus_time = t
             return
         if cid == COB_SYNC:
             t = self._now(msg)
-            if t is None:
+            if t is None or t < self.core.t_ns:
+                self.anomalies.add("sync_out_of_run", cid, self.core.t_ns)
                 return
             self.sync_rx.append(time.monotonic_ns())
-            self.sync_counter.append(msg.data[0] if msg.data else 0)
-            if self.pending is not None:
-                self._apply(t, self.pending)
-                self.pending = None
-            pos, vel = self.core.sample(t)
+            if self.cmd_seen:  # an incomplete RPDO set of the last period: gone with this SYNC
+                self.anomalies.add("incomplete_command", cid, t)
+                self.cmd.reset()
+                self.cmd_seen.clear()
+            held = self.core.held is not None
+            pos, vel = self.core.on_sync(t)
+            if held:
+                self.apply_wall.append(time.monotonic_ns())
             for m in self.layout.encode_feedback(pos, vel):
                 self.bus.send(m)
             return
-        if cid in self.command_ids:
+        length = self.command_ids.get(cid)
+        if length is not None:
+            if len(msg.data) != length:
+                self.anomalies.add("wrong_length", cid, self.core.t_ns)  # a real drive: EMCY 0x8210, ignored
+                return
+            if cid in self.cmd_seen:
+                self.anomalies.add("duplicate_pdo", cid, self.core.t_ns)
+                return
+            t = self._now(msg)
+            if t is None:
+                self.anomalies.add("command_out_of_run", cid, self.core.t_ns)
+                return
+            self.cmd_seen.add(cid)
             if self.cmd.add(msg):
                 counts = list(self.cmd.torque)
                 self.cmd.reset()
-                t = self._now(msg)
-                if t is None:
-                    return
-                if self.at_sync:
-                    self.pending = counts
-                else:
-                    self._apply(t, counts)
+                self.cmd_seen.clear()
+                if self.core.on_command(t, counts):
+                    self.apply_wall.append(time.monotonic_ns())
             return
-        if cid == common.NMT_COB and msg.data and msg.data[0] == common.NMT_STOP:
-            self.stopped = True
-
-    def _now(self, msg: can.Message) -> int | None:
-        if self.mode == "realtime":
-            if self.start_mono is None:
-                return None  # no time origin yet: a stray frame before the run
-            return self._arrival(msg)
-        if self.bus_time is None:
-            raise RuntimeError("lockstep: SYNC or RPDO before any TIME frame")
-        return self.bus_time
+        if cid == common.NMT_COB:
+            if len(msg.data) == 2 and msg.data[0] == common.NMT_STOP and msg.data[1] in (0, *self.layout.nodes):
+                self.stopped = True
+            return
+        if cid - common.heartbeat_id(0) in self.layout.nodes:
+            return  # our own heartbeats echoed by a bus that does that
+        self.anomalies.add("unknown_id", cid, self.core.t_ns)
 
     # --- main loop
 
     def run(self) -> None:
         self.heartbeat()
-        sub = self.cfg.substep_ns
+        sub = self.cfg.plant.substep_ns
         recv = self.bus.recv
+        lockstep_timeout = self.cfg.run.lockstep_timeout_s
+        end = self.cfg.duration_ns
+        last_frame = time.monotonic()
         while not self.stopped:
             if self.mode == "realtime" and self.start_mono is not None:
-                now = time.monotonic_ns() - self.start_mono
+                now = min(time.monotonic_ns() - self.start_mono, end)  # the run ends at its duration
                 grid = now - now % sub  # idle catch-up stays on the grid: no needless split steps
-                t = self.core.plant.t_ns
+                t = self.core.t_ns
                 if grid > t:
                     self.core.plant.advance_to(grid)
                     t = grid
                 # wake at the next sub-step boundary to keep the integration current
-                timeout = max(0.0, (sub - (t % sub)) * 1e-9)
-                msg = recv(timeout)
+                msg = recv(max(0.0, (sub - (t % sub)) * 1e-9))
             else:
-                msg = recv(0.2)
-                if msg is None and self.bus_time is None and self.start_mono is None:
-                    self.heartbeat()  # still waiting for the firmware: keep announcing ourselves
+                msg = recv(ANNOUNCE_S)
+                if msg is None:
+                    if self.bus_time is None and self.start_mono is None:
+                        self.heartbeat()  # still waiting for the firmware: keep announcing ourselves
+                    elif self.mode == "lockstep" and time.monotonic() - last_frame > lockstep_timeout:
+                        raise HilError(f"lockstep: no frame from the firmware for {lockstep_timeout:g} s "
+                                       f"(at t = {self.core.t_ns * 1e-9:.6f} s): it stopped or died")  # fmt: skip
             if msg is not None:
+                last_frame = time.monotonic()
                 self.on_frame(msg)
         self.finish()
 
     def finish(self) -> None:
         end = self.cfg.duration_ns
         # interrupted: stay where the run stopped rather than drift open-loop to the duration
-        if self.core.plant.t_ns < end and not self.interrupted:
+        if self.core.t_ns < end and not self.interrupted:
             self.core.finish(end)
-        self.heartbeat(common.NMT_STATE_STOPPED)
-        self.save()
+        try:
+            self.heartbeat(common.NMT_STATE_STOPPED)
+        except can.CanError:
+            pass  # the bus is gone: the log still gets saved
 
-    def save(self) -> None:
-        tr = self.truth
-        common.save(
-            self.out / "plant.pkl",
-            {
-                "truth": {"t_ns": tr.t_ns, "q": tr.q, "dq": tr.dq, "u": tr.u},
-                "applied": self.core.applied,
-                "sync_rx_mono": list(self.sync_rx),
-                "sync_counter": list(self.sync_counter),
-                "apply_t": list(self.apply_t),
-                "apply_mono": list(self.apply_wall),
-                "start_mono": self.start_mono,
-                "frames_in": self.frames_in,
-            },
-        )
+    def log(self) -> PlantLog:
+        from .firmware_node import _i64
+
+        return PlantLog.of(self.truth, sync_rx_mono=_i64(self.sync_rx), apply_mono=_i64(self.apply_wall),
+                           frames_in=self.frames_in, anomalies=self.anomalies.counts())  # fmt: skip
 
 
 def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, ready_fd: int | None,
          cpu: int | None = None, fifo: int | None = None) -> int:  # fmt: skip
+    from .. import results
+
     def stop(node):
         node.interrupted = True
         node.stopped = True
@@ -186,5 +210,6 @@ def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, rea
     try:
         node.run()
     finally:
+        results.save(out / common.PLANT_LOG, node.log())
         bus.shutdown()
     return 0

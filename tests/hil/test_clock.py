@@ -1,4 +1,4 @@
-"""hil.clock and hil.rt: deadline and overrun logic, statistics, best-effort RT setup.
+"""hil.runtime.clock and hil.runtime.rt: deadline and overrun logic, statistics, best-effort RT setup.
 
 No timing thresholds: this runs on shared, noisy machines. Real-clock tests assert only logic that
 holds however late the process is scheduled (bounds computed from clock readings taken around
@@ -17,8 +17,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil import clock, rt
-from hil.clock import (
+from hil.runtime import clock, rt
+from hil.runtime.clock import (
     Clock,
     LoopStats,
     MonotonicClock,
@@ -363,7 +363,7 @@ def test_configure_rejects_programming_errors():
 def test_configure_for_real_in_a_child_process():
     """Whatever the permissions, a real configure returns a report (run in a child: it pins and FIFOs)."""
     code = (
-        "from hil import rt; from hil.clock import RealtimeTicker, monotonic_ns\n"
+        "from hil.runtime import rt; from hil.runtime.clock import RealtimeTicker, monotonic_ns\n"
         "cpu = rt.pick_cpus(2)[-1]\n"
         "r = rt.configure(cpu, 10, lock_memory=False)\n"
         "t = RealtimeTicker(1_000_000, monotonic_ns() + 1_000_000)\n"

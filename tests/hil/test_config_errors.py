@@ -98,5 +98,5 @@ def test_shipped_examples_resolve_by_name():
 
 def test_times_are_integer_ns():
     cfg = config.load("ch6_case_ii")
-    assert cfg.lower_period_ns == 500_000 and cfg.upper_ratio == 16 and cfg.substep_ns == 100_000
+    assert cfg.lower_period_ns == 500_000 and cfg.upper_ratio == 16 and cfg.plant.substep_ns == 100_000
     assert isinstance(cfg.duration_ns, int)

@@ -21,11 +21,7 @@ from hil.simulate import simulate
 def run(name: str, **changes) -> dict:
     cfg = config.load(name)
     if changes:
-        raw = cfg.raw
-        for key, value in changes.items():
-            section, field = key.split("__")
-            raw[section][field] = value
-        cfg = config.from_mapping(raw, cfg.path)
+        cfg = cfg.with_overrides({key.replace("__", "."): value for key, value in changes.items()})
     summary, _ = simulate(cfg, None)
     return summary
 
@@ -53,7 +49,7 @@ def test_ch5_weighting_function_cuts_chattering_and_gain():
 def test_ch6_hierarchical_meets_theorem_6_1(name):
     s = run(name)
     cfg = config.load(name)
-    eps, lam = cfg.firmware["eps"], cfg.firmware["lam"]
+    eps, lam = cfg.firmware.get("eps"), cfg.firmware.get("lam")
     assert s["error_bound"] == pytest.approx(eps)
     assert s["velocity_bound"] == pytest.approx(2 * lam * eps)
     assert s["max_error_norm"] < eps

@@ -14,12 +14,14 @@ GOLDEN_CONFIG = Path(__file__).resolve().parents[1] / "trace" / "data" / "golden
 def sim():
     """cfg, ts, summary of the golden config (20 ms, 2 joints, computation delay 0.2 ms)."""
     from hil import config
-    from hil.simulate import run_virtual, summary_of, timeseries
+    from hil.results import finalize, summary_of, timeseries
+    from hil.simulate import logs_of, run_virtual
 
     cfg = config.load(GOLDEN_CONFIG)
     plant, fw, design = run_virtual(cfg)
-    ts = timeseries(cfg, plant, fw)
-    return SimpleNamespace(cfg=cfg, ts=ts, summary=summary_of(cfg, ts, design, fw), design=design)
+    P, F = logs_of(plant, fw, cfg.ticks)
+    ts = timeseries(cfg, P, F)
+    return SimpleNamespace(cfg=cfg, ts=ts, summary=finalize(summary_of(cfg, ts, design, F), cfg), design=design)
 
 
 @pytest.fixture(scope="session")

@@ -44,8 +44,8 @@ def test_decoded_values_are_the_codec_values_in_si_units(sim, sim_trace):
     trace = read_trace(sim_trace)
     fb = trace.topic(sc.decoded_topic("feedback"))
     cmd = trace.topic(sc.decoded_topic("command"))
-    cpr = cfg.counts_per_rev
-    nm = [r * cfg.torque_unit for r in cfg.rated_torque_nm]
+    cpr = cfg.drives.counts_per_rev
+    nm = [r * cfg.drives.torque_unit for r in cfg.drives.rated_torque_nm]
     for k in range(len(ts["fw_t_ns"])):
         for j in range(cfg.n):
             (_t, p), = [(t, p) for t, p in fb[2 * k : 2 * k + 2] if p["frame"] == f"TPDO1_{j + 1}"]
@@ -75,7 +75,7 @@ def test_truth_internals_and_timing_follow_the_time_series(sim, sim_trace):
                         ("u", "fw_u"), ("switching_gain", "fw_switching_gain"), ("weight", "fw_weight"),
                         ("torque_counts", "torque_counts")):  # fmt: skip
         assert np.array_equal(np.asarray([p[key] for _t, p in internals]), ts[ts_key]), key
-    assert {p["error_bound"] for _t, p in internals} == {sim.design.bound["error_bound"]}
+    assert {p["error_bound"] for _t, p in internals} == {sim.design.bound.error_bound}
     timing = trace.topic(sc.timing_topic("firmware"))
     d = sim.cfg.computation_delay_ns
     assert [p for _t, p in timing] == [{"k": k, "lateness_ns": 0, "compute_ns": d, "latency_ns": d, "overrun": False}

@@ -34,9 +34,11 @@ def fresh_trace(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def sim():
     from hil import config
-    from hil.simulate import run_virtual, summary_of, timeseries
+    from hil.results import finalize, summary_of, timeseries
+    from hil.simulate import logs_of, run_virtual
 
     cfg = config.load(GOLDEN_CONFIG)
     plant, fw, design = run_virtual(cfg)
-    ts = timeseries(cfg, plant, fw)
-    return SimpleNamespace(cfg=cfg, ts=ts, summary=summary_of(cfg, ts, design, fw))
+    P, F = logs_of(plant, fw, cfg.ticks)
+    ts = timeseries(cfg, P, F)
+    return SimpleNamespace(cfg=cfg, ts=ts, summary=finalize(summary_of(cfg, ts, design, F), cfg))

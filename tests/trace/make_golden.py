@@ -9,6 +9,7 @@ finds no divergence); regenerate it when the simulation's numbers change on purp
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import sys
 import tempfile
@@ -24,18 +25,20 @@ def simulate_trace(out_dir: Path, config: Path = CONFIG) -> Path:
     """Run the golden config in process and write out_dir/trace.mcap (config path stored relative to the repo)."""
     from hil import config as cfgmod
     from hil.recording import record_simulation
-    from hil.simulate import run_virtual, summary_of, timeseries
+    from hil.results import finalize, summary_of, timeseries
+    from hil.simulate import logs_of, run_virtual
 
     root = HERE.parents[1]
     cfg = cfgmod.load(config)
     try:
-        cfg.path = str(Path(cfg.path).resolve().relative_to(root))
+        cfg = dataclasses.replace(cfg, path=str(Path(cfg.path).resolve().relative_to(root)))
     except ValueError:
         pass
     plant, fw, design = run_virtual(cfg)
-    ts = timeseries(cfg, plant, fw)
+    P, F = logs_of(plant, fw, cfg.ticks)
+    ts = timeseries(cfg, P, F)
     # small chunks, so that a truncated copy of the file still holds some of them
-    return record_simulation(out_dir, cfg, ts, summary_of(cfg, ts, design, fw), chunk_size=CHUNK_SIZE)
+    return record_simulation(out_dir, cfg, ts, finalize(summary_of(cfg, ts, design, F), cfg), chunk_size=CHUNK_SIZE)
 
 
 def main() -> int:

@@ -185,7 +185,7 @@ class MonotonicClock:
             "spin"    busy-wait only (benchmarks; refused under SCHED_FIFO/RR: it would never sleep
                       and run into RT throttling);
             "auto"    "sleep", spinning spin_ns only if the calling thread is SCHED_FIFO/RR and the
-                      machine has >= 2 CPUs (else spin_ns = 0). Construct after `hil.rt.configure`.
+                      machine has >= 2 CPUs (else spin_ns = 0). Construct after `hil.runtime.rt.configure`.
     """
 
     def __init__(self, spin_ns: int = DEFAULT_SPIN_NS, method: str = "auto") -> None:

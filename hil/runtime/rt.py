@@ -13,7 +13,7 @@ Linux semantics to keep in mind:
     time of all SCHED_FIFO/RR tasks; a FIFO thread that never sleeps is stopped for the remaining
     50 ms of every second (or, with throttling disabled, locks the CPU). A FIFO loop must therefore
     sleep most of each period and spin only the last few tens of microseconds before its deadline:
-    `hil.clock.RealtimeTicker` caps its spin at half a period and refuses pure spinning under FIFO.
+    `hil.runtime.clock.RealtimeTicker` caps its spin at half a period and refuses pure spinning under FIFO.
   * Timer slack (`PR_SET_TIMERSLACK`, default 50 us) delays the wake-ups of ordinary (SCHED_OTHER)
     sleeps; RT threads get zero slack from the kernel anyway, so setting it to 1 ns matters for the
     SCHED_OTHER fallback.

@@ -1,0 +1,275 @@
+"""Results of a run: the typed logs the two nodes produce, the time series and the summary built from them.
+
+`PlantLog` and `FirmwareLog` cross process boundaries as versioned NPZ files (`save` / `load`: arrays
+and scalars only, never pickle); the in-process runner passes them directly. `timeseries()` and
+`summary_of()` are the one place that turns logs into `timeseries.npz` / `summary.json`, for
+`hil simulate`, `hil run` and `hil twin` alike.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .config import RunConfig, dump
+from .errors import HilError
+from .metrics import summarize
+from .nodes import TELEMETRY_KEYS, FirmwareCore, GroundTruth, PlantCore
+
+LOG_FORMAT = 1
+
+
+def _i64(x) -> np.ndarray:
+    return np.asarray(x, dtype=np.int64)
+
+
+@dataclass
+class PlantLog:
+    """What the plant saw and did. Ground truth at every recorded integrator step; wall-clock stamps
+    (CLOCK_MONOTONIC ns) of SYNC arrivals and torque applications for the latency statistics."""
+
+    t_ns: np.ndarray  # (m,) int64
+    q: np.ndarray  # (m, n)
+    dq: np.ndarray
+    u: np.ndarray  # applied torque, N m
+    sync_rx_mono: np.ndarray = field(default_factory=lambda: _i64([]))
+    apply_mono: np.ndarray = field(default_factory=lambda: _i64([]))
+    frames_in: int = 0
+    anomalies: dict[str, int] = field(default_factory=dict)  # frames ignored, by kind
+
+    @classmethod
+    def of(cls, truth: GroundTruth, **kw) -> PlantLog:
+        n = len(truth.q[0]) if truth.q else 0
+        return cls(_i64(truth.t_ns), np.asarray(truth.q, dtype=float).reshape(-1, n),
+                   np.asarray(truth.dq, dtype=float).reshape(-1, n), np.asarray(truth.u, dtype=float).reshape(-1, n), **kw)  # fmt: skip
+
+
+@dataclass
+class FirmwareLog:
+    """The firmware's samples (counts in, counts out, controller internals) and its loop timing."""
+
+    k: np.ndarray  # (k,) tick index of each computed sample
+    t_ns: np.ndarray  # (k,) its sample instant
+    pos: np.ndarray  # (k, n) int64 encoder counts
+    vel: np.ndarray
+    cmd: np.ndarray  # (k, n) int64 torque counts
+    telemetry: dict[str, np.ndarray]  # TELEMETRY_KEYS present in every sample
+    ticks_planned: int = 0
+    tick_k: np.ndarray = field(default_factory=lambda: _i64([]))  # executed ticks (SYNC sent)
+    sync_tx_mono: np.ndarray = field(default_factory=lambda: _i64([]))
+    lateness_ns: np.ndarray = field(default_factory=lambda: _i64([]))  # real time only
+    computed_k: np.ndarray = field(default_factory=lambda: _i64([]))
+    compute_lower_ns: np.ndarray = field(default_factory=lambda: _i64([]))
+    compute_upper_ns: np.ndarray = field(default_factory=lambda: _i64([]))
+    overruns: int = 0
+    missed_feedback: int = 0
+    stale_feedback: int = 0
+    anomalies: dict[str, int] = field(default_factory=dict)  # frames ignored, by kind
+
+    @classmethod
+    def of(cls, core: FirmwareCore, **kw) -> FirmwareLog:
+        n = len(core.actuators)
+        tel = core.log_telemetry
+        telemetry = {}
+        for key in TELEMETRY_KEYS:
+            vals = [d.get(key) for d in tel]
+            if vals and all(v is not None for v in vals):
+                telemetry[key] = np.asarray(vals, dtype=float)
+        return cls(_i64(core.log_k), _i64(core.log_t), _i64(core.log_pos).reshape(-1, n), _i64(core.log_vel).reshape(-1, n),
+                   _i64(core.log_cmd).reshape(-1, n), telemetry, **kw)  # fmt: skip
+
+    def torque_digest(self) -> str:
+        return torque_digest(self.cmd)
+
+
+def torque_digest(commands) -> str:
+    """sha256 of the torque-count sequence: equal digests = bit-identical command histories."""
+    h = hashlib.sha256()
+    for row in commands:
+        h.update(np.asarray(row, dtype=np.int64).tobytes())
+    return h.hexdigest()
+
+
+# --- the process boundary: versioned NPZ ------------------------------------------------------------------
+
+
+def save(path: Path, log: PlantLog | FirmwareLog) -> None:
+    """Write atomically (a reader never sees half a log)."""
+    arrays: dict[str, Any] = {"_format": np.asarray(LOG_FORMAT), "_kind": np.asarray(type(log).__name__)}
+    for f in dataclasses.fields(log):
+        v = getattr(log, f.name)
+        if isinstance(v, dict):
+            if f.name == "anomalies":
+                arrays["anomalies"] = np.asarray(json.dumps(v))
+            else:
+                for k, a in v.items():
+                    arrays[f"{f.name}.{k}"] = a
+        else:
+            arrays[f.name] = np.asarray(v)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("wb") as fh:
+        np.savez(fh, **arrays)
+    os.replace(tmp, path)
+
+
+def load(path: Path, kind: type) -> Any:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if int(z["_format"]) != LOG_FORMAT or str(z["_kind"]) != kind.__name__:
+                raise HilError(f"{path}: a {str(z['_kind'])} log of format {int(z['_format'])}, expected {kind.__name__} "
+                               f"format {LOG_FORMAT}")  # fmt: skip
+            kw: dict[str, Any] = {}
+            for f in dataclasses.fields(kind):
+                if f.name == "anomalies":
+                    kw["anomalies"] = json.loads(str(z["anomalies"])) if "anomalies" in z else {}
+                elif f.name == "telemetry":
+                    kw["telemetry"] = {k.split(".", 1)[1]: z[k] for k in z.files if k.startswith("telemetry.")}
+                elif f.name in z:
+                    a = z[f.name]
+                    kw[f.name] = a.item() if a.ndim == 0 else a
+            return kind(**kw)
+    except (OSError, ValueError, KeyError) as e:
+        raise HilError(f"{path}: unreadable node log: {e}") from None
+
+
+# --- time series and summary ------------------------------------------------------------------------------
+
+
+def plant_log_of(plant: PlantCore) -> PlantLog:
+    return PlantLog.of(plant.truth)
+
+
+def timeseries(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> dict[str, np.ndarray]:
+    from .compose import actuators_of, scheme_of, trajectory_of
+
+    traj = trajectory_of(cfg)
+    t = P.t_ns
+    ref = [traj.eval(x * 1e-9) for x in t.tolist()]
+    n = cfg.n
+    qd = np.asarray([r[0] for r in ref], dtype=float).reshape(-1, n)
+    dqd = np.asarray([r[1] for r in ref], dtype=float).reshape(-1, n)
+    lam = cfg.firmware.get("lam", 1.0)
+    err = scheme_of(cfg).error_norm(P.q - qd, P.dq - dqd, lam)
+    out = {
+        "t_ns": t,
+        "q": P.q,
+        "dq": P.dq,
+        "q_d": qd,
+        "dq_d": dqd,
+        "u_applied": P.u,
+        "error_norm": err,
+        "error_velocity_norm": np.linalg.norm(P.dq - dqd, axis=1),
+        "fw_k": F.k,
+        "fw_t_ns": F.t_ns,
+        "pos_counts": F.pos,
+        "vel_counts": F.vel,
+        "torque_counts": F.cmd,
+    }
+    acts = actuators_of(cfg)
+    out["u_command"] = np.asarray([[a.to_nm(int(c)) for a, c in zip(acts, row)] for row in F.cmd.tolist()],
+                                  dtype=float).reshape(-1, n)  # fmt: skip
+    for key, vals in F.telemetry.items():
+        out["fw_" + key] = vals
+    return out
+
+
+def summary_of(cfg: RunConfig, ts: dict[str, np.ndarray], design, F: FirmwareLog,
+               duration_ns: int | None = None) -> dict[str, Any]:  # fmt: skip
+    """duration_ns: what was actually run (an interrupted bus run), default the configured duration."""
+    b = design.bound
+    s = summarize(
+        truth_t_ns=ts["t_ns"],
+        error_norm=ts["error_norm"],
+        error_velocity_norm=ts["error_velocity_norm"],
+        fw_t_ns=ts["fw_t_ns"],
+        u_applied=ts["u_command"],
+        switching_gain=ts.get("fw_switching_gain", np.zeros(0)),
+        duration_s=(cfg.duration_ns if duration_ns is None else duration_ns) * 1e-9,
+        bound=dataclasses.asdict(b),
+        bound_after_s=cfg.metrics.bound_after_ns * 1e-9,
+        ripple_window_s=cfg.metrics.ripple_window_s,
+    )
+    s.update(
+        {
+            "config": cfg.name,
+            "scheme": cfg.scheme,
+            "samples": int(len(ts["fw_t_ns"])),
+            "torque_sequence_sha256": F.torque_digest(),
+            "software_version": __version__,
+            "design": design.table.to_dict(),
+        }
+    )
+    return s
+
+
+def finalize(summary: dict[str, Any], cfg: RunConfig) -> dict[str, Any]:
+    """Stamp the verdict, once every section (run, timing, bus) is in."""
+    from .verdict import stamp
+
+    return stamp(summary, cfg)
+
+
+def write_outputs(out_dir: Path, cfg: RunConfig, ts: dict[str, np.ndarray], summary: dict[str, Any], fmt: str) -> list[Path]:
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        written = []
+        if fmt == "npz":
+            p = out_dir / "timeseries.npz"
+            np.savez_compressed(p, **ts)
+            written.append(p)
+        else:
+            written += write_csv(out_dir, ts)
+        p = out_dir / "summary.json"
+        p.write_text(json.dumps(summary, indent=2, allow_nan=False, default=_json_default) + "\n")
+        written.append(p)
+        p = out_dir / "config.resolved.yaml"
+        p.write_text(dump(cfg))
+        written.append(p)
+    except OSError as e:
+        raise HilError(f"cannot write the results to {out_dir}: {e.strerror or e}") from None
+    return written
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(type(o).__name__)
+
+
+def write_csv(out_dir: Path, ts: dict[str, np.ndarray]) -> list[Path]:
+    def columns(keys: list[str], time_key: str):
+        names, cols = [time_key], [ts[time_key][:, None]]
+        for k in keys:
+            if k not in ts:
+                continue
+            a = ts[k]
+            if a.ndim == 1:
+                names.append(k)
+                cols.append(a[:, None])
+            else:
+                names += [f"{k}_{j + 1}" for j in range(a.shape[1])]
+                cols.append(a)
+        return names, np.hstack([c.astype(float) if c.dtype.kind == "f" else c for c in cols])
+
+    out = []
+    for fname, tkey, keys in (
+        ("plant.csv", "t_ns", ["q", "dq", "q_d", "dq_d", "u_applied", "error_norm", "error_velocity_norm"]),
+        ("firmware.csv", "fw_t_ns", ["pos_counts", "vel_counts", "torque_counts", "u_command", "fw_e", "fw_de", "fw_s",
+                                     "fw_switching_gain", "fw_weight", "fw_u_linearizing", "fw_u_robust", "fw_u"]),
+    ):  # fmt: skip
+        names, data = columns(keys, tkey)
+        p = out_dir / fname
+        with p.open("w") as f:
+            f.write(",".join(names) + "\n")
+            for row in data:
+                f.write(",".join(repr(int(v)) if float(v).is_integer() and abs(v) < 2**53 else repr(float(v)) for v in row) + "\n")
+        out.append(p)
+    return out

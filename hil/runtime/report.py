@@ -1,0 +1,99 @@
+"""Reporting of bus runs: percentiles, SYNC -> actuation latency matching, the `timing` section and its text."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..config import RunConfig
+from ..results import FirmwareLog, PlantLog
+
+
+def percentiles_us(values) -> dict[str, Any]:
+    """count, p50, p99, max of ns values, in us (numpy 'linear' percentiles); None where empty."""
+    a = np.asarray(values, dtype=float)
+    if a.size == 0:
+        return {"count": 0, "p50_us": None, "p99_us": None, "max_us": None}
+    p50, p99 = np.percentile(a, [50.0, 99.0])
+    return {"count": int(a.size), "p50_us": float(p50) / 1e3, "p99_us": float(p99) / 1e3, "max_us": float(a.max()) / 1e3}
+
+
+def latency_by_tick(P: PlantLog, F: FirmwareLog) -> dict[int, int]:
+    """tick k -> SYNC sent (firmware) to torque applied (plant), ns, on the shared CLOCK_MONOTONIC: each
+    application is matched to the last SYNC the plant received before it."""
+    tx, rx, ap = F.sync_tx_mono, P.sync_rx_mono, P.apply_mono
+    out: dict[int, int] = {}
+    if tx.size and rx.size and ap.size:
+        idx = np.searchsorted(rx, ap, side="right") - 1
+        ks = F.tick_k.tolist()
+        for a, i in zip(ap.tolist(), idx.tolist()):
+            if 0 <= i < tx.size:
+                out[ks[i]] = a - int(tx[i])
+    return out
+
+
+def timing_rows(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> list[dict[str, Any]]:
+    """One row per executed lower-loop tick for the trace's /timing channel."""
+    T = cfg.lower_period_ns
+    comp = dict(zip(F.computed_k.tolist(), F.compute_lower_ns.tolist()))
+    lat = latency_by_tick(P, F)
+    rows, prev = [], -1
+    for k, late in zip(F.tick_k.tolist(), F.lateness_ns.tolist()):
+        row = {"t_ns": k * T, "k": k, "lateness_ns": late, "overrun": k - prev - 1, "missed_feedback": k not in comp}
+        if k in comp:
+            row["compute_ns"] = comp[k]
+        if k in lat:
+            row["latency_ns"] = lat[k]
+        rows.append(row)
+        prev = k
+    return rows
+
+
+def timing(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> dict[str, Any]:
+    ratio = cfg.upper_ratio
+    k, lat = F.tick_k, F.lateness_ns
+    out: dict[str, Any] = {
+        "lower": {"lateness": percentiles_us(lat), "computation": percentiles_us(F.compute_lower_ns),
+                  "overruns": int(F.overruns), "missed_feedback": int(F.missed_feedback),
+                  "stale_feedback_discarded": int(F.stale_feedback)},  # fmt: skip
+    }
+    if ratio > 1:
+        up = lat[(k % ratio) == 0] if lat.size == k.size else lat[:0]
+        out["upper"] = {"lateness": percentiles_us(up), "computation": percentiles_us(F.compute_upper_ns),
+                        "overruns": int(np.count_nonzero(np.diff(k // ratio) > 1)) if k.size > 1 else 0}  # fmt: skip
+    else:
+        out["lower"]["computation_including_upper_part"] = True
+    out["sensor_to_actuation"] = percentiles_us(list(latency_by_tick(P, F).values()))
+    out["note"] = ("lateness: wake-up minus absolute deadline (real time only); computation: update time per loop; "
+                   "sensor_to_actuation: SYNC sent -> torque applied in the plant (wall clock, both modes)")  # fmt: skip
+    return out
+
+
+def timing_text(summary: dict) -> str:
+    lines = []
+    t = summary.get("timing", {})
+    for loop in ("upper", "lower"):
+        if loop not in t:
+            continue
+        d = t[loop]
+        la, co = d["lateness"], d["computation"]
+        lines.append(f"  {loop:5s} loop: lateness p50/p99/max {_f(la['p50_us'])}/{_f(la['p99_us'])}/{_f(la['max_us'])} us, "
+                     f"computation p50/p99/max {_f(co['p50_us'])}/{_f(co['p99_us'])}/{_f(co['max_us'])} us, "
+                     f"overruns {d['overruns']}" + (f", feedback timeouts {d['missed_feedback']}"
+                                                    if d.get("missed_feedback") else ""))  # fmt: skip
+    s = t.get("sensor_to_actuation")
+    if s:
+        lines.append(f"  sensor->actuation: p50/p99/max {_f(s['p50_us'])}/{_f(s['p99_us'])}/{_f(s['max_us'])} us")
+    b = summary.get("bus", {})
+    if b:
+        lines.append(f"  bus: {b.get('headline')}")
+        lines.append("  frames per id: " + ", ".join(f"{k}:{v}" for k, v in b.get("frames_per_id", {}).items()))
+        for node, counts in (b.get("ignored_frames") or {}).items():
+            if counts:
+                lines.append(f"  frames ignored by the {node}: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+    return "\n".join(lines)
+
+
+def _f(v) -> str:
+    return "-" if v is None else f"{v:.1f}"
