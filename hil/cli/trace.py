@@ -3,10 +3,13 @@
     hil trace info TRACE                 channels, frames per id, rates, jitter, SYNC->TPDO->RPDO latency,
                                          bus load, overruns, summary metrics and the bound
     hil trace plot TRACE [--out DIR]     PNG figures: ||e(t)|| vs the bound, torques, switching gain, timing
-    hil trace export TRACE --format log|asc|blf|csv|trc [-o FILE]    standard CAN logs (python-can writers)
+    hil trace export TRACE --format log|asc|blf|csv|trc [-o FILE] [--skip-fd]
+                                         standard CAN logs (python-can writers); trc cannot carry CAN FD
     hil trace replay TRACE [--transport T] [--channel CH]            frames back on a bus at recorded timing
     hil trace compare A B                same timeline? largest divergence per signal (exit 1 if they differ)
 
+Status messages ("wrote ...", notes) go to stderr; stdout carries only the report (info, compare) or,
+with --json, exactly one JSON document.
 A truncated trace (a run that crashed or was killed) is read up to where it stops; a note says where.
 """
 
@@ -42,6 +45,8 @@ def add_parser(sub) -> None:
     q.add_argument("--time", choices=("log", "stamp"), default="log",
                    help="timestamps: log_time (default) or the bus receive stamps")
     q.add_argument("--channel", default=None, help="channel name written to .log/.csv (default: the trace's)")
+    q.add_argument("--skip-fd", action="store_true",
+                   help="leave out the CAN FD frames (needed for trc, which cannot carry FD; says how many)")
     q.set_defaults(func=run_export)
 
     q = tsub.add_parser("replay", help="send the frames on a bus at their recorded timing")
@@ -69,6 +74,11 @@ def _raw():
     return argparse.RawDescriptionHelpFormatter
 
 
+def _say(text: str) -> None:
+    """A status message: stderr (stdout carries only the report or the --json document)."""
+    print(text, file=sys.stderr)
+
+
 def _read(path: str):
     from ..recording import read_trace  # noqa: PLC0415
 
@@ -94,17 +104,18 @@ def run_plot(args) -> int:
     written = plot_all(trace, out)
     if not written:
         raise HilError(f"{args.trace}: nothing to plot (no truth, firmware or timing messages)")
-    print(f"wrote {', '.join(str(p) for p in written)}")
+    _say(f"wrote {', '.join(str(p) for p in written)}")
     return 0
 
 
 def run_export(args) -> int:
-    from ..trace.export import export_frames  # noqa: PLC0415
+    from ..trace.export import export_trace  # noqa: PLC0415
 
     trace = _read(args.trace)
     out = args.output if args.output is not None else Path(args.trace).with_suffix("." + args.format)
-    n = export_frames(trace, args.format, out, time=args.time, channel=args.channel)
-    print(f"wrote {n} frames to {out}")
+    r = export_trace(trace, args.format, out, time=args.time, channel=args.channel, skip_fd=args.skip_fd)
+    left = f" (left out {r.left_out_fd} CAN FD frames of {r.total})" if r.left_out_fd else ""
+    _say(f"wrote {r.written} frames to {out}{left}")
     return 0
 
 
@@ -120,7 +131,7 @@ def run_replay(args) -> int:
         n = replay(trace, bus, speed=args.speed, time=args.time)
     finally:
         bus.shutdown()
-    print(f"replayed {n} frames on {args.transport} {args.channel or ''}".rstrip())
+    _say(f"replayed {n} frames on {args.transport} {args.channel or ''}".rstrip())
     return 0
 
 

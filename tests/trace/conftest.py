@@ -40,3 +40,14 @@ def sim():
     plant, fw, design = run_virtual(cfg)
     ts = timeseries(cfg, plant, fw)
     return SimpleNamespace(cfg=cfg, ts=ts, summary=summary_of(cfg, ts, design, fw))
+
+
+@pytest.fixture(scope="session")
+def fd_trace(tmp_path_factory) -> Path:
+    """examples/ch6_case_ii.yaml (layout fd: one CAN FD frame per direction, BRS) cut to 50 ms, simulated."""
+    d = tmp_path_factory.mktemp("fd")
+    text = (DATA.parents[2] / "examples" / "ch6_case_ii.yaml").read_text()
+    assert "\nduration_s: 3.0\n" in text
+    cfg = d / "ch6_case_ii_short.yaml"
+    cfg.write_text(text.replace("\nduration_s: 3.0\n", "\nduration_s: 0.05\n"))
+    return _make_golden().simulate_trace(d, cfg)

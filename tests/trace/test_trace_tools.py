@@ -264,7 +264,7 @@ def test_cli_trace_commands(golden, tmp_path, capsys):
 def test_cli_trace_replay_on_python_can_virtual(golden, capsys):
     assert main(["trace", "replay", str(golden), "--transport", "virtual", "--channel", f"cli{os.getpid()}",
                  "--speed", "10"]) == 0  # fmt: skip
-    assert "replayed 140 frames" in capsys.readouterr().out
+    assert "replayed 140 frames" in capsys.readouterr().err  # a status message: stderr
     assert main(["trace", "replay", str(golden), "--transport", "virtual", "--speed", "0"]) == 2
 
 
