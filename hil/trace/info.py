@@ -12,7 +12,9 @@ Definitions (all from log_time, i.e. virtual time in simulate / lockstep traces)
   trace without SYNC) and the worst single cycle;
 - overruns, lateness, computation time, sensor-to-actuation latency: from /timing/<loop>;
 - the bound: the summary's (max ||e||, error_bound, bound_holds), and the largest error_norm in
-  /plant/truth, which is all there is for a truncated trace.
+  /plant/truth, which is all there is for a truncated trace;
+- the verdict: the summary's `verdict` (ok / bound_violated / timing_degraded) and `verdict_reason`,
+  the last line of the text; None in the JSON (and no line) for traces whose summary has none.
 """
 
 from __future__ import annotations
@@ -172,6 +174,21 @@ def bound_stats(trace: Trace) -> dict[str, Any]:
     return out
 
 
+def verdict_of(trace: Trace) -> dict[str, Any] | None:
+    """{"verdict", "reason"} from the summary, None if it has no verdict (older traces, truncated ones)."""
+    s = trace.summary() or {}
+    v = s.get("verdict")
+    if v is None:
+        return None
+    return {"verdict": str(v), "reason": s.get("verdict_reason")}
+
+
+def format_verdict(v: dict[str, Any] | None) -> str | None:
+    if v is None:
+        return None
+    return f"verdict: {v['verdict']}" + (f" ({v['reason']})" if v.get("reason") else "")
+
+
 def info(trace: Trace) -> dict[str, Any]:
     """Everything `hil trace info` reports, as plain data (JSON-ready)."""
     channels = []
@@ -194,6 +211,7 @@ def info(trace: Trace) -> dict[str, Any]:
         "channels": channels, "frames": frame_stats(trace), "timing": timing_stats(trace),
         "bound": bound_stats(trace), "events": events, "side_channel": side,
         "attachments": sorted(trace.attachments), "metadata": sorted(trace.metadata),
+        "verdict": verdict_of(trace),
     }  # fmt: skip
 
 
@@ -257,5 +275,8 @@ def format_info(r: dict[str, Any]) -> str:
     for e in r["events"]:
         L.append(f"event [{e.get('level')}] {e.get('source')}: {e.get('text')}")
     L.append(f"metadata: {', '.join(r['metadata'])}; attachments: {', '.join(r['attachments']) or '-'}")
+    v = format_verdict(r.get("verdict"))
+    if v is not None:
+        L.append(v)
     return "\n".join(L)
 
