@@ -64,6 +64,16 @@ class FrameClassifier:
         return ""
 
 
+def flag_count(v: Any) -> int:
+    """A /timing flag as a count: True -> 1, an integer -> itself (a real-time run's `overrun` is the number
+    of cycles skipped before this one), missing / False -> 0."""
+    if v is None or v is False:
+        return 0
+    if v is True:
+        return 1
+    return max(0, int(v))
+
+
 def id_text(cob_id: int, extended: bool = False) -> str:
     return f"0x{cob_id:08X}" if extended else f"0x{cob_id:03X}"
 

@@ -10,7 +10,9 @@ Definitions (all from log_time, i.e. virtual time in simulate / lockstep traces)
 - bus load: worst-case (bit-stuffed) frame lengths of `hil.protocol.busload` at the trace's bit rates
   (metadata protocol; 1 Mbit/s if absent), busy time / time: mean over the SYNC cycles (or the whole
   trace without SYNC) and the worst single cycle;
-- overruns, lateness, computation time, sensor-to-actuation latency: from /timing/<loop>;
+- overruns, lateness, computation time, sensor-to-actuation latency: from /timing/<loop> (overruns: the
+  cycles skipped, an `overrun` flag counting 1 and a count its value); missed feedback: the
+  `missed_feedback` field where the channel has it (None otherwise);
 - the bound: the summary's (max ||e||, error_bound, bound_holds), and the largest error_norm in
   /plant/truth, which is all there is for a truncated trace;
 - the verdict: the summary's `verdict` (ok / bound_violated / timing_degraded) and `verdict_reason`,
@@ -28,7 +30,7 @@ from ..protocol.busload import frame_bits
 from ..protocol.codec import COMMAND, FEEDBACK, SYNC, CodecError
 from ..recording import schemas as sc
 from ..recording.reader import Trace
-from .common import FrameClassifier, fmt, fmt_stats, id_text, percentiles
+from .common import FrameClassifier, flag_count, fmt, fmt_stats, id_text, percentiles
 
 
 def _bits_time_ns(p: dict[str, Any], bitrate: int, data_bitrate: int) -> float:
@@ -143,7 +145,9 @@ def timing_stats(trace: Trace) -> dict[str, Any]:
 
         faults = sum(len(p.get("faults") or []) for _t, p in msgs)
         out[topic[len(sc.TIMING_PREFIX):]] = {
-            "cycles": len(msgs), "overruns": sum(1 for _t, p in msgs if p.get("overrun")), "faults": faults,
+            "cycles": len(msgs), "overruns": sum(flag_count(p.get("overrun")) for _t, p in msgs), "faults": faults,
+            "missed_feedback": sum(flag_count(p.get("missed_feedback")) for _t, p in msgs)
+            if any("missed_feedback" in p for _t, p in msgs) else None,
             "lateness_us": percentiles(col("lateness_ns"), 1e-3), "compute_us": percentiles(col("compute_ns"), 1e-3),
             "latency_us": percentiles(col("latency_ns"), 1e-3),
         }  # fmt: skip
@@ -246,7 +250,8 @@ def format_info(r: dict[str, Any]) -> str:
     L.append(f"bus load (worst-case stuffed, {bl['bitrate'] / 1e6:g}/{bl['data_bitrate'] / 1e6:g} Mbit/s): "
              f"mean {fmt(bl.get('mean_percent'))} %, worst cycle {fmt(bl.get('worst_cycle_percent'))} %")
     for loop, t in r["timing"].items():
-        L.append(f"timing {loop}: {t['cycles']} cycles, {t['overruns']} overruns, {t['faults']} faults")
+        missed = f", {t['missed_feedback']} missed feedback" if t.get("missed_feedback") is not None else ""
+        L.append(f"timing {loop}: {t['cycles']} cycles, {t['overruns']} overruns{missed}, {t['faults']} faults")
         L.append(f"  lateness      {fmt_stats(t['lateness_us'])}")
         L.append(f"  computation   {fmt_stats(t['compute_us'])}")
         L.append(f"  sensor->act.  {fmt_stats(t['latency_us'])}")

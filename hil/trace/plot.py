@@ -1,18 +1,30 @@
 """`hil trace plot`: thesis-style PNG figures of a trace (matplotlib, Agg; no display needed).
 
     error_norm.png      ||e(t)|| (/plant/truth error_norm, continuous time) against the design bound,
-                        and the firmware's sampled ||e_k|| (/firmware/internals e)
-    torques.png         per joint: the controller output u and its parts u_L, u_R (firmware, sampled),
-                        and the torque the plant actually applied (/plant/truth tau)
+                        and the firmware's sampled ||e_k|| (/firmware/internals e); where the scheme has
+                        a velocity bound (summary / internals velocity_bound: Ch.6 2 lam eps, Ch.2 eps_V),
+                        a second panel: ||e'(t)|| (/plant/truth error_velocity_norm) and the sampled
+                        ||de_k|| against it
+    torques.png         per joint, on two axes: commanded (firmware internals u, with the linearizing
+                        part u_L; the decoded RPDO torques where the trace has no internals) and applied
+                        (/plant/truth tau), each raw (thin) with its centred 40 ms moving average (bold) so
+                        that a chattering run stays readable
     switching_gain.png  the switching gain and the weighting z / W of the robust term
     timing.png          histograms of wake-up lateness, computation time and sensor-to-actuation
                         latency (/timing/<loop>), and SYNC -> RPDO latency from the frames
 
+Overruns (/timing/<loop> `overrun`: a flag, or the number of cycles skipped before this one) and missed
+feedback (`missed_feedback`, where the trace has it) are marked on the time axis of error_norm.png and
+torques.png (vertical lines, counted in the legend).
+
+The data behind each figure come from a function of its own (`error_series`, `torque_series`,
+`timing_marks`, `moving_average`), which the tests check against the trace's messages.
 A figure whose channels are empty is skipped (the list of written files says which were made).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,9 +34,11 @@ from matplotlib.figure import Figure
 
 from ..recording import schemas as sc
 from ..recording.reader import Trace
-from .common import FrameClassifier
+from .common import FrameClassifier, flag_count
 
 DPI = 120
+#: moving-average window of the torque plot (the summary's ripple_window_s default)
+MOVING_AVERAGE_S = 0.040
 
 
 def _series(msgs: list[tuple[int, Any]], key: str) -> tuple[np.ndarray, np.ndarray]:
@@ -50,60 +64,241 @@ def _title(trace: Trace) -> str:
     return f"{name} ({scheme}, {mode})" if scheme else name
 
 
-def plot_error(trace: Trace, path: Path) -> Path | None:
-    truth, internals = trace.topic(sc.TRUTH), trace.topic(sc.INTERNALS)
-    t, e = _series(truth, "error_norm")
-    ti, ei = _series(internals, "e")
-    if not t.size and not ti.size:
-        return None
-    fig = Figure(figsize=(8, 4.5))
-    ax = fig.add_subplot()
-    if t.size:
-        ax.plot(t, e, lw=1.0, label="||e(t)|| (plant ground truth)")
-    if ti.size:
-        ax.plot(ti, np.linalg.norm(ei.reshape(len(ti), -1), axis=1), ".", ms=2, alpha=0.6,
-                label="||e_k|| (firmware, sampled)")  # fmt: skip
+@dataclass
+class Series:
+    """One plotted line: times [s], values, its label."""
+
+    t: np.ndarray
+    v: np.ndarray
+    label: str
+
+
+@dataclass
+class Mark:
+    """Cycles of one loop with an overrun or a missed feedback: times [s] and how many each (skipped cycles)."""
+
+    kind: str  # "overrun" | "missed_feedback"
+    loop: str
+    t: np.ndarray
+    count: np.ndarray
+
+    @property
+    def total(self) -> int:
+        return int(self.count.sum())
+
+
+def timing_marks(trace: Trace) -> list[Mark]:
+    """Overruns and missed feedback of every /timing/<loop> channel (only kinds that occur)."""
+    out = []
+    for topic in trace.topics(sc.TIMING_PREFIX):
+        loop = topic[len(sc.TIMING_PREFIX) :]
+        msgs = trace.topic(topic)
+        for kind in ("overrun", "missed_feedback"):
+            rows = [(t, flag_count(p.get(kind))) for t, p in msgs]
+            rows = [(t, n) for t, n in rows if n]
+            if rows:
+                out.append(Mark(kind, loop, np.asarray([r[0] for r in rows], dtype=float) * 1e-9,
+                                np.asarray([r[1] for r in rows], dtype=np.int64)))  # fmt: skip
+    return out
+
+
+def _bound(trace: Trace, key: str) -> float | None:
+    """The summary's bound `key`, else the first one /firmware/internals carries."""
     s = trace.summary() or {}
-    bound = s.get("error_bound")
-    if bound is None:
-        _tb, b = _series(internals, "error_bound")
-        bound = float(b[0]) if b.size else None
-    if bound is not None:
-        after = s.get("bound_evaluated_from_s") or 0.0
-        xmax = max(t[-1] if t.size else 0.0, ti[-1] if ti.size else 0.0)
-        ax.hlines(bound, after, xmax, colors="C3", linestyles="--", label=f"bound {bound:g}")
+    if s.get(key) is not None:
+        return float(s[key])
+    _t, b = _series(trace.topic(sc.INTERNALS), key)
+    return float(b[0]) if b.size else None
+
+
+def _sampled_norm(msgs, key: str, label: str) -> Series | None:
+    t, v = _series(msgs, key)
+    if not t.size:
+        return None
+    return Series(t, np.linalg.norm(v.reshape(len(t), -1), axis=1), label)
+
+
+def _velocity_bound_name(scheme: str) -> str:
+    if scheme.startswith("ch6"):
+        return "2 lam eps"
+    if scheme.startswith("ch2"):
+        return "eps_V"
+    return "velocity bound"
+
+
+def error_series(trace: Trace) -> dict[str, Any]:
+    """The data of error_norm.png.
+
+    {"position": [Series], "bound": float | None, "velocity": [Series] (empty without a velocity bound),
+    "velocity_bound": float | None, "velocity_bound_name", "bound_from_s", "t_end"}"""
+    truth, internals = trace.topic(sc.TRUTH), trace.topic(sc.INTERNALS)
+    s = trace.summary() or {}
+    pos: list[Series] = []
+    t, e = _series(truth, "error_norm")
+    if t.size:
+        pos.append(Series(t, e, "||e(t)|| (plant ground truth)"))
+    fw = _sampled_norm(internals, "e", "||e_k|| (firmware, sampled)")
+    if fw is not None:
+        pos.append(fw)
+    vb = _bound(trace, "velocity_bound")
+    vel: list[Series] = []
+    if vb is not None:
+        t, ev = _series(truth, "error_velocity_norm")
+        if t.size:
+            vel.append(Series(t, ev, "||e'(t)|| (plant ground truth)"))
+        fw = _sampled_norm(internals, "de", "||de_k|| (firmware, sampled)")
+        if fw is not None:
+            vel.append(fw)
+    ends = [x.t[-1] for x in pos + vel if x.t.size]
+    return {"position": pos, "bound": _bound(trace, "error_bound"), "velocity": vel, "velocity_bound": vb,
+            "velocity_bound_name": _velocity_bound_name(str(s.get("scheme") or "")),
+            "bound_from_s": float(s.get("bound_evaluated_from_s") or 0.0), "t_end": max(ends) if ends else 0.0}  # fmt: skip
+
+
+_MARK_STYLE = {"overrun": ("C3", "-"), "missed_feedback": ("C4", "--")}
+
+
+def _draw_marks(ax, marks: list[Mark], legend: bool = True) -> None:
+    for m in marks:
+        color, ls = _MARK_STYLE.get(m.kind, ("k", "-"))
+        label = f"{m.loop} {m.kind.replace('_', ' ')} ({m.total} cycles)" if legend else None
+        ax.vlines(m.t, 0.0, 1.0, transform=ax.get_xaxis_transform(), colors=color, linestyles=ls, lw=0.6,
+                  alpha=0.5, label=label)  # fmt: skip
+
+
+def plot_error(trace: Trace, path: Path) -> Path | None:
+    d = error_series(trace)
+    if not d["position"]:
+        return None
+    marks = timing_marks(trace)
+    panels = [("error norm", d["position"], d["bound"], "bound")]
+    if d["velocity_bound"] is not None and d["velocity"]:
+        panels.append(("velocity error norm [rad/s]", d["velocity"], d["velocity_bound"], d["velocity_bound_name"]))
+    fig = Figure(figsize=(8, 3.6 * len(panels) + 0.9))
+    s = trace.summary() or {}
+    ax0 = None
+    for i, (ylabel, series, bound, bname) in enumerate(panels):
+        ax = fig.add_subplot(len(panels), 1, i + 1, sharex=ax0)
+        ax0 = ax0 or ax
+        for x in series:
+            if x.label.startswith("||e") and "sampled" not in x.label:
+                ax.plot(x.t, x.v, lw=1.0, label=x.label)
+            else:
+                ax.plot(x.t, x.v, ".", ms=2, alpha=0.6, label=x.label)
+        if bound is not None:
+            ax.hlines(bound, d["bound_from_s"], d["t_end"], colors="C3", linestyles="--",
+                      label=f"{bname} {bound:g}")  # fmt: skip
+        _draw_marks(ax, marks)
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8, loc="upper right")
+        if i < len(panels) - 1:
+            ax.tick_params(labelbottom=False)
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("error norm")
-    if s.get("error_norm_definition"):
-        ax.set_title(f"{_title(trace)}\n{s['error_norm_definition']}", fontsize=9)
-    else:
-        ax.set_title(_title(trace), fontsize=9)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    title = _title(trace) + (f"\n{s['error_norm_definition']}" if s.get("error_norm_definition") else "")
+    ax0.set_title(title, fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
 
 
-def plot_torques(trace: Trace, path: Path) -> Path | None:
+def moving_average(t: np.ndarray, x: np.ndarray, window_s: float) -> np.ndarray:
+    """Centred moving average over `window_s` of a zero-order-hold signal, at its sample times.
+
+    x[i] holds from t[i] to t[i+1] (the last sample for the median positive step); the average at t[i] is the
+    exact mean of the held signal over [t[i] - w/2, t[i] + w/2], clipped to the signal's span (so the
+    grid may be non-uniform and the ends use the part of the window that exists)."""
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(x, dtype=float)
+    if t.size < 2:
+        return x.copy()
+    d = np.diff(t)
+    step = float(np.median(d[d > 0])) if (d > 0).any() else window_s
+    knots = np.append(t, t[-1] + step)
+    cum = np.concatenate([[0.0], np.cumsum(x * np.diff(knots))])
+    a = np.clip(t - window_s / 2, knots[0], knots[-1])
+    b = np.clip(t + window_s / 2, knots[0], knots[-1])
+    return (np.interp(b, knots, cum) - np.interp(a, knots, cum)) / (b - a)
+
+
+def _commanded_from_rpdo(trace: Trace, n: int) -> list[Series | None]:
+    """Per joint: the torque the decoded RPDOs carry (signal torque_<j>, N m), at the frames' log_time."""
+    out: list[Series | None] = []
+    msgs = trace.topic(sc.decoded_topic("command"))
+    for j in range(n):
+        t, v = _series(msgs, f"torque_{j + 1}")
+        out.append(Series(t, v, "commanded (decoded RPDO)") if t.size else None)
+    return out
+
+
+def _n_joints(msgs, key: str) -> int:
+    return max((len(p[key]) for _t, p in msgs[:1] if isinstance(p.get(key), list)), default=0)
+
+
+def torque_series(trace: Trace, window_s: float = MOVING_AVERAGE_S) -> list[dict[str, Any]]:
+    """The data of torques.png, per joint: {"commanded": Series | None, "commanded_avg", "u_L": Series | None,
+    "applied": Series | None, "applied_avg"} (the *_avg: `moving_average` over window_s)."""
     internals, truth = trace.topic(sc.INTERNALS), trace.topic(sc.TRUTH)
-    series = {k: _series(internals, k) for k in ("u", "u_L", "u_R")}
+    ti, u = _series(internals, "u")
+    tl, ul = _series(internals, "u_L")
     tt, tau = _series(truth, "tau")
-    n = max([v[1].shape[1] if v[1].ndim == 2 else 0 for v in series.values()] + [tau.shape[1] if tau.ndim == 2 else 0])
-    if n == 0:
+    rpdo_msgs = trace.topic(sc.decoded_topic("command"))
+    n_rpdo = max((int(k.split("_")[-1]) for _t, p in rpdo_msgs for k in p if k.startswith("torque_")
+                  and k.split("_")[-1].isdigit()), default=0)  # fmt: skip
+    n = max(_n_joints(internals, "u"), _n_joints(truth, "tau"), n_rpdo)
+    rpdo = _commanded_from_rpdo(trace, n) if u.ndim != 2 else [None] * n
+    out = []
+    for j in range(n):
+        if u.ndim == 2 and u.shape[1] > j:
+            cmd = Series(ti, u[:, j], "commanded u (firmware)")
+        else:
+            cmd = rpdo[j]
+        app = Series(tt, tau[:, j], "applied tau (plant)") if tau.ndim == 2 and tau.shape[1] > j else None
+        out.append({
+            "commanded": cmd,
+            "commanded_avg": Series(cmd.t, moving_average(cmd.t, cmd.v, window_s), f"{window_s * 1e3:g} ms average")
+            if cmd is not None else None,
+            "u_L": Series(tl, ul[:, j], "u_L (firmware)") if ul.ndim == 2 and ul.shape[1] > j else None,
+            "applied": app,
+            "applied_avg": Series(app.t, moving_average(app.t, app.v, window_s), f"{window_s * 1e3:g} ms average")
+            if app is not None else None,
+        })  # fmt: skip
+    return out
+
+
+def plot_torques(trace: Trace, path: Path, window_s: float = MOVING_AVERAGE_S) -> Path | None:
+    joints = torque_series(trace, window_s)
+    if not joints:
         return None
-    fig = Figure(figsize=(8, 2.6 * n + 0.6))
-    axes = [fig.add_subplot(n, 1, j + 1) for j in range(n)]
-    for j, ax in enumerate(axes):
-        for key, style in (("u", "-"), ("u_L", "--"), ("u_R", ":")):
-            t, v = series[key]
-            if v.ndim == 2 and v.shape[1] > j:
-                ax.step(t, v[:, j], style, where="post", lw=0.9, label=f"{key} (firmware)")
-        if tau.ndim == 2 and tau.shape[1] > j:
-            ax.plot(tt, tau[:, j], lw=0.8, alpha=0.7, label="applied (plant)")
-        ax.set_ylabel(f"joint {j + 1} [N m]")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7, loc="upper right")
-    axes[0].set_title(f"{_title(trace)}: input torques", fontsize=9)
+    marks = timing_marks(trace)
+    n = len(joints)
+    fig = Figure(figsize=(9, 3.2 * n + 0.6))
+    axes = []
+    for j, d in enumerate(joints):
+        ax_c = fig.add_subplot(2 * n, 1, 2 * j + 1, sharex=axes[0] if axes else None)
+        ax_a = fig.add_subplot(2 * n, 1, 2 * j + 2, sharex=ax_c)
+        for ax, raw, avg, color in ((ax_c, d["commanded"], d["commanded_avg"], "C0"),
+                                    (ax_a, d["applied"], d["applied_avg"], "C2")):  # fmt: skip
+            if raw is None:
+                ax.text(0.5, 0.5, "not in this trace", transform=ax.transAxes, ha="center", fontsize=8)
+                continue
+            ax.step(raw.t, raw.v, where="post", lw=0.5, alpha=0.4, color=color, label=f"{raw.label}, raw")
+            ax.plot(avg.t, avg.v, lw=1.5, color="k", label=avg.label)
+        if d["u_L"] is not None:
+            ax_c.step(d["u_L"].t, d["u_L"].v, "--", where="post", lw=0.9, color="C1", label=d["u_L"].label)
+        lims = [ax.get_ylim() for ax in (ax_c, ax_a) if ax.lines]
+        if len(lims) == 2:  # commanded and applied of one joint on the same scale
+            lo, hi = min(a for a, _b in lims), max(b for _a, b in lims)
+            ax_c.set_ylim(lo, hi)
+            ax_a.set_ylim(lo, hi)
+        for ax, what in ((ax_c, "commanded"), (ax_a, "applied")):
+            _draw_marks(ax, marks)
+            ax.set_ylabel(f"joint {j + 1} {what}\n[N m]", fontsize=8)
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize=7, loc="upper right")
+        axes += [ax_c, ax_a]
+    for ax in axes[:-1]:
+        ax.tick_params(labelbottom=False)
+    axes[0].set_title(f"{_title(trace)}: input torques (raw and {window_s * 1e3:g} ms moving average)", fontsize=9)
     axes[-1].set_xlabel("t [s]")
     fig.tight_layout()
     return _save(fig, path)
