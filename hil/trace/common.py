@@ -9,11 +9,24 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import HilError
 from ..protocol.codec import COB_RPDO_BASE, COB_SYNC, COB_TIME, COB_TPDO_BASE, COMMAND, FEEDBACK, SYNC, TIME
 from ..recording.reader import Trace
 
 #: frame kinds that make up the per-tick timeline (heartbeats, EMCY, NMT are not part of it)
 TIMELINE_KINDS = (SYNC, TIME, FEEDBACK, COMMAND)
+
+
+class OutputError(HilError):
+    """An output file or directory that cannot be written (one line naming it; exit status 2)."""
+
+    exit_status = 2
+
+
+def cannot_write(path, e: OSError) -> OutputError:
+    what = e.strerror or str(e)
+    where = e.filename if e.filename is not None else path
+    return OutputError(f"{where}: cannot write: {what}" + (f" (output {path})" if str(where) != str(path) else ""))
 
 
 def percentiles(values: Sequence[float] | np.ndarray, scale: float = 1.0) -> dict[str, Any]:

@@ -34,6 +34,7 @@ from can.io.generic import TextIOMessageWriter
 
 from ..errors import HilError
 from ..recording.reader import Trace
+from .common import cannot_write
 
 
 class FdCSVWriter(TextIOMessageWriter):
@@ -97,14 +98,17 @@ def export_trace(trace: Trace, fmt: str, out: str | Path, *, time: str = "log", 
         msgs = [m for m in msgs if not m.is_fd]
     writer_cls = FdCSVWriter if fmt == "csv" and any(m.is_fd for m in msgs) else FORMATS[fmt]
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with writer_cls(out) as w:
-        for m in msgs:
-            if fmt in ("asc", "blf", "trc"):
-                m.channel = None  # these formats number channels; the writer's default (1) applies
-            elif channel is not None:
-                m.channel = channel
-            w.on_message_received(m)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with writer_cls(out) as w:
+            for m in msgs:
+                if fmt in ("asc", "blf", "trc"):
+                    m.channel = None  # these formats number channels; the writer's default (1) applies
+                elif channel is not None:
+                    m.channel = channel
+                w.on_message_received(m)
+    except OSError as e:
+        raise cannot_write(out, e) from None
     return ExportResult(out, len(msgs), n_fd if skip_fd else 0, len(msgs) + (n_fd if skip_fd else 0))
 
 

@@ -34,7 +34,7 @@ from matplotlib.figure import Figure
 
 from ..recording import schemas as sc
 from ..recording.reader import Trace
-from .common import FrameClassifier, flag_count
+from .common import FrameClassifier, OutputError, cannot_write, flag_count
 
 DPI = 120
 #: moving-average window of the torque plot (the summary's ripple_window_s default)
@@ -381,11 +381,16 @@ FIGURES = (("error_norm.png", plot_error), ("torques.png", plot_torques),
 def plot_all(trace: Trace, out_dir: str | Path) -> list[Path]:
     """Write every figure the trace has data for into out_dir; returns the files written."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{out}: is a file; the plots need an output directory")
     written = []
-    for name, fn in FIGURES:
-        p = fn(trace, out / name)
-        if p is not None:
-            written.append(p)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        for name, fn in FIGURES:
+            p = fn(trace, out / name)
+            if p is not None:
+                written.append(p)
+    except OSError as e:
+        raise cannot_write(out, e) from None
     return written
 

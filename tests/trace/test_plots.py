@@ -215,3 +215,16 @@ def test_plot_and_export_print_nothing_on_stdout_and_info_json_is_one_document(g
     assert main(["trace", "compare", str(golden), str(golden), "--json"]) == 0
     out, err = capsys.readouterr()
     assert json.loads(out)["same"] is True and err == ""
+
+
+def test_unwritable_outputs_are_one_line_errors(golden, tmp_path, capsys):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    cases = [(["plot", str(golden), "--out", str(a_file)], f"hil: error: {a_file}: is a file"),
+             (["plot", str(golden), "--out", str(a_file / "sub")], f"hil: error: {a_file}"),
+             (["export", str(golden), "--format", "log", "-o", str(tmp_path)], f"hil: error: {tmp_path}: cannot write"),
+             (["export", str(golden), "--format", "blf", "-o", str(a_file / "x.blf")], f"hil: error: {a_file}")]  # fmt: skip
+    for args, start in cases:
+        assert main(["trace", *args]) == 2, args
+        out, err = capsys.readouterr()
+        assert out == "" and len(err.splitlines()) == 1 and err.startswith(start), (args, err)
