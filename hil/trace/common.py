@@ -87,6 +87,21 @@ def flag_count(v: Any) -> int:
     return max(0, int(v))
 
 
+def missed_feedback(trace: Trace, topic: str) -> tuple[list[int], str] | None:
+    """Per message of /timing/<loop> `topic`: 1 where the cycle's feedback was missed, and how that is known.
+
+    "field": the channel's `missed_feedback` field (a flag or count); "inferred": a real-time trace's
+    firmware cycle without a computation time (the firmware computes every cycle whose feedback set
+    is complete and skips the others, so these are its feedback timeouts); None where neither applies
+    (lockstep and simulate traces never miss feedback)."""
+    msgs = trace.topic(topic)
+    if any("missed_feedback" in p for _t, p in msgs):
+        return [flag_count(p.get("missed_feedback")) for _t, p in msgs], "field"
+    if topic.endswith("/firmware") and trace.metadata.get("run", {}).get("mode") == "realtime":
+        return [0 if p.get("compute_ns") is not None else 1 for _t, p in msgs], "inferred"
+    return None
+
+
 def id_text(cob_id: int, extended: bool = False) -> str:
     return f"0x{cob_id:08X}" if extended else f"0x{cob_id:03X}"
 

@@ -12,7 +12,8 @@ Definitions (all from log_time, i.e. virtual time in simulate / lockstep traces)
   trace without SYNC) and the worst single cycle;
 - overruns, lateness, computation time, sensor-to-actuation latency: from /timing/<loop> (overruns: the
   cycles skipped, an `overrun` flag counting 1 and a count its value); missed feedback: the
-  `missed_feedback` field where the channel has it (None otherwise);
+  `missed_feedback` field where the channel has it, else in a real-time trace the firmware cycles
+  without a computation time (`hil.trace.common.missed_feedback`), else None;
 - the bound: the summary's (max ||e||, error_bound, bound_holds), and the largest error_norm in
   /plant/truth, which is all there is for a truncated trace;
 - the verdict: the summary's `verdict` (ok / bound_violated / timing_degraded) and `verdict_reason`,
@@ -30,7 +31,7 @@ from ..protocol.busload import frame_bits
 from ..protocol.codec import COMMAND, FEEDBACK, SYNC, CodecError
 from ..recording import schemas as sc
 from ..recording.reader import Trace
-from .common import FrameClassifier, flag_count, fmt, fmt_stats, id_text, percentiles
+from .common import FrameClassifier, flag_count, fmt, fmt_stats, id_text, missed_feedback, percentiles
 
 
 def _bits_time_ns(p: dict[str, Any], bitrate: int, data_bitrate: int) -> float:
@@ -144,10 +145,11 @@ def timing_stats(trace: Trace) -> dict[str, Any]:
             return [p[k] for _t, p in msgs if p.get(k) is not None]
 
         faults = sum(len(p.get("faults") or []) for _t, p in msgs)
+        mf = missed_feedback(trace, topic)
         out[topic[len(sc.TIMING_PREFIX):]] = {
             "cycles": len(msgs), "overruns": sum(flag_count(p.get("overrun")) for _t, p in msgs), "faults": faults,
-            "missed_feedback": sum(flag_count(p.get("missed_feedback")) for _t, p in msgs)
-            if any("missed_feedback" in p for _t, p in msgs) else None,
+            "missed_feedback": sum(mf[0]) if mf is not None else None,
+            "missed_feedback_source": mf[1] if mf is not None else None,
             "lateness_us": percentiles(col("lateness_ns"), 1e-3), "compute_us": percentiles(col("compute_ns"), 1e-3),
             "latency_us": percentiles(col("latency_ns"), 1e-3),
         }  # fmt: skip
@@ -250,7 +252,10 @@ def format_info(r: dict[str, Any]) -> str:
     L.append(f"bus load (worst-case stuffed, {bl['bitrate'] / 1e6:g}/{bl['data_bitrate'] / 1e6:g} Mbit/s): "
              f"mean {fmt(bl.get('mean_percent'))} %, worst cycle {fmt(bl.get('worst_cycle_percent'))} %")
     for loop, t in r["timing"].items():
-        missed = f", {t['missed_feedback']} missed feedback" if t.get("missed_feedback") is not None else ""
+        missed = ""
+        if t.get("missed_feedback") is not None:
+            how = " (cycles without computation)" if t.get("missed_feedback_source") == "inferred" else ""
+            missed = f", {t['missed_feedback']} missed feedback{how}"
         L.append(f"timing {loop}: {t['cycles']} cycles, {t['overruns']} overruns{missed}, {t['faults']} faults")
         L.append(f"  lateness      {fmt_stats(t['lateness_us'])}")
         L.append(f"  computation   {fmt_stats(t['compute_us'])}")

@@ -14,7 +14,8 @@
                         latency (/timing/<loop>), and SYNC -> RPDO latency from the frames
 
 Overruns (/timing/<loop> `overrun`: a flag, or the number of cycles skipped before this one) and missed
-feedback (`missed_feedback`, where the trace has it) are marked on the time axis of error_norm.png and
+feedback (the `missed_feedback` field where the trace has it, else a real-time firmware cycle without a
+computation time: `hil.trace.common.missed_feedback`) are marked on the time axis of error_norm.png and
 torques.png (vertical lines, counted in the legend).
 
 The data behind each figure come from a function of its own (`error_series`, `torque_series`,
@@ -34,7 +35,7 @@ from matplotlib.figure import Figure
 
 from ..recording import schemas as sc
 from ..recording.reader import Trace
-from .common import FrameClassifier, OutputError, cannot_write, flag_count
+from .common import FrameClassifier, OutputError, cannot_write, flag_count, missed_feedback
 
 DPI = 120
 #: moving-average window of the torque plot (the summary's ripple_window_s default)
@@ -93,9 +94,11 @@ def timing_marks(trace: Trace) -> list[Mark]:
     for topic in trace.topics(sc.TIMING_PREFIX):
         loop = topic[len(sc.TIMING_PREFIX) :]
         msgs = trace.topic(topic)
-        for kind in ("overrun", "missed_feedback"):
-            rows = [(t, flag_count(p.get(kind))) for t, p in msgs]
-            rows = [(t, n) for t, n in rows if n]
+        mf = missed_feedback(trace, topic)
+        counts = {"overrun": [flag_count(p.get("overrun")) for _t, p in msgs],
+                  "missed_feedback": mf[0] if mf is not None else []}  # fmt: skip
+        for kind, c in counts.items():
+            rows = [(t, n) for (t, _p), n in zip(msgs, c) if n]
             if rows:
                 out.append(Mark(kind, loop, np.asarray([r[0] for r in rows], dtype=float) * 1e-9,
                                 np.asarray([r[1] for r in rows], dtype=np.int64)))  # fmt: skip
@@ -158,12 +161,17 @@ def error_series(trace: Trace) -> dict[str, Any]:
 _MARK_STYLE = {"overrun": ("C3", "-"), "missed_feedback": ("C4", "--")}
 
 
-def _draw_marks(ax, marks: list[Mark], legend: bool = True) -> None:
+def _draw_marks(ax, marks: list[Mark], legend: bool = True, height: float = 1.0) -> None:
+    """Vertical lines at the marked cycles (full height, or a rug of `height` of the axes at the bottom)."""
     for m in marks:
         color, ls = _MARK_STYLE.get(m.kind, ("k", "-"))
         label = f"{m.loop} {m.kind.replace('_', ' ')} ({m.total} cycles)" if legend else None
-        ax.vlines(m.t, 0.0, 1.0, transform=ax.get_xaxis_transform(), colors=color, linestyles=ls, lw=0.6,
-                  alpha=0.5, label=label)  # fmt: skip
+        ax.vlines(m.t, 0.0, height, transform=ax.get_xaxis_transform(), colors=color, linestyles=ls,
+                  lw=0.6 if height >= 1.0 else 0.9, alpha=0.35 if height >= 1.0 else 0.9, label=label)  # fmt: skip
+
+
+def _legend_outside(ax, fontsize: int = 8) -> None:
+    ax.legend(fontsize=fontsize, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
 
 
 def plot_error(trace: Trace, path: Path) -> Path | None:
@@ -174,7 +182,7 @@ def plot_error(trace: Trace, path: Path) -> Path | None:
     panels = [("error norm", d["position"], d["bound"], "bound")]
     if d["velocity_bound"] is not None and d["velocity"]:
         panels.append(("velocity error norm [rad/s]", d["velocity"], d["velocity_bound"], d["velocity_bound_name"]))
-    fig = Figure(figsize=(8, 3.6 * len(panels) + 0.9))
+    fig = Figure(figsize=(10.5, 3.6 * len(panels) + 0.9))
     s = trace.summary() or {}
     ax0 = None
     for i, (ylabel, series, bound, bname) in enumerate(panels):
@@ -191,7 +199,7 @@ def plot_error(trace: Trace, path: Path) -> Path | None:
         _draw_marks(ax, marks)
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8, loc="upper right")
+        _legend_outside(ax)
         if i < len(panels) - 1:
             ax.tick_params(labelbottom=False)
     ax.set_xlabel("t [s]")
@@ -271,7 +279,7 @@ def plot_torques(trace: Trace, path: Path, window_s: float = MOVING_AVERAGE_S) -
         return None
     marks = timing_marks(trace)
     n = len(joints)
-    fig = Figure(figsize=(9, 3.2 * n + 0.6))
+    fig = Figure(figsize=(11, 3.2 * n + 0.6))
     axes = []
     for j, d in enumerate(joints):
         ax_c = fig.add_subplot(2 * n, 1, 2 * j + 1, sharex=axes[0] if axes else None)
@@ -291,10 +299,11 @@ def plot_torques(trace: Trace, path: Path, window_s: float = MOVING_AVERAGE_S) -
             ax_c.set_ylim(lo, hi)
             ax_a.set_ylim(lo, hi)
         for ax, what in ((ax_c, "commanded"), (ax_a, "applied")):
-            _draw_marks(ax, marks)
+            _draw_marks(ax, marks, legend=j == 0, height=0.08)  # a rug along the time axis
             ax.set_ylabel(f"joint {j + 1} {what}\n[N m]", fontsize=8)
             ax.grid(True, alpha=0.3)
-            ax.legend(fontsize=7, loc="upper right")
+            if j == 0:  # the same styles for every joint: one legend per kind of axes
+                _legend_outside(ax, 7)
         axes += [ax_c, ax_a]
     for ax in axes[:-1]:
         ax.tick_params(labelbottom=False)

@@ -26,12 +26,13 @@ from hil.trace.plot import (
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
-def _rewrite(src, dst, *, timing=None, drop=()):
-    """A copy of trace `src` at `dst`: /timing payloads through timing(payload), topics in `drop` left out."""
+def _rewrite(src, dst, *, timing=None, drop=(), run=None):
+    """A copy of trace `src` at `dst`: /timing payloads through timing(payload), topics in `drop` left out,
+    metadata `run` updated with `run`."""
     trace = read_trace(src)
     with TraceWriter(dst, layout=trace.layout()) as w:
         for name, values in trace.metadata.items():
-            w.metadata(name, values)
+            w.metadata(name, {**values, **(run or {})} if name == "run" else values)
         for topic, msgs in trace.messages.items():
             if topic in drop:
                 continue
@@ -146,6 +147,28 @@ def test_timing_marks_are_the_cycles_with_overruns_and_missed_feedback(degraded)
     t = info(trace)["timing"]["firmware"]
     assert t["overruns"] == 4 and t["missed_feedback"] == 3
     assert "20 cycles, 4 overruns, 3 missed feedback, 0 faults" in format_info(info(trace))
+
+
+def test_a_real_time_trace_without_the_field_counts_cycles_without_computation(golden, tmp_path):
+    """hil run's real-time /timing rows carry no missed_feedback field; the firmware computes every cycle
+    whose feedback arrived, so a row without compute_ns is a feedback timeout."""
+    missed = {4, 9, 10}
+
+    def drop_compute(p):
+        if p["k"] in missed:
+            del p["compute_ns"], p["latency_ns"]
+        return p
+
+    rt = _rewrite(golden, tmp_path / "rt.mcap", timing=drop_compute, run={"mode": "realtime"})
+    marks = {m.kind: m for m in timing_marks(read_trace(rt))}
+    assert set(marks) == {"missed_feedback"}
+    np.testing.assert_allclose(marks["missed_feedback"].t, [k * 1e-3 for k in sorted(missed)], rtol=1e-12)
+    t = info(read_trace(rt))["timing"]["firmware"]
+    assert (t["missed_feedback"], t["missed_feedback_source"]) == (3, "inferred")
+    assert "3 missed feedback (cycles without computation)" in format_info(info(read_trace(rt)))
+    # the same rows in a lockstep trace say nothing about feedback (it never times out there)
+    ls = _rewrite(golden, tmp_path / "ls.mcap", timing=drop_compute)
+    assert timing_marks(read_trace(ls)) == [] and info(read_trace(ls))["timing"]["firmware"]["missed_feedback"] is None
 
 
 def test_a_clean_trace_has_no_marks(golden):
