@@ -2,7 +2,9 @@
 
     hil trace info TRACE                 channels, frames per id, rates, jitter, SYNC->TPDO->RPDO latency,
                                          bus load, overruns, summary metrics and the bound
-    hil trace plot TRACE [--out DIR]     PNG figures: ||e(t)|| vs the bound, torques, switching gain, timing
+    hil trace plot TRACE [--out DIR]     PNG figures: ||e(t)|| (and ||e'(t)||) vs the bounds with overruns and
+                                         missed feedback marked, commanded / applied torques with their 40 ms
+                                         average, switching gain, timing histograms
     hil trace export TRACE --format log|asc|blf|csv|trc [-o FILE] [--skip-fd]
                                          standard CAN logs (python-can writers); trc cannot carry CAN FD
     hil trace replay TRACE [--transport T] [--channel CH]            frames back on a bus at recorded timing
@@ -40,7 +42,9 @@ def add_parser(sub) -> None:
 
     q = tsub.add_parser("export", help="the frames as a candump .log, .asc, .blf, .csv or .trc file")
     q.add_argument("trace")
-    q.add_argument("--format", required=True, choices=("log", "asc", "blf", "csv", "trc"))
+    q.add_argument("--format", required=True, choices=("log", "asc", "blf", "csv", "trc"),
+                   help="log, asc, blf carry CAN FD; csv of an FD trace: python-can's seven columns plus "
+                        "fd,brs,esi; trc cannot carry FD (see --skip-fd)")  # fmt: skip
     q.add_argument("-o", "--output", type=Path, default=None, help="file to write (default: TRACE with the format's suffix)")
     q.add_argument("--time", choices=("log", "stamp"), default="log",
                    help="timestamps: log_time (default) or the bus receive stamps")
