@@ -10,6 +10,8 @@ import logging
 
 import can
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hil.cli import main
 from hil.recording import TraceWriter, read_trace
@@ -160,3 +162,32 @@ def test_csv_skip_fd_is_a_classic_csv_python_can_reads(fd_trace, tmp_path, capsy
     want = [m for m in read_trace(fd_trace).frames() if not m.is_fd]
     assert "left out" in capsys.readouterr().err
     assert [_key(m) for m in can.LogReader(out)] == [_key(m) for m in want]
+
+
+_FD_LENGTHS = [0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64]
+
+
+@st.composite
+def _frames(draw):
+    out = []
+    for i in range(draw(st.integers(1, 12))):
+        ext = draw(st.booleans())
+        fd = draw(st.booleans())
+        n = draw(st.sampled_from(_FD_LENGTHS if fd else _FD_LENGTHS[:9]))
+        out.append(can.Message(
+            timestamp=draw(st.floats(0, 1e6, allow_nan=False)) + i, arbitration_id=draw(st.integers(0, 0x1FFFFFFF if ext else 0x7FF)),
+            is_extended_id=ext, is_fd=fd, bitrate_switch=fd and draw(st.booleans()),
+            error_state_indicator=fd and draw(st.booleans()), data=draw(st.binary(min_size=n, max_size=n)),
+        ))  # fmt: skip
+    return out
+
+
+@settings(max_examples=50, deadline=None)
+@given(frames=_frames())
+def test_csv_round_trips_any_frames(tmp_path_factory, frames):
+    out = tmp_path_factory.mktemp("csv") / "x.csv"
+    with FdCSVWriter(out) as w:
+        for m in frames:
+            w.on_message_received(m)
+    back = read_csv(out)
+    assert [(_key(m), m.timestamp) for m in back] == [(_key(m), m.timestamp) for m in frames]
