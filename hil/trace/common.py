@@ -9,11 +9,24 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import HilError
 from ..protocol.codec import COB_RPDO_BASE, COB_SYNC, COB_TIME, COB_TPDO_BASE, COMMAND, FEEDBACK, SYNC, TIME
 from ..recording.reader import Trace
 
 #: frame kinds that make up the per-tick timeline (heartbeats, EMCY, NMT are not part of it)
 TIMELINE_KINDS = (SYNC, TIME, FEEDBACK, COMMAND)
+
+
+class OutputError(HilError):
+    """An output file or directory that cannot be written (one line naming it; exit status 2)."""
+
+    exit_status = 2
+
+
+def cannot_write(path, e: OSError) -> OutputError:
+    what = e.strerror or str(e)
+    where = e.filename if e.filename is not None else path
+    return OutputError(f"{where}: cannot write: {what}" + (f" (output {path})" if str(where) != str(path) else ""))
 
 
 def percentiles(values: Sequence[float] | np.ndarray, scale: float = 1.0) -> dict[str, Any]:
@@ -62,6 +75,31 @@ class FrameClassifier:
         if 0x701 <= cob_id <= 0x77F:
             return f"HB_{cob_id - 0x700}"
         return ""
+
+
+def flag_count(v: Any) -> int:
+    """A /timing flag as a count: True -> 1, an integer -> itself (a real-time run's `overrun` is the number
+    of cycles skipped before this one), missing / False -> 0."""
+    if v is None or v is False:
+        return 0
+    if v is True:
+        return 1
+    return max(0, int(v))
+
+
+def missed_feedback(trace: Trace, topic: str) -> tuple[list[int], str] | None:
+    """Per message of /timing/<loop> `topic`: 1 where the cycle's feedback was missed, and how that is known.
+
+    "field": the channel's `missed_feedback` field (a flag or count); "inferred": a real-time trace's
+    firmware cycle without a computation time (the firmware computes every cycle whose feedback set
+    is complete and skips the others, so these are its feedback timeouts); None where neither applies
+    (lockstep and simulate traces never miss feedback)."""
+    msgs = trace.topic(topic)
+    if any("missed_feedback" in p for _t, p in msgs):
+        return [flag_count(p.get("missed_feedback")) for _t, p in msgs], "field"
+    if topic.endswith("/firmware") and trace.metadata.get("run", {}).get("mode") == "realtime":
+        return [0 if p.get("compute_ns") is not None else 1 for _t, p in msgs], "inferred"
+    return None
 
 
 def id_text(cob_id: int, extended: bool = False) -> str:

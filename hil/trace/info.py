@@ -10,9 +10,14 @@ Definitions (all from log_time, i.e. virtual time in simulate / lockstep traces)
 - bus load: worst-case (bit-stuffed) frame lengths of `hil.protocol.busload` at the trace's bit rates
   (metadata protocol; 1 Mbit/s if absent), busy time / time: mean over the SYNC cycles (or the whole
   trace without SYNC) and the worst single cycle;
-- overruns, lateness, computation time, sensor-to-actuation latency: from /timing/<loop>;
+- overruns, lateness, computation time, sensor-to-actuation latency: from /timing/<loop> (overruns: the
+  cycles skipped, an `overrun` flag counting 1 and a count its value); missed feedback: the
+  `missed_feedback` field where the channel has it, else in a real-time trace the firmware cycles
+  without a computation time (`hil.trace.common.missed_feedback`), else None;
 - the bound: the summary's (max ||e||, error_bound, bound_holds), and the largest error_norm in
-  /plant/truth, which is all there is for a truncated trace.
+  /plant/truth, which is all there is for a truncated trace;
+- the verdict: the summary's `verdict` (ok / bound_violated / timing_degraded) and `verdict_reason`,
+  the last line of the text; None in the JSON (and no line) for traces whose summary has none.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ from ..protocol.busload import frame_bits
 from ..protocol.codec import COMMAND, FEEDBACK, SYNC, CodecError
 from ..recording import schemas as sc
 from ..recording.reader import Trace
-from .common import FrameClassifier, fmt, fmt_stats, id_text, percentiles
+from .common import FrameClassifier, flag_count, fmt, fmt_stats, id_text, missed_feedback, percentiles
 
 
 def _bits_time_ns(p: dict[str, Any], bitrate: int, data_bitrate: int) -> float:
@@ -140,8 +145,11 @@ def timing_stats(trace: Trace) -> dict[str, Any]:
             return [p[k] for _t, p in msgs if p.get(k) is not None]
 
         faults = sum(len(p.get("faults") or []) for _t, p in msgs)
+        mf = missed_feedback(trace, topic)
         out[topic[len(sc.TIMING_PREFIX):]] = {
-            "cycles": len(msgs), "overruns": sum(1 for _t, p in msgs if p.get("overrun")), "faults": faults,
+            "cycles": len(msgs), "overruns": sum(flag_count(p.get("overrun")) for _t, p in msgs), "faults": faults,
+            "missed_feedback": sum(mf[0]) if mf is not None else None,
+            "missed_feedback_source": mf[1] if mf is not None else None,
             "lateness_us": percentiles(col("lateness_ns"), 1e-3), "compute_us": percentiles(col("compute_ns"), 1e-3),
             "latency_us": percentiles(col("latency_ns"), 1e-3),
         }  # fmt: skip
@@ -172,6 +180,21 @@ def bound_stats(trace: Trace) -> dict[str, Any]:
     return out
 
 
+def verdict_of(trace: Trace) -> dict[str, Any] | None:
+    """{"verdict", "reason"} from the summary, None if it has no verdict (older traces, truncated ones)."""
+    s = trace.summary() or {}
+    v = s.get("verdict")
+    if v is None:
+        return None
+    return {"verdict": str(v), "reason": s.get("verdict_reason")}
+
+
+def format_verdict(v: dict[str, Any] | None) -> str | None:
+    if v is None:
+        return None
+    return f"verdict: {v['verdict']}" + (f" ({v['reason']})" if v.get("reason") else "")
+
+
 def info(trace: Trace) -> dict[str, Any]:
     """Everything `hil trace info` reports, as plain data (JSON-ready)."""
     channels = []
@@ -194,6 +217,7 @@ def info(trace: Trace) -> dict[str, Any]:
         "channels": channels, "frames": frame_stats(trace), "timing": timing_stats(trace),
         "bound": bound_stats(trace), "events": events, "side_channel": side,
         "attachments": sorted(trace.attachments), "metadata": sorted(trace.metadata),
+        "verdict": verdict_of(trace),
     }  # fmt: skip
 
 
@@ -228,7 +252,11 @@ def format_info(r: dict[str, Any]) -> str:
     L.append(f"bus load (worst-case stuffed, {bl['bitrate'] / 1e6:g}/{bl['data_bitrate'] / 1e6:g} Mbit/s): "
              f"mean {fmt(bl.get('mean_percent'))} %, worst cycle {fmt(bl.get('worst_cycle_percent'))} %")
     for loop, t in r["timing"].items():
-        L.append(f"timing {loop}: {t['cycles']} cycles, {t['overruns']} overruns, {t['faults']} faults")
+        missed = ""
+        if t.get("missed_feedback") is not None:
+            how = " (cycles without computation)" if t.get("missed_feedback_source") == "inferred" else ""
+            missed = f", {t['missed_feedback']} missed feedback{how}"
+        L.append(f"timing {loop}: {t['cycles']} cycles, {t['overruns']} overruns{missed}, {t['faults']} faults")
         L.append(f"  lateness      {fmt_stats(t['lateness_us'])}")
         L.append(f"  computation   {fmt_stats(t['compute_us'])}")
         L.append(f"  sensor->act.  {fmt_stats(t['latency_us'])}")
@@ -257,5 +285,8 @@ def format_info(r: dict[str, Any]) -> str:
     for e in r["events"]:
         L.append(f"event [{e.get('level')}] {e.get('source')}: {e.get('text')}")
     L.append(f"metadata: {', '.join(r['metadata'])}; attachments: {', '.join(r['attachments']) or '-'}")
+    v = format_verdict(r.get("verdict"))
+    if v is not None:
+        L.append(v)
     return "\n".join(L)
 

@@ -42,3 +42,14 @@ def sim():
     P, F = logs_of(plant, fw, cfg.ticks)
     ts = timeseries(cfg, P, F)
     return SimpleNamespace(cfg=cfg, ts=ts, summary=finalize(summary_of(cfg, ts, design, F), cfg))
+
+
+@pytest.fixture(scope="session")
+def fd_trace(tmp_path_factory) -> Path:
+    """examples/ch6_case_ii.yaml (layout fd: one CAN FD frame per direction, BRS) cut to 50 ms, simulated."""
+    d = tmp_path_factory.mktemp("fd")
+    text = (DATA.parents[2] / "examples" / "ch6_case_ii.yaml").read_text()
+    assert "\nduration_s: 3.0\n" in text
+    cfg = d / "ch6_case_ii_short.yaml"
+    cfg.write_text(text.replace("\nduration_s: 3.0\n", "\nduration_s: 0.05\n"))
+    return _make_golden().simulate_trace(d, cfg)
