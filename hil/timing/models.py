@@ -423,27 +423,28 @@ class TimingModel:
 
 
 def _jitter_extent(j: JitterModel) -> tuple[int, int, int]:
-    """(lowest value, highest value, largest drop j_k - j_(k+1)) over k >= 1."""
+    """(lowest possible j_1, highest value of any j_k, largest drop j_k - j_(k+1)) over k >= 1."""
     if isinstance(j, Empirical):
-        a = j.array()[1:] if j.mode == "sequence" else j.array()
+        a = j.array()
+        if j.mode == "resample":
+            lo, hi = int(a.min()), int(a.max())
+            return lo, hi, hi - lo
+        a = a[1:]  # a replay: j_0 is unused (t_0 = 0), and the drops are the sequence's own
         if a.size == 0:
             return 0, 0, 0
-        lo, hi = int(a.min()), int(a.max())
-        if j.mode == "sequence":
-            drop = int(np.max(a[:-1] - a[1:])) if a.size > 1 else 0
-            return lo, hi, max(drop, 0)
-        return lo, hi, hi - lo
+        drop = int(np.max(a[:-1] - a[1:])) if a.size > 1 else 0
+        return int(a[0]), int(a.max()), max(drop, 0)
     lo, hi = j.bounds()
     return lo, hi, hi - lo
 
 
 def sync_gap_lower_bound(spec: TimingSpec, period_ns: int) -> int:
     """A lower bound of t_(k+1) - t_k over all k >= 0 and every draw (t_0 = 0 included)."""
-    lo, _hi, drop = _jitter_extent(spec.sync_jitter)
+    first_lo, _hi, drop = _jitter_extent(spec.sync_jitter)
     amp = spec.sync_periodic.amplitude_ns if spec.sync_periodic else 0
     drift = (period_ns * spec.sync_drift_ppb) // _GIGA  # floor: each step's drift term is >= this
     between = period_ns + drift - 2 * amp - drop
-    first = period_ns + drift - amp + lo  # t_1 - t_0, t_0 = 0
+    first = period_ns + drift - amp + first_lo  # t_1 - t_0, t_0 = 0
     return min(between, first)
 
 
