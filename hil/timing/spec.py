@@ -545,13 +545,13 @@ def _empirical(P: _P, v: dict, key: str, nonnegative: bool) -> Empirical:
     if unit == "ns":
         if not np.all(values == np.round(values)):
             i = int(np.flatnonzero(values != np.round(values))[0])
-            raise P.err(fkey, f"{m['file']}[{i}] = {values[i]!r} is not a whole number of ns (unit: ns)")
+            raise P.err(fkey, f"{m['file']}[{i}] = {values[i].item()!r} is not a whole number of ns (unit: ns)")
         samples = tuple(int(x) for x in values)
     else:
         samples = tuple(seconds_to_ns(float(x), f"{P.src}: {fkey}: {m['file']}[{i}]") for i, x in enumerate(values))
     if nonnegative and min(samples) < 0:
         i = samples.index(min(samples))
-        raise P.err(fkey, f"{m['file']}[{i}]: a computation delay must be >= 0, got {values[i]!r} {unit}")
+        raise P.err(fkey, f"{m['file']}[{i}]: a computation delay must be >= 0, got {values[i].item()!r} {unit}")
     return Empirical(samples, mode=mode, source=str(m["file"]), unit=unit)
 
 
@@ -596,7 +596,8 @@ def _load_samples(P: _P, path: Path, column: int | None, key: str) -> np.ndarray
 
 
 def _can_id(P: _P, raw: Any) -> int:
-    key = f"timing.frame_loss.{raw}"
+    shown = f"0x{raw:X}" if isinstance(raw, int) and not isinstance(raw, bool) and raw >= 0 else raw
+    key = f"timing.frame_loss.{shown}"
     if isinstance(raw, bool):
         raise P.err(key, "expected a CAN ID (an integer or a string such as \"0x181\")")
     if isinstance(raw, int):
@@ -609,7 +610,7 @@ def _can_id(P: _P, raw: Any) -> int:
     else:
         raise P.err(key, f"expected a CAN ID, got {_type_name(raw)}")
     if not 0 <= can_id <= 0x1FFFFFFF:
-        raise P.err(key, f"a CAN ID is in [0, 0x1FFFFFFF], got {raw!r}")
+        raise P.err(key, f"a CAN ID is in [0, 0x1FFFFFFF], got {shown}")
     return can_id
 
 
