@@ -14,8 +14,9 @@ Per lower-loop tick k (period T; the upper loop of ch6_hierarchical ticks at k =
    `drive_sample_instant("plant", k)`, when its own clock reads the firmware's time stamp of t_k.
 2. **frame delivery time** -- SYNC, TPDOs and RPDOs on the wire, and frame loss: hil/timing/canbus.py
    (CAN wire timing, another module); the `timing.frame_loss` section is parsed here
-   (`TimingSpec.frame_loss`, `TimingModel.frame_loss`) and canbus.py draws its losses from
-   `seeded_generator(seed, "frame_loss.0x<ID>", ...)`.
+   (`TimingSpec.frame_loss` per CAN ID and `frame_loss_default`) and becomes the rules of canbus.py's
+   loss model (per ID: probability -> a float, burst -> its Gilbert-Elliott rule, indices -> its
+   schedule), which draws from its own per-ID generators seeded from the same timing seed.
 3. **computation delay per loop** -- `computation_delay(loop, k)`, loop "upper" | "lower":
    fixed | uniform | normal (clamped to >= 0) | empirical | opcount (Table 6.1's operation counts
    times a time per operation: `hil.timing.opcount`). Without `timing.computation.<loop>` the lower

@@ -391,7 +391,7 @@ class TimingModel:
             return False
         if s.sync_periodic is not None and s.sync_periodic.amplitude_ns:
             return False
-        if any(c != ClockSpec() for c in s.clocks.values()) or s.frame_loss:
+        if any(c != ClockSpec() for c in s.clocks.values()) or s.frame_loss or s.frame_loss_default:
             return False
         nominal = {"upper": 0, "lower": self.nominal_delay_ns}
         for loop, d in self.delays.items():

@@ -25,6 +25,7 @@
         0x181: {probability: 0.01}
         0x182: {burst: {p_enter: 0.01, p_exit: 0.5}}     # Gilbert-Elliott; loss_good 0, loss_bad 1
         0x183: {indices: [10, 11, 12]}                   # the 0-based frame numbers of that ID
+        default: {probability: 0.001}                    # every ID not listed (optional)
 
 Every time is given in seconds and converted to integer ns once by `hil.config.seconds_to_ns`;
 a value that is not whole ns is an error. Empirical files: `.npy` (a 1-D array, or 2-D with
@@ -279,6 +280,7 @@ class TimingSpec:
     computation: dict[str, DelayModel] = field(default_factory=dict)  # loop -> model; absent = nominal
     overrun: dict[str, str] = field(default_factory=lambda: {"upper": "late", "lower": "late"})
     frame_loss: dict[int, FrameLossModel] = field(default_factory=dict)
+    frame_loss_default: FrameLossModel | None = None  # for the IDs frame_loss does not list
     source: str = "<timing>"  # the config file, for the errors `TimingModel.build` raises
 
     def where(self, key: str) -> str:
@@ -295,6 +297,7 @@ class TimingSpec:
             "computation": {k: v.to_dict() for k, v in sorted(self.computation.items())},
             "overrun": dict(sorted(self.overrun.items())),
             "frame_loss": {f"0x{k:X}": v.to_dict() for k, v in sorted(self.frame_loss.items())},
+            "frame_loss_default": self.frame_loss_default.to_dict() if self.frame_loss_default else None,
         }
 
 
@@ -427,11 +430,15 @@ def parse_timing(mapping: Any, where: str, *, base_dir: str | Path | None = None
             for loop, v in om.items():
                 overrun[loop] = _policy(P, v, f"timing.overrun.{loop}")
     frame_loss = {}
+    loss_default = None
     if m.get("frame_loss") is not None:
         fl = m["frame_loss"]
         if not isinstance(fl, dict):
             raise P.err("timing.frame_loss", f"expected a mapping of CAN ID -> loss model, got {_type_name(fl)}")
         for raw_id, v in fl.items():
+            if raw_id == "default":
+                loss_default = _loss(P, v, "timing.frame_loss.default")
+                continue
             can_id = _can_id(P, raw_id)
             key = f"timing.frame_loss.{raw_id if isinstance(raw_id, str) else f'0x{can_id:X}'}"
             if can_id in frame_loss:
@@ -439,7 +446,7 @@ def parse_timing(mapping: Any, where: str, *, base_dir: str | Path | None = None
             frame_loss[can_id] = _loss(P, v, key)
     return TimingSpec(seed=seed, sync_jitter=jitter, sync_periodic=periodic, sync_drift_ppb=drift,
                       clocks=clocks, computation=computation, overrun=overrun, frame_loss=frame_loss,
-                      source=where)
+                      frame_loss_default=loss_default, source=where)
 
 
 def _policy(P: _P, v: Any, key: str) -> str:

@@ -166,7 +166,7 @@ def test_sync_instants_strictly_increase_under_the_worst_allowed_jitter(period, 
     spec = TimingSpec(sync_jitter=Empirical(tuple(seq), mode="sequence"),
                       sync_periodic=Periodic(amp, 2 * period, math.pi / 2), sync_drift_ppb=ppb)
     bound = sync_gap_lower_bound(spec, period)
-    assert bound == 1 + slack or bound > 1 + slack  # the t_1 - t_0 bound may be the larger one
+    assert bound == 1 + slack  # (the t_1 - t_0 bound is larger by the amplitude)
     m = build(spec, period_ns=period, n_ticks=n)
     gaps = np.diff(m.sample_instants(0, n))
     assert gaps.min() >= 1
@@ -367,6 +367,7 @@ def test_identity_model_returns_the_nominal_values():
     assert not build(TimingSpec(sync_jitter=Uniform(0, 1))).is_identity
     assert not build(TimingSpec(clocks={"plant": ClockSpec(1, 0)})).is_identity
     assert not build(parse_timing({"frame_loss": {0x181: {"indices": [3]}}}, "cfg.yaml")).is_identity
+    assert not build(parse_timing({"frame_loss": {"default": {"probability": 0.5}}}, "cfg.yaml")).is_identity
     with pytest.raises(ValueError, match="not an upper-loop tick"):
         m.computation_delay("upper", 3)
 

@@ -39,6 +39,7 @@ FULL = {
         0x181: {"probability": 0.01},
         "0x182": {"burst": {"p_enter": 0.01, "p_exit": 0.5}},
         0x183: {"indices": [12, 10, 11]},
+        "default": {"probability": 0.001},
     },
 }
 
@@ -57,8 +58,10 @@ def test_full_section():
         0x182: GilbertElliottLoss(0.01, 0.5, 0.0, 1.0),
         0x183: IndexLoss((10, 11, 12)),
     }
+    assert s.frame_loss_default == BernoulliLoss(0.001)
     d = s.to_dict()
     assert json.loads(json.dumps(d)) == d
+    assert d["frame_loss_default"] == {"kind": "probability", "probability": 0.001}
     assert d["seed"] == 7 and d["sync_drift_ppm"] == 20.5 and d["clocks"]["plant"] == {"offset_ns": 2000,
                                                                                        "drift_ppm": -30.0}
     assert set(d["frame_loss"]) == {"0x181", "0x182", "0x183"}
@@ -130,6 +133,7 @@ BAD = [
     ({"frame_loss": {0x181: {}}}, "timing.frame_loss.0x181: give exactly one of probability, burst, indices"),
     ({"frame_loss": {0x181: {"probability": 0.1, "indices": [1]}}}, "timing.frame_loss.0x181: give exactly one"),
     ({"frame_loss": {"sync": {"probability": 0.1}}}, "timing.frame_loss.sync: expected a CAN ID"),
+    ({"frame_loss": {"default": {"burst": {"p_enter": 2, "p_exit": 0.5}}}}, "timing.frame_loss.default.burst.p_enter: must be a"),
     ({"frame_loss": {0x181: {"probability": 0.1}, "0x181": {"probability": 0.2}}},
      "timing.frame_loss.0x181: CAN ID 0x181 is given twice"),
     ({"frame_loss": {0x181: {"burst": {"p_enter": 0.1}}}}, "timing.frame_loss.0x181.burst.p_exit: missing required"),
