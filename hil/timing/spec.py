@@ -48,7 +48,6 @@ from typing import Any
 
 import numpy as np
 
-from ..config import seconds_to_ns
 from ..errors import ConfigError
 
 OVERRUN_POLICIES = ("skip", "late", "abort_hold")
@@ -305,6 +304,13 @@ class TimingSpec:
 # parser
 
 
+def _seconds_to_ns(value: float, where: str) -> int:
+    # hil.config's converter, imported when called: hil.config may import this module at its top
+    from ..config import seconds_to_ns
+
+    return seconds_to_ns(value, where)
+
+
 def _type_name(v: Any) -> str:
     if v is None:
         return "null"
@@ -361,7 +367,7 @@ class _P:
             raise self.err(key, f"must be > 0, got {v}")
         if minimum is not None and x < minimum:
             raise self.err(key, f"must be >= {minimum:g}, got {v}")
-        return seconds_to_ns(x, f"{self.src}: {key}")
+        return _seconds_to_ns(x, f"{self.src}: {key}")
 
     def ppb(self, v: Any, key: str) -> int:
         x = self.number(v, key)
@@ -555,7 +561,7 @@ def _empirical(P: _P, v: dict, key: str, nonnegative: bool) -> Empirical:
             raise P.err(fkey, f"{m['file']}[{i}] = {values[i].item()!r} is not a whole number of ns (unit: ns)")
         samples = tuple(int(x) for x in values)
     else:
-        samples = tuple(seconds_to_ns(float(x), f"{P.src}: {fkey}: {m['file']}[{i}]") for i, x in enumerate(values))
+        samples = tuple(_seconds_to_ns(float(x), f"{P.src}: {fkey}: {m['file']}[{i}]") for i, x in enumerate(values))
     if nonnegative and min(samples) < 0:
         i = samples.index(min(samples))
         raise P.err(fkey, f"{m['file']}[{i}]: a computation delay must be >= 0, got {values[i].item()!r} {unit}")
