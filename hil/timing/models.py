@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import operator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -314,6 +315,7 @@ class TimingModel:
         """t_k (global ns) of SYNC k: k T + floor(k T drift_ppb / 1e9) + periodic_k + j_k for k >= 1,
         and t_0 = 0 (the first SYNC is the origin of the time axis). Strictly increasing in k:
         `build` rejects any spec whose worst case could reorder two SYNCs."""
+        k = operator.index(k)  # a Python int: k T drift_ppb overflows int64 beyond k T ~ 9 s at 1000 ppm
         if k < 0:
             raise IndexError(f"tick {k} < 0")
         if k == 0:
@@ -340,13 +342,15 @@ class TimingModel:
     def drive_sample_instant(self, node: str, k: int) -> int:
         """Global instant at which `node`'s drive samples for SYNC k: when its own clock reads the
         firmware's local time stamp of t_k (the TIME frame's value). Equals t_k with identity
-        clocks; `build` checks it stays within T/2 of t_k and strictly increasing over the run."""
+        clocks; `build` checks it stays within T/2 of t_k and strictly increasing over the run. For
+        k = 0 it is negative when the drive's clock is ahead (it samples before the first SYNC: the
+        plant's initial state)."""
         return self.node_clock(node).to_global(self.node_clock("firmware").to_local(self.sample_instant(k)))
 
     def computation_delay(self, loop: str, k: int) -> int:
         """Sample -> command ready, in ns, of the computation of `loop` at lower-loop tick k (for
         "upper", k must be a multiple of upper_ratio; its draw index is k // upper_ratio)."""
-        i = self._loop_index(loop, k)
+        i = self._loop_index(loop, operator.index(k))
         d = self.delays[loop]
         if isinstance(d, OpCountDelay):
             return self.opcounts[loop].time_ns(d.time_per_mul_ns, d.time_per_add_ns)

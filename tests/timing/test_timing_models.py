@@ -197,6 +197,9 @@ def test_periodic_and_drift_components():
         expected = kt + kt * 50_000 // 10**9 + round(20_000 * math.sin(2 * math.pi * kt / (40 * T) + 0.3))
         assert m.sample_instant(k) == expected
     assert m.sample_instant(0) == 0
+    # numpy tick numbers: k T drift_ppb exceeds int64 at k T = 1e13 ns and 1000 ppm
+    fast = build(TimingSpec(sync_drift_ppb=1_000_000), n_ticks=10)
+    assert fast.sample_instant(np.int64(10**7)) == 10**13 + 10**10
 
 
 # ---------------------------------------------------------------------------------------------
