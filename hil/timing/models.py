@@ -45,7 +45,7 @@ def _name_words(name: str) -> tuple[int, ...]:
 
 def seeded_generator(seed: int, model: str, stream: str = "draws", block: int = 0) -> np.random.Generator:
     """The Generator of one block of one stream of one model: independent of every other
-    (model, stream, block) for the same seed. canbus.py (frame loss) draws from here too."""
+    (model, stream, block) for the same seed. Any new seeded model should draw from here."""
     if seed < 0 or block < 0:
         raise ValueError("seed and block must be >= 0")
     ss = np.random.SeedSequence(entropy=seed, spawn_key=(*_name_words(model), *_name_words(stream), block))
