@@ -1,0 +1,1 @@
+"""Timing models in integer nanoseconds (pure, deterministic): CAN wire timing in `hil.timing.canbus`."""
