@@ -202,8 +202,11 @@ class FrameBits:
 
     @property
     def total_unstuffed(self) -> int:
-        """`total` without the dynamic stuff bits (fixed stuff bits kept: they are part of the FD format)."""
-        return self.total - self.stuff_bits
+        """`total` of the same frame without dynamic stuffing (all fixed stuff bits kept: they are part of
+        the FD format, 6 with CRC-17, 7 with CRC-21)."""
+        if self.crc_width == CRC15_WIDTH:
+            return self.total - self.stuff_bits
+        return self.total - self.stuff_bits - self.fixed_stuff_bits + (6 if self.crc_width == CRC17_WIDTH else 7)
 
 
 def frame_bits(msg: can.Message) -> FrameBits:
@@ -512,6 +515,21 @@ class CanBusModel:
         first = min((q[0].t_ns for q in self._queues.values() if q), default=None)
         return None if first is None else max(first, self._bus_free)
 
+    def _winner(self, t: int) -> tuple[Hashable, int]:
+        """(node, queue index) of the frame that wins the arbitration at instant t."""
+        offers = []
+        for node, q in self._queues.items():
+            i = self._offer(q, t)
+            if i is not None:
+                offers.append((q[i].key, node, i))
+        offers.sort(key=lambda o: o[0])
+        if len(offers) > 1 and offers[0][0] == offers[1][0]:
+            a, b = offers[0][1], offers[1][1]
+            raise HilError(f"CAN bus: nodes {a!r} and {b!r} start {_frame_name(self._queues[a][offers[0][2]].msg)}"
+                           f" with the same arbitration field at {t} ns (a real bus gives a bit error; "
+                           f"not modelled)")
+        return offers[0][1], offers[0][2]
+
     def run_until(self, t_ns: int) -> list[Delivery]:
         """Decide every transmission starting before t_ns; return the deliveries at or before t_ns not returned
         by an earlier call."""
@@ -521,18 +539,7 @@ class CanBusModel:
             t = self._next_arbitration()
             if t is None or t >= t_ns:
                 break
-            offers = []
-            for node, q in self._queues.items():
-                i = self._offer(q, t)
-                if i is not None:
-                    offers.append((q[i].key, node, i))
-            offers.sort(key=lambda o: o[0])
-            if len(offers) > 1 and offers[0][0] == offers[1][0]:
-                a, b = offers[0][1], offers[1][1]
-                raise HilError(f"CAN bus: nodes {a!r} and {b!r} start {_frame_name(self._queues[a][offers[0][2]].msg)}"
-                               f" with the same arbitration field at {t} ns (a real bus gives a bit error; "
-                               f"not modelled)")
-            _, node, i = offers[0]
+            node, i = self._winner(t)
             p = self._queues[node].pop(i)
             if self.loss is not None:
                 index, lost = self.loss.decide(p.msg.arbitration_id)
@@ -581,14 +588,19 @@ class CanBusModel:
         """Frames queued and not yet started."""
         return sum(len(q) for q in self._queues.values())
 
-    def next_event_ns(self) -> int | None:
-        """The next instant something happens (a delivery of a started frame, or the next arbitration given
-        the frames queued now), None if nothing is queued or on the wire. A virtual-time runner can jump there."""
-        cands = [tx.delivery_ns for tx in self._tx[self._reported:] if tx.delivery_ns > self._horizon]
-        nxt = self._next_arbitration()
-        if nxt is not None:
-            cands.append(max(nxt, self._horizon))
-        return min(cands, default=None)
+    def next_delivery_ns(self) -> int | None:
+        """When the next frame completes on the wire (delivered or lost) if nothing else is submitted: the
+        frame in progress, else the winner of the next arbitration; None if nothing is queued. A virtual-time
+        runner can run_until() there, and must ask again after every submit (a new frame can win)."""
+        for tx in self._tx[self._reported:]:
+            if tx.delivery_ns > self._horizon:
+                return tx.delivery_ns
+        t = self._next_arbitration()
+        if t is None:
+            return None
+        t = max(t, self._horizon)
+        node, i = self._winner(t)
+        return t + self._queues[node][i].eof_ns
 
     def busy_ns(self, t0_ns: int, t1_ns: int) -> int:
         """Bus-busy time (SOF .. end of IFS of every frame, lost ones included) inside [t0_ns, t1_ns)."""
