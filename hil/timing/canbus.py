@@ -77,7 +77,8 @@ from __future__ import annotations
 import bisect
 import copy
 import operator
-from collections.abc import Hashable, Iterable, Iterator, Mapping, Sequence
+import re
+from collections.abc import Hashable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import NamedTuple
@@ -99,55 +100,81 @@ CRC21_POLY, CRC21_WIDTH = 0x102899, 21
 
 _FD_DLC = {n: code for code, n in enumerate(FD_LENGTHS)}
 QUEUE_POLICIES = ("fifo", "priority")
+_CACHE_SIZE = 4096
 
 
 # --- bits ----------------------------------------------------------------------------------------------
 
 
-def crc(bits: Iterable[int], poly: int, width: int, init: int = 0) -> int:
-    """CRC of a bit sequence (MSB first, no reflection, no final xor): the shift register of ISO 11898-1."""
-    top = 1 << (width - 1)
-    mask = (1 << width) - 1
+def _crc_table(poly: int, width: int) -> tuple[int, ...]:
+    top, mask = 1 << (width - 1), (1 << width) - 1
+    table = []
+    for byte in range(256):
+        r = byte << (width - 8)
+        for _ in range(8):
+            r = ((r << 1) ^ poly) & mask if r & top else (r << 1) & mask
+        table.append(r)
+    return tuple(table)
+
+
+_CRC_TABLES: dict[tuple[int, int], tuple[int, ...]] = {}
+
+
+def crc(bits: str | Iterable[int], poly: int, width: int, init: int = 0) -> int:
+    """CRC of a bit sequence (a '0'/'1' string or 0/1 ints, MSB first; no reflection, no final xor): the
+    shift register of ISO 11898-1 (CRC_NXT = next bit xor CRC_RG msb; shift; xor poly if CRC_NXT),
+    computed a byte at a time with a table, the remaining bits one by one. width >= 8."""
+    text = bits if isinstance(bits, str) else "".join("1" if b else "0" for b in bits)
+    table = _CRC_TABLES.get((poly, width))
+    if table is None:
+        table = _CRC_TABLES[(poly, width)] = _crc_table(poly, width)
+    top, mask, shift = 1 << (width - 1), (1 << width) - 1, width - 8
     reg = init
-    for b in bits:
-        feedback = bool(reg & top) ^ bool(b)
+    whole = len(text) // 8 * 8
+    if whole:
+        for byte in int(text[:whole], 2).to_bytes(whole // 8, "big"):
+            reg = ((reg << 8) & mask) ^ table[((reg >> shift) ^ byte) & 0xFF]
+    for ch in text[whole:]:
+        feedback = bool(reg & top) ^ (ch == "1")
         reg = (reg << 1) & mask
         if feedback:
             reg ^= poly
     return reg
 
 
-def stuff(bits: Sequence[int]) -> tuple[list[int], list[bool]]:
-    """Dynamic bit stuffing: the wire bits and, per wire bit, whether it is a stuff bit.
-
-    After 5 consecutive equal wire bits (stuff bits count) the complement is inserted, also after the last
-    input bit (the stuffed region ends with it)."""
-    out: list[int] = []
-    is_stuff: list[bool] = []
-    last, run = -1, 0
-    for b in bits:
-        out.append(b)
-        is_stuff.append(False)
-        if b == last:
-            run += 1
-        else:
-            last, run = b, 1
-        if run == 5:
-            last, run = 1 - b, 1
-            out.append(last)
-            is_stuff.append(True)
-    return out, is_stuff
+_RUN = re.compile("00000|11111")
+_FLIP = {"0": "1", "1": "0"}
+_FOUR = {"0": "0000", "1": "1111"}
 
 
-def _bits(value: int, n: int) -> list[int]:
-    return [(value >> (n - 1 - i)) & 1 for i in range(n)]
+def stuff(bits: str) -> tuple[str, int, bool]:
+    """Dynamic bit stuffing of a '0'/'1' string: (wire bits, number of stuff bits, is the last wire bit one).
 
-
-def _data_bits(data: bytes | bytearray) -> list[int]:
-    out: list[int] = []
-    for byte in data:
-        out.extend(_bits(byte, 8))
-    return out
+    After 5 consecutive equal wire bits (stuff bits count: a stuff bit opens the next run) the complement is
+    inserted, also after the last input bit (the stuffed region ends with it)."""
+    parts = []
+    n = 0
+    pos = 0  # input consumed up to here
+    end = len(bits)
+    at = 0
+    while True:
+        m = _RUN.search(bits, at)
+        if m is None:
+            parts.append(bits[pos:])
+            return "".join(parts), n, False
+        e = m.end()
+        while True:
+            parts.append(bits[pos:e])
+            s = _FLIP[bits[e - 1]]
+            parts.append(s)
+            n += 1
+            pos = e
+            if e == end:
+                return "".join(parts), n, True
+            if bits[e:e + 4] != _FOUR[s]:
+                break
+            e += 4  # the stuff bit and the next four input bits are a run of five
+        at = e
 
 
 def _frame_name(msg: can.Message) -> str:
@@ -155,16 +182,20 @@ def _frame_name(msg: can.Message) -> str:
     return f"frame {ident}"
 
 
-def _id_bits(msg: can.Message, rtr_or_rrs: int) -> list[int]:
-    """SOF and the arbitration field (SOF, identifier, RTR/SRR/RRS, IDE and for extended frames the rest)."""
+def _id_bits(msg: can.Message, rtr_or_rrs: str) -> str:
+    """SOF and the arbitration field: identifier, RTR/SRR/RRS, IDE and for extended frames the rest."""
     ident = msg.arbitration_id
     if msg.is_extended_id:
         if not 0 <= ident <= 0x1FFFFFFF:
             raise HilError(f"{_frame_name(msg)}: identifier is not a 29-bit value")
-        return [0, *_bits(ident >> 18, 11), 1, 1, *_bits(ident & 0x3FFFF, 18), rtr_or_rrs]
+        return f"0{ident >> 18:011b}11{ident & 0x3FFFF:018b}{rtr_or_rrs}"
     if not 0 <= ident <= 0x7FF:
         raise HilError(f"{_frame_name(msg)}: identifier is not an 11-bit value (set is_extended_id for 29 bits)")
-    return [0, *_bits(ident, 11), rtr_or_rrs, 0]
+    return f"0{ident:011b}{rtr_or_rrs}0"
+
+
+def _data_bits(data: bytes) -> str:
+    return f"{int.from_bytes(data, 'big'):0{8 * len(data)}b}" if data else ""
 
 
 def arbitration_field(msg: can.Message) -> str:
@@ -173,7 +204,7 @@ def arbitration_field(msg: can.Message) -> str:
     The smallest string (lexicographically) wins arbitration: stuff bits are the same in two frames up to
     their first differing bit, so comparing unstuffed fields is what the wire does."""
     remote = msg.is_remote_frame and not msg.is_fd
-    return "".join(map(str, _id_bits(msg, 1 if remote else 0)[1:]))
+    return _id_bits(msg, "1" if remote else "0")[1:]
 
 
 @dataclass(frozen=True)
@@ -221,7 +252,7 @@ def frame_bits(msg: can.Message) -> FrameBits:
         dlc = msg.dlc
         if not 0 <= dlc <= 15:
             raise HilError(f"{_frame_name(msg)}: DLC {dlc} of a remote frame is outside 0..15")
-        payload: list[int] = []
+        payload = ""
     else:
         if n > 8:
             raise HilError(f"{_frame_name(msg)}: {n} data bytes do not fit a classical CAN frame (0..8)")
@@ -229,15 +260,13 @@ def frame_bits(msg: can.Message) -> FrameBits:
         if msg.dlc != dlc:
             raise HilError(f"{_frame_name(msg)}: DLC {msg.dlc} does not match its {n} data bytes")
         payload = _data_bits(data)
-    head = _id_bits(msg, 1 if msg.is_remote_frame else 0)
-    head += [0, 0] if msg.is_extended_id else [0]  # r1 r0 | r0  (IDE of a standard frame is in _id_bits)
-    head += _bits(dlc, 4)
-    pre = head + payload
+    # r1 r0 (extended) or r0 (standard: its IDE is part of _id_bits), DLC
+    pre = _id_bits(msg, "1" if msg.is_remote_frame else "0") + ("00" if msg.is_extended_id else "0") + \
+        f"{dlc:04b}" + payload
     c = crc(pre, CRC15_POLY, CRC15_WIDTH)
-    wire, is_stuff = stuff(pre + _bits(c, CRC15_WIDTH))
-    tail = [1, 0, 1] + [1] * 7  # CRC delimiter, ACK slot (acknowledged), ACK delimiter, EOF
-    bits = wire + tail
-    return FrameBits(len(bits), 0, sum(is_stuff), 0, c, CRC15_WIDTH, None, "".join(map(str, bits)))
+    wire, n_stuff, _ = stuff(pre + f"{c:015b}")
+    bits = wire + "101" + "1111111"  # CRC delimiter, ACK slot (acknowledged), ACK delimiter, EOF
+    return FrameBits(len(bits), 0, n_stuff, 0, c, CRC15_WIDTH, None, bits)
 
 
 def _fd_bits(msg: can.Message, data: bytes, n: int) -> FrameBits:
@@ -247,36 +276,37 @@ def _fd_bits(msg: can.Message, data: bytes, n: int) -> FrameBits:
         raise HilError(f"{_frame_name(msg)}: {n} data bytes is not a valid CAN FD length "
                        f"({', '.join(map(str, FD_LENGTHS))})")
     brs = bool(msg.bitrate_switch)
-    head = _id_bits(msg, 0) + [1, 0]  # RRS = 0 (and IDE), then FDF = 1, res = 0
-    brs_index = len(head)
-    head += [1 if brs else 0, 1 if msg.error_state_indicator else 0, *_bits(_FD_DLC[n], 4)]
-    pre = head + _data_bits(data)
-    wire, is_stuff = stuff(pre)
-    dynamic = sum(is_stuff)
+    head = _id_bits(msg, "0") + "10" + ("1" if brs else "0")  # RRS = 0 (and IDE), FDF = 1, res = 0, BRS
+    pre = head + ("1" if msg.error_state_indicator else "0") + f"{_FD_DLC[n]:04b}" + _data_bits(data)
+    wire, dynamic, last_is_stuff = stuff(pre)
     count = dynamic % 8
     gray = count ^ (count >> 1)
-    sbc = [*_bits(gray, 3), bin(gray).count("1") & 1]
+    sbc = f"{gray:03b}{bin(gray).count('1') & 1}"
     width, poly = (CRC17_WIDTH, CRC17_POLY) if n <= 16 else (CRC21_WIDTH, CRC21_POLY)
     c = crc(wire + sbc, poly, width, init=1 << (width - 1))
-    field = sbc + _bits(c, width)
-    out = list(wire)
+    field = sbc + f"{c:0{width}b}"
+    out = [wire]
+    prev = wire[-1]
     fixed = 0
     for i, b in enumerate(field):
-        if i % 4 == 0 and not (i == 0 and is_stuff[-1]):
-            out.append(1 - out[-1])
+        if i % 4 == 0 and not (i == 0 and last_is_stuff):
+            prev = _FLIP[prev]
+            out.append(prev)
             fixed += 1
         out.append(b)
-    out.append(1)  # CRC delimiter: last bit of the data phase
-    # wire index of the BRS bit: the brs_index-th non-stuff bit
-    brs_wire = [i for i, s in enumerate(is_stuff) if not s][brs_index]
-    bits = out + [0, 1] + [1] * 7  # ACK slot, ACK delimiter, EOF
+        prev = b
+    out.append("1")  # CRC delimiter: last bit of the data phase
+    through_crc_delimiter = "".join(out)
+    bits = through_crc_delimiter + "01" + "1111111"  # ACK slot, ACK delimiter, EOF
     if brs:
-        nominal_head = brs_wire + 1
-        data_phase = len(out) - nominal_head
+        # SOF .. BRS on the wire; a stuff bit right after BRS already belongs to the data phase
+        head_wire, _, head_ends_stuffed = stuff(head)
+        nominal_head = len(head_wire) - head_ends_stuffed
+        data_phase = len(through_crc_delimiter) - nominal_head
         nominal = nominal_head + TAIL_BITS
     else:
         data_phase, nominal = 0, len(bits)
-    return FrameBits(nominal, data_phase, dynamic, fixed, c, width, count, "".join(map(str, bits)))
+    return FrameBits(nominal, data_phase, dynamic, fixed, c, width, count, bits)
 
 
 def _check_rate(name: str, v: object) -> int:
@@ -475,6 +505,7 @@ class CanBusModel:
         self._tx: list[Transmission] = []
         self._reported = 0  # index into _tx of the first transmission not yet returned by run_until
         self._counts: dict[int, int] = {}  # transmissions per identifier when there is no LossModel
+        self._cache: dict[tuple, tuple[FrameBits, int, int]] = {}  # SYNC counters, heartbeats, repeated PDOs
 
     # --- input ------------------------------------------------------------------------------------
 
@@ -485,10 +516,19 @@ class CanBusModel:
         if t_ns < self._horizon:
             raise HilError(f"CAN bus: {_frame_name(msg)} submitted at {t_ns} ns, before {self._horizon} ns "
                            f"which the bus has already run to")
-        fb = frame_bits(msg)
-        eof_ns, total_ns = frame_times_ns(fb, self.bitrate, self.data_bitrate)
+        data = bytes(msg.data or b"")
+        ck = (msg.arbitration_id, msg.is_extended_id, msg.is_fd, msg.bitrate_switch, msg.error_state_indicator,
+              msg.is_remote_frame, msg.is_error_frame, msg.dlc, data)
+        hit = self._cache.get(ck)
+        if hit is None:
+            fb = frame_bits(msg)
+            hit = (fb, *frame_times_ns(fb, self.bitrate, self.data_bitrate))
+            if len(self._cache) >= _CACHE_SIZE:
+                self._cache.clear()
+            self._cache[ck] = hit
+        fb, eof_ns, total_ns = hit
         snap = copy.copy(msg)
-        snap.data = bytearray(msg.data or b"")
+        snap.data = bytearray(data)
         p = _Pending(t_ns, self._seq, arbitration_field(msg), snap, fb, eof_ns, total_ns)
         self._seq += 1
         q = self._queues.setdefault(node, [])

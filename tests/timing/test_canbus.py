@@ -115,7 +115,8 @@ def test_crc15_of_published_frames(ident, ext, data, expect):
 
 
 def _stuff_reference(bits):
-    """Brute force on strings: after every bit, if the last five wire bits are equal, append the complement."""
+    """Brute force on strings: after every bit, if the last five wire bits are equal, append the complement.
+    (The destuffing direction is checked with _destuff_string, a run counter.)"""
     out = ""
     for b in bits:
         out += str(b)
@@ -124,32 +125,26 @@ def _stuff_reference(bits):
     return out
 
 
-def _destuff(wire, is_stuff):
-    return [b for b, s in zip(wire, is_stuff) if not s]
-
-
 @settings(max_examples=400, deadline=None)
 @given(st.lists(st.integers(0, 1), max_size=300))
 def test_stuffing_against_brute_force(bits):
-    wire, is_stuff = stuff(bits)
-    assert "".join(map(str, wire)) == _stuff_reference(bits)
-    assert _destuff(wire, is_stuff) == bits
-    text = "".join(map(str, wire))
-    assert "000000" not in text and "111111" not in text
-    n = sum(is_stuff)
+    text = "".join(map(str, bits))
+    wire, n, last_is_stuff = stuff(text)
+    assert wire == _stuff_reference(bits)
+    assert _destuff_string(wire) == text
+    assert "000000" not in wire and "111111" not in wire
     assert n == len(wire) - len(bits)
     assert n <= max(0, (len(bits) - 1) // 4)  # worst case: one stuff bit per 4 bits after the first 5
-    for i, s in enumerate(is_stuff):  # every stuff bit is the complement of the five bits before it
-        if s:
-            assert len(set(wire[i - 5:i])) == 1 and wire[i] != wire[i - 1]
+    assert last_is_stuff == (len(text) >= 5 and wire.endswith(("000001", "111110")) and
+                             len(_destuff_string(wire[:-1])) == len(text))
 
 
 def test_stuffing_worst_case_is_reached():
     # 0 0 0 0 0 [1] 1 1 1 1 [0] 0 0 0 0 [1]: the stuff bit opens the next run
-    bits = [0] * 5 + [1] * 4 + [0] * 4
-    wire, is_stuff = stuff(bits)
-    assert sum(is_stuff) == (len(bits) - 1) // 4 == 3
-    assert "".join(map(str, wire)) == "00000" "1" "1111" "0" "0000" "1"
+    text = "00000" "1111" "0000"
+    assert stuff(text) == ("00000" "1" "1111" "0" "0000" "1", 3, True)
+    assert (len(text) - 1) // 4 == 3
+    assert stuff("0000011") == ("00000111", 1, False)
 
 
 # --- classical frame lengths ---------------------------------------------------------------------------
@@ -345,8 +340,7 @@ def test_fd_fixed_stuff_bits_and_stuff_count_on_the_wire(n, fill, after_last):
     # with a dynamic stuff bit after the last data bit, that bit stands in for the first fixed stuff bit
     destuffed = _destuff_string(wire[:stuffed_region])
     assert len(destuffed) == 17 + 5 + 8 * n
-    _, flags = stuff([int(c) for c in destuffed])
-    assert flags[-1] == after_last
+    assert stuff(destuffed)[2] == after_last
     first_fixed = 0 if after_last else 1
     assert fb.fixed_stuff_bits == nominal_fixed - after_last
     pos = 0
