@@ -24,7 +24,7 @@ import numpy as np
 
 from hil.protocol import Layout
 from hil.protocol import busload as bl
-from hil.timing.canbus import CanBusModel, frame_bits
+from hil.timing.canbus import CanBusModel, frame_bits, frame_duration_ns
 
 #: (name, joints, layout, pos/vel/torque bits, lower-loop period ns, bitrate, data bitrate): the shipped
 #: examples as they resolve in this version (`hil examples`), and cia402 for the Ch.6 period for contrast
@@ -74,14 +74,15 @@ def run_load(lo: Layout, period: int, nbr: int, dbr: int | None, cycles: int, ki
     rng = np.random.default_rng(seed)
     bus = CanBusModel(nbr, dbr)
     hb_every = max(1, HEARTBEAT_NS // period)
-    s2f, f2c, late = [], [], 0
+    s2f, f2c, late, demand = [], [], 0, 0
     for k in range(cycles):
         t = max(k * period, bus.now_ns)
         late += t > k * period
         sync, fb, cmd = _cycle(lo, rng, kind, k)
         if k % hb_every == 0:
             for node in lo.nodes:
-                bus.submit(t, f"drive{node}", lo.encode_heartbeat(node))
+                demand += frame_duration_ns(bus.submit(t, f"drive{node}", lo.encode_heartbeat(node)), nbr, dbr)
+        demand += sum(frame_duration_ns(m, nbr, dbr) for m in (sync, *fb, *cmd))
         bus.submit(t, "fw", sync)
         sync_start, t_sync = _run_to(bus, {sync.arbitration_id})
         for m in fb:
@@ -97,6 +98,7 @@ def run_load(lo: Layout, period: int, nbr: int, dbr: int | None, cycles: int, ki
     bus.run_until(end + 10**9)  # let the last frames finish; the load window stays [0, end)
     per_cycle = [bus.busy_ns(k * period, (k + 1) * period) / period for k in range(cycles)]
     return {"load_percent": 100.0 * bus.busy_fraction(0, end), "worst_cycle_percent": 100.0 * max(per_cycle),
+            "demand_percent": 100.0 * demand / (cycles * period),
             "late_cycles": late, "sync_to_feedback_us": [min(s2f) / 1e3, max(s2f) / 1e3],
             "feedback_to_command_us": [min(f2c) / 1e3, max(f2c) / 1e3]}
 
@@ -155,13 +157,15 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     for k, v in result["cost"].items():
         print(f"{k:<55} {v:8.2f}", file=sys.stderr)
-    print(f"{'scenario':<22} {'setup':<34} {'worst':>7} {'unstuf':>7} {'exact random':>13} {'exact small':>12}"
-          f"  SYNC->last TPDO / ->last RPDO us (small)", file=sys.stderr)
+    print("exact: load on the wire model (demand = exact frame time per period, can exceed 100 %)", file=sys.stderr)
+    print(f"{'scenario':<22} {'setup':<34} {'worst':>7} {'unstuf':>7} {'random load/demand':>19} "
+          f"{'small load/demand':>18}  SYNC->last TPDO / ->last RPDO us (small)", file=sys.stderr)
     for name, r in result["load"].items():
         setup = f"{r['layout']} n={r['joints']} T={r['period_us']:g}us {r['rates']}"
         s = r["small"]
         print(f"{name:<22} {setup[:34]:<34} {r['busload_worst_percent']:6.1f}% {r['busload_unstuffed_percent']:6.1f}% "
-              f"{r['random']['load_percent']:12.1f}% {s['load_percent']:11.1f}%  "
+              f"{r['random']['load_percent']:9.1f}% /{r['random']['demand_percent']:6.1f}% "
+              f"{s['load_percent']:8.1f}% /{s['demand_percent']:6.1f}%  "
               f"{s['sync_to_feedback_us'][0]:.1f}-{s['sync_to_feedback_us'][1]:.1f} / "
               f"{s['feedback_to_command_us'][0]:.1f}-{s['feedback_to_command_us'][1]:.1f}", file=sys.stderr)
     return 0
