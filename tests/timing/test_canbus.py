@@ -682,3 +682,70 @@ def test_layout_frames_between_unstuffed_and_worst_case(name, n, data):
         assert worst.total_unstuffed == fb.total_unstuffed <= fb.total <= worst.total
         exact_ns = frame_times_ns(fb, 1_000_000, 5_000_000)[1]
         assert exact_ns <= bl.frame_time_ns(worst, 1_000_000, 5_000_000)
+
+
+# --- bus invariants on random schedules ----------------------------------------------------------------
+
+
+def _prio(m):
+    """ISO priority as numbers (not the bit string the model compares): base id, standard before extended,
+    extension, data before remote."""
+    base = m.arbitration_id >> 18 if m.is_extended_id else m.arbitration_id
+    ext = m.arbitration_id & 0x3FFFF if m.is_extended_id else -1
+    return (base, m.is_extended_id, ext, m.is_remote_frame)
+
+
+@st.composite
+def schedules(draw):
+    n = draw(st.integers(1, 14))
+    idents = draw(st.lists(st.tuples(st.booleans(), st.integers(0, 0x1FFFFFFF)), min_size=n, max_size=n,
+                           unique_by=lambda x: (x[0], x[1] if x[0] else x[1] & 0x7FF)))
+    out = []
+    for ext, i in idents:
+        fd = draw(st.booleans())
+        length = draw(st.sampled_from(FD_LENGTHS if fd else range(9)))
+        m = msg(i if ext else i & 0x7FF, bytes(draw(st.binary(min_size=length, max_size=length))), ext=ext,
+                fd=fd, brs=draw(st.booleans()) if fd else False)
+        out.append((draw(st.integers(0, 1_500_000)), draw(st.integers(0, 3)), m))
+    return sorted(out, key=lambda x: x[0])
+
+
+@settings(max_examples=60, deadline=None)
+@given(schedules(), st.sampled_from(["fifo", "priority"]), st.integers(1, 400_000))
+def test_bus_invariants(calls, queue, step):
+    """Checked on the result, independently of how the model gets there: every frame once, one at a time,
+    exact durations, work conserving, per-node FIFO order, and the winner of every arbitration beats every
+    frame offered at that instant by the numeric ISO priority."""
+    bus = CanBusModel(500_000, 2_000_000, queue=queue)
+    horizon, i = 0, 0
+    while i < len(calls):
+        horizon += step
+        while i < len(calls) and calls[i][0] < horizon:
+            t, node, m = calls[i]
+            bus.submit(t, node, m)
+            i += 1
+        bus.run_until(horizon)
+    bus.run_until(horizon + 10**8)
+    txs = list(bus.transmissions())
+    assert len(txs) == len(calls) and bus.pending() == 0
+    order = {(node, m.arbitration_id, m.is_extended_id): k for k, (_t, node, m) in enumerate(calls)}
+
+    def seq(tx):  # submission order
+        return order[(tx.node, tx.msg.arbitration_id, tx.msg.is_extended_id)]
+
+    prev_end = 0
+    for k, tx in enumerate(txs):
+        eof, total = frame_times_ns(frame_bits(tx.msg), 500_000, 2_000_000)
+        assert (tx.delivery_ns - tx.start_ns, tx.end_ns - tx.start_ns) == (eof, total)
+        assert tx.start_ns >= prev_end and tx.start_ns >= tx.submit_ns
+        waiting = [o for o in txs[k + 1:] if o.submit_ns <= tx.start_ns]  # pending at this start, sent later
+        assert tx.start_ns == max(prev_end, min([tx.submit_ns] + [o.submit_ns for o in waiting]))
+        if queue == "fifo":
+            offered = [o for o in waiting if all(seq(o) < seq(p) for p in waiting + [tx]
+                                                 if p.node == o.node and p is not o)]
+            assert all(seq(o) > seq(tx) for o in waiting if o.node == tx.node)
+        else:
+            offered = waiting
+        assert all(_prio(o.msg) > _prio(tx.msg) for o in offered)
+        prev_end = tx.end_ns
+    assert [tuple(d) for d in bus.deliveries()] == [(t.delivery_ns, t.start_ns, t.node, t.msg) for t in txs]
