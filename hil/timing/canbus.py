@@ -503,7 +503,9 @@ class CanBusModel:
         self._horizon = 0  # every transmission starting before this instant is decided
         self._bus_free = 0  # end of the last intermission
         self._tx: list[Transmission] = []
+        self._starts: list[int] = []  # start_ns of _tx, for bisection
         self._reported = 0  # index into _tx of the first transmission not yet returned by run_until
+        self._forgotten_ns = 0  # transmissions ending at or before this instant have been dropped
         self._counts: dict[int, int] = {}  # transmissions per identifier when there is no LossModel
         self._cache: dict[tuple, tuple[FrameBits, int, int]] = {}  # SYNC counters, heartbeats, repeated PDOs
 
@@ -573,6 +575,8 @@ class CanBusModel:
     def run_until(self, t_ns: int) -> list[Delivery]:
         """Decide every transmission starting before t_ns; return the deliveries at or before t_ns not returned
         by an earlier call."""
+        if isinstance(t_ns, bool) or not isinstance(t_ns, int):
+            raise HilError(f"CAN bus: run_until({t_ns!r}): not an integer ns")
         if t_ns < self._horizon:
             raise HilError(f"CAN bus: run_until({t_ns}) goes back before {self._horizon} ns")
         while True:
@@ -587,6 +591,7 @@ class CanBusModel:
                 index, lost = self._count(p.msg.arbitration_id), False
             end = t + p.total_ns
             self._tx.append(Transmission(t + p.eof_ns, t, node, p.msg, end, p.t_ns, lost, index, p.bits))
+            self._starts.append(t)
             self._bus_free = end
         self._horizon = t_ns
         out = []
@@ -648,14 +653,32 @@ class CanBusModel:
             raise HilError(f"CAN bus: busy window [{t0_ns}, {t1_ns}) is reversed")
         if t1_ns > self._horizon:
             raise HilError(f"CAN bus: busy window ends at {t1_ns} ns, after {self._horizon} ns: run_until it first")
+        if t0_ns < self._forgotten_ns:
+            raise HilError(f"CAN bus: busy window starts at {t0_ns} ns, before {self._forgotten_ns} ns "
+                           f"whose transmissions were forgotten")
         busy = 0
-        for tx in self._tx:
+        # frames do not overlap: only the one starting last before t0 can reach into the window from before
+        i = max(0, bisect.bisect_left(self._starts, t0_ns) - 1)
+        for tx in self._tx[i:]:
             if tx.start_ns >= t1_ns:
                 break
             lo, hi = max(tx.start_ns, t0_ns), min(tx.end_ns, t1_ns)
             if hi > lo:
                 busy += hi - lo
         return busy
+
+    def forget_until(self, t_ns: int) -> int:
+        """Drop the transmissions (already returned by run_until) that ended at or before t_ns, to bound memory
+        in long runs; transmissions(), deliveries(), frame_counts() and busy windows then start there.
+        Returns how many were dropped."""
+        t_ns = min(t_ns, self._horizon)
+        k = 0
+        while k < self._reported and self._tx[k].end_ns <= t_ns:
+            k += 1
+        del self._tx[:k], self._starts[:k]
+        self._reported -= k
+        self._forgotten_ns = max(self._forgotten_ns, t_ns)
+        return k
 
     def busy_fraction(self, t0_ns: int, t1_ns: int) -> float:
         """Bus load over [t0_ns, t1_ns): busy time / window (1.0 = 100 %)."""

@@ -546,6 +546,27 @@ def test_busy_window_partial_overlap_and_errors():
         bus.run_until(5)
 
 
+def test_forget_until_keeps_later_windows_exact():
+    lo = Layout.build(3, "cia402")
+    period = 1_000_000
+    full, short = CanBusModel(), CanBusModel()
+    for k in range(10):
+        for bus in (full, short):
+            bus.submit(k * period, "fw", lo.encode_sync(k))
+            for m in lo.encode_feedback([k, 1, 2], [3, 4, 5]):
+                bus.submit(k * period + 100_000, f"d{m.arbitration_id}", m)
+            bus.run_until((k + 1) * period)
+        if k == 4:
+            assert short.forget_until(5 * period) == 20
+    assert short.busy_ns(5 * period, 10 * period) == full.busy_ns(5 * period, 10 * period) > 0
+    def key(ds):
+        return [(d.delivery_ns, d.start_ns, d.node, d.msg.arbitration_id, bytes(d.msg.data)) for d in ds]
+
+    assert key(short.deliveries()) == key(full.deliveries())[20:]
+    with pytest.raises(HilError, match="forgotten"):
+        short.busy_ns(0, period)
+
+
 def _script(seed_offset=0):
     lo = Layout.build(3, "fd")
     calls = []
