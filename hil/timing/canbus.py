@@ -27,7 +27,12 @@ both
     CRC delimiter (1), ACK slot (sent recessive, dominant on the wire when acknowledged), ACK delimiter (1),
     EOF (7), then the 3-bit intermission (IFS).
 
-`FrameBits.wire` is the exact bit string SOF .. EOF as it appears on an acknowledged bus.
+`FrameBits.wire` is the exact bit string SOF .. EOF as it appears on an acknowledged bus. Checked against:
+CRC catalogue check values (CRC-15/CAN, CRC-17/21 CAN-FD), frames captured on a real bus with their
+CRC-15, a port of can-utils' exact length algorithm (classical frames), GF(2) division, brute-force
+stuffing. No published CAN FD frame with its CRC was found: the FD CRC details (stuff bits and stuff count
+covered, initial value) follow the standard's text as read here, and they cannot change an FD frame's length
+(the CRC field has fixed stuff bits only), which is all the timing uses.
 
 Durations and rounding (`frame_times_ns`, `frame_duration_ns`)
 ----------------------------------------------------------------
@@ -56,6 +61,12 @@ EOF; the bus is free again 3 bits later (end of IFS), when the next arbitration 
 
 Bus load: busy time = SOF .. end of IFS of every frame (the intermission cannot carry another frame).
 `busy_fraction(t0, t1)` is the busy time inside [t0, t1) divided by t1 - t0, exact in integer ns.
+
+Use (virtual time): `bus.submit(t, node, msg)` whenever a node queues a frame (t >= bus.now_ns);
+`bus.next_delivery_ns()` says when the next frame completes if nothing else is submitted;
+`bus.run_until(t)` decides every transmission starting before t and returns the deliveries at or before t,
+`Delivery(delivery_ns, start_ns, node, msg)`, in bus order; `transmissions()` also gives lost frames, their
+submit instant and bits; `forget_until(t)` drops old history in long runs.
 
 Frame loss (`LossModel`)
 ------------------------
