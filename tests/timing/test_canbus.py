@@ -312,6 +312,15 @@ def test_fd_length_structure(n, ext, brs, data):
         assert fb.data_phase_bits == 0
 
 
+# the Linux kernel's maximum frame lengths without bit stuffing, intermission included (include/linux/can/
+# length.h, "can: length: refactor frame lengths definition to add size in bits", V. Mailhol, 2023)
+@pytest.mark.parametrize("fd, ext, n, bits", [(False, False, 8, 111), (False, True, 8, 131), (True, False, 64, 579),
+                                              (True, True, 64, 598)])
+def test_unstuffed_lengths_match_the_kernel_table(fd, ext, n, bits):
+    fb = frame_bits(msg(0x1ABCDEF if ext else 0x5A5, bytes(range(n)), ext=ext, fd=fd))
+    assert fb.total_unstuffed == bits
+
+
 @pytest.mark.parametrize("n", [12, 16, 20, 24, 32, 48, 64])
 def test_fd_lengths_without_dynamic_stuffing(n):
     """0x555 and 0x55 bytes alternate: no dynamic stuff bit; every length follows from the format by hand."""
