@@ -33,7 +33,27 @@ COB_EMCY_BASE = 0x080  # + node id
 COB_TPDO_BASE = (0x180, 0x280, 0x380, 0x480)  # TPDO1..4, + node id
 COB_RPDO_BASE = (0x200, 0x300, 0x400, 0x500)  # RPDO1..4, + node id
 COB_HEARTBEAT_BASE = 0x700  # + node id
+COB_NMT = 0x000  # NMT module control: 2 bytes, command specifier + node id (0 = all nodes)
+COB_SDO_TX_BASE = 0x580  # SDO server -> client (the drive's responses), + node id
+COB_SDO_RX_BASE = 0x600  # SDO client -> server (the master's requests), + node id
 
+#: NMT commands (byte 0 of the NMT frame, CiA 301 7.2.8.3.1)
+NMT_START = 0x01
+NMT_STOP = 0x02
+NMT_ENTER_PRE_OPERATIONAL = 0x80
+NMT_RESET_NODE = 0x81
+NMT_RESET_COMMUNICATION = 0x82
+NMT_COMMAND_NAMES = {
+    NMT_START: "Start remote node",
+    NMT_STOP: "Stop remote node",
+    NMT_ENTER_PRE_OPERATIONAL: "Enter pre-operational",
+    NMT_RESET_NODE: "Reset node",
+    NMT_RESET_COMMUNICATION: "Reset communication",
+}
+NMT_ALL_NODES = 0
+MAX_NODE_ID = 127
+
+#: NMT states (the heartbeat's byte, CiA 301 7.2.8.3.2)
 NMT_BOOT_UP = 0x00
 NMT_STOPPED = 0x04
 NMT_OPERATIONAL = 0x05
@@ -60,7 +80,9 @@ FEEDBACK = "feedback"  # TPDO: drive -> firmware, position / velocity actual val
 COMMAND = "command"  # RPDO: firmware -> drive, target torque
 HEARTBEAT = "heartbeat"
 EMCY = "emcy"
-KINDS = (SYNC, TIME, FEEDBACK, COMMAND, HEARTBEAT, EMCY)
+NMT = "nmt"  # NMT module control from the master (0x000)
+SDO = "sdo"  # SDO requests (0x600+n) and responses (0x580+n)
+KINDS = (SYNC, TIME, FEEDBACK, COMMAND, HEARTBEAT, EMCY, NMT, SDO)
 
 #: field quantities carrying joint data
 POS = "pos"

@@ -19,7 +19,18 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from .codec import COMMAND, HEARTBEAT, NMT_STATE_NAMES, SYNC, TIME, CodecError, FrameSpec
+from .codec import (
+    COMMAND,
+    HEARTBEAT,
+    NMT,
+    NMT_COMMAND_NAMES,
+    NMT_STATE_NAMES,
+    SDO,
+    SYNC,
+    TIME,
+    CodecError,
+    FrameSpec,
+)
 from .layout import FIRMWARE, LAYOUTS, Layout
 
 DBC_PATH = Path(__file__).with_name("hil.dbc")
@@ -49,9 +60,9 @@ def _receivers(layout: Layout, spec: FrameSpec) -> list[str]:
     drives = [f"DRIVE_{n}" for n in layout.nodes]
     if spec.sender != FIRMWARE:
         return [FIRMWARE]
-    if spec.kind == COMMAND and layout.name == "cia402":
+    if (spec.kind == COMMAND and layout.name == "cia402") or spec.kind == SDO:
         return [f"DRIVE_{spec.node}"]
-    if spec.kind in (SYNC, TIME, COMMAND):
+    if spec.kind in (SYNC, TIME, COMMAND, NMT):
         return drives
     return ["Vector__XXX"]
 
@@ -101,6 +112,10 @@ def dbc_text(layout: Layout) -> str:
     for spec in layout.frames:
         if spec.kind == HEARTBEAT:
             out.append(f"VAL_ {spec.cob_id} nmt_state {states} ;")
+    commands = " ".join(f'{v} "{name}"' for v, name in sorted(NMT_COMMAND_NAMES.items(), reverse=True))
+    for spec in layout.frames:
+        if spec.kind == NMT:
+            out.append(f"VAL_ {spec.cob_id} command {commands} ;")
     out.append("")
     return "\n".join(out)
 

@@ -3,11 +3,17 @@
 Three layouts, all CANopen / CiA 402 flavoured so a bus trace reads like a real drive bus. Common to
 all of them (firmware = NMT master and SYNC producer, drives = the plant's joints):
 
+    0x000        NMT        2 B   command specifier UNSIGNED8 (NMT_START, NMT_STOP, ...), node id UNSIGNED8
+                                  (0 = all nodes), sent by the firmware (NMT master)
     0x080        SYNC       1 B   counter UNSIGNED8, sent by the firmware at every lower-loop sample
     0x100        TIME       8 B   t_ns UNSIGNED64, virtual time in ns (lockstep mode; CiA 301's TIME
                                   object is 6 bytes of ms + days, here it is widened to ns)
     0x700+node   HB_<n>     1 B   NMT state (0x05 operational)
     0x080+node   EMCY_<n>   8 B   error code UNSIGNED16, error register UNSIGNED8, vendor 5 bytes (UNSIGNED40)
+    0x600+node   SDORX_<n>  8 B   SDO request to drive n (client -> server): command specifier UNSIGNED8,
+                                  index UNSIGNED16, subindex UNSIGNED8, data UNSIGNED32 (expedited transfers
+                                  and initiate frames; in segments bytes 1-7 are segment data)
+    0x580+node   SDOTX_<n>  8 B   SDO response of drive n (server -> client), same fields
 
 "cia402": one drive node per joint, node ids 1..N (joint j = node j+1):
     0x180+n  TPDO1_<n>  pos_<n> INT32 (0x6064, increments), vel_<n> INT32 (0x606C, increments/s)
@@ -29,6 +35,8 @@ all of them (firmware = NMT master and SYNC producer, drives = the plant's joint
   SYNC, TIME, heartbeat and EMCY stay classic frames.
 
 Encode / decode (hot path, both nodes):
+    layout.encode_nmt(command, node=0) -> can.Message            (NMT_START, NMT_STOP, ...; 0 = all nodes)
+    layout.encode_heartbeat(node, state) -> can.Message          (NMT_BOOT_UP, NMT_OPERATIONAL, ...)
     layout.encode_sync(counter) -> can.Message
     layout.encode_time(t_ns) -> can.Message
     layout.encode_feedback(pos_counts, vel_counts) -> list[can.Message]
@@ -53,7 +61,10 @@ import can
 from .codec import (
     COB_EMCY_BASE,
     COB_HEARTBEAT_BASE,
+    COB_NMT,
     COB_RPDO_BASE,
+    COB_SDO_RX_BASE,
+    COB_SDO_TX_BASE,
     COB_SYNC,
     COB_TIME,
     COB_TPDO_BASE,
@@ -61,11 +72,16 @@ from .codec import (
     EMCY,
     FEEDBACK,
     HEARTBEAT,
+    MAX_NODE_ID,
+    NMT,
+    NMT_ALL_NODES,
+    NMT_COMMAND_NAMES,
     NMT_OPERATIONAL,
     OBJ_POSITION_ACTUAL,
     OBJ_TARGET_TORQUE,
     OBJ_VELOCITY_ACTUAL,
     POS,
+    SDO,
     SYNC,
     TIME,
     TORQUE,
@@ -143,8 +159,19 @@ def _joint_field(quantity: str, joint: int, start: int, bits: int) -> FieldSpec:
                      f"joint {n} target torque ({OBJ_TARGET_TORQUE}), torque units of the plant boundary")
 
 
+def _sdo_fields(what: str) -> tuple[FieldSpec, ...]:
+    return (FieldSpec("cs", "sdo_cs", -1, 0, 8, False, "", f"SDO command specifier of the {what}"),
+            FieldSpec("index", "sdo_index", -1, 8, 16, False, "", "object index (initiate frames)"),
+            FieldSpec("subindex", "sdo_subindex", -1, 24, 8, False, "", "object subindex (initiate frames)"),
+            FieldSpec("data", "sdo_data", -1, 32, 32, False, "", "expedited data or size indication"))
+
+
 def _common_frames() -> list[FrameSpec]:
     return [
+        FrameSpec("NMT", NMT, COB_NMT, 0, 2, False,
+                  (FieldSpec("command", "nmt_command", -1, 0, 8, False, "", "NMT command specifier"),
+                   FieldSpec("node", "nmt_node", -1, 8, 8, False, "", "addressed node id (0: all nodes)")),
+                  FIRMWARE, "NMT module control (CiA 301), sent by the firmware as NMT master"),
         FrameSpec("SYNC", SYNC, COB_SYNC, 0, 1, False,
                   (FieldSpec("counter", "counter", -1, 0, 8, False, "", "SYNC counter"),), FIRMWARE,
                   "SYNC (CiA 301), sent by the firmware at every lower-loop sample; drives sample at SYNC"),
@@ -164,6 +191,10 @@ def _node_frames(node: int) -> list[FrameSpec]:
                    FieldSpec("error_register", "error_register", -1, 16, 8, False, "", "error register (0x1001)"),
                    FieldSpec("vendor", "vendor", -1, 24, 40, False, "", "manufacturer-specific error field")),
                   drive(node), f"emergency of drive node {node}"),
+        FrameSpec(f"SDORX_{node}", SDO, COB_SDO_RX_BASE + node, node, 8, False, _sdo_fields("request"),
+                  FIRMWARE, f"SDO request (client -> server) to drive node {node}"),
+        FrameSpec(f"SDOTX_{node}", SDO, COB_SDO_TX_BASE + node, node, 8, False, _sdo_fields("response"),
+                  drive(node), f"SDO response (server -> client) of drive node {node}"),
     ]
 
 
@@ -205,6 +236,7 @@ class Layout:
                 raise CodecError(f"layout {name}: COB-ID 0x{f.cob_id:03X} used by {self.by_id[f.cob_id].name} and {f.name}")
             self.by_id[f.cob_id] = f
         self.sync_frame = self.by_id[COB_SYNC]
+        self.nmt_frame = self.by_id[COB_NMT]
         self.time_frame = self.by_id[COB_TIME]
         self.feedback_frames = tuple(f for f in self.frames if f.kind == FEEDBACK)
         self.command_frames = tuple(f for f in self.frames if f.kind == COMMAND)
@@ -290,7 +322,7 @@ class Layout:
                                             f"{prefix}PDO{pdo} of multi-axis drive {node}: {what}, {span}"))
             for node in sorted(nodes):
                 frames += _node_frames(node)
-        order = {SYNC: 0, TIME: 1, FEEDBACK: 2, COMMAND: 3, HEARTBEAT: 4, EMCY: 5}
+        order = {NMT: -1, SYNC: 0, TIME: 1, FEEDBACK: 2, COMMAND: 3, HEARTBEAT: 4, EMCY: 5, SDO: 6}
         frames.sort(key=lambda f: (order[f.kind], f.cob_id))
         return cls(layout, n_joints, pos_bits, vel_bits, torque_bits, frames, reuse=reuse)
 
@@ -402,6 +434,15 @@ class Layout:
                 m.data = bytearray(pack(get(torque_counts)))
             return msgs
         return [_new_message(spec, pack(get(torque_counts))) for spec, pack, get in self._cmd_plan]
+
+    def encode_nmt(self, command: int, node: int = NMT_ALL_NODES) -> can.Message:
+        """NMT module control frame (0x000): `command` (NMT_START, NMT_STOP, ...) to `node` (0 = all nodes)."""
+        if command not in NMT_COMMAND_NAMES:
+            known = ", ".join(f"0x{c:02X} {n}" for c, n in NMT_COMMAND_NAMES.items())
+            raise CodecError(f"frame NMT (0x000): command {command!r} is not an NMT command ({known})")
+        if isinstance(node, bool) or not isinstance(node, int) or not 0 <= node <= MAX_NODE_ID:
+            raise CodecError(f"frame NMT (0x000): node {node!r} is not a node id in 0..127 (0 = all nodes)")
+        return _new_message(self.nmt_frame, self.nmt_frame.packer.pack((command, node)))
 
     def encode_heartbeat(self, node: int, state: int = NMT_OPERATIONAL) -> can.Message:
         spec = self._node_spec(COB_HEARTBEAT_BASE, node, "heartbeat")
