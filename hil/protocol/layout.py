@@ -38,6 +38,8 @@ Encode / decode (hot path, both nodes):
     layout.encode_nmt(command, node=0) -> can.Message            (NMT_START, NMT_STOP, ...; 0 = all nodes)
     layout.encode_heartbeat(node, state) -> can.Message          (NMT_BOOT_UP, NMT_OPERATIONAL, ...)
     layout.encode_sync(counter) -> can.Message
+    layout.encode_emcy(node, error_code, error_register, vendor) -> can.Message
+    layout.encode_sdo_request(node, data8) / layout.encode_sdo_response(node, data8) -> can.Message
     layout.encode_time(t_ns) -> can.Message
     layout.encode_feedback(pos_counts, vel_counts) -> list[can.Message]
     layout.encode_command(torque_counts) -> list[can.Message]
@@ -451,6 +453,20 @@ class Layout:
     def encode_emcy(self, node: int, error_code: int, error_register: int = 0, vendor: int = 0) -> can.Message:
         spec = self._node_spec(COB_EMCY_BASE, node, "EMCY")
         return _new_message(spec, spec.packer.pack((error_code, error_register, vendor)))
+
+    def encode_sdo_response(self, node: int, data: bytes) -> can.Message:
+        """SDO server -> client frame of drive `node` (0x580+node), 8 bytes as CiA 301 requires."""
+        return self._sdo(COB_SDO_TX_BASE, node, data, "SDO response")
+
+    def encode_sdo_request(self, node: int, data: bytes) -> can.Message:
+        """SDO client -> server frame to drive `node` (0x600+node), 8 bytes as CiA 301 requires."""
+        return self._sdo(COB_SDO_RX_BASE, node, data, "SDO request")
+
+    def _sdo(self, base: int, node: int, data: bytes, what: str) -> can.Message:
+        spec = self._node_spec(base, node, what)
+        if len(data) != 8:
+            raise CodecError(f"frame {spec.name} (0x{spec.cob_id:03X}): {len(data)} data bytes, expected 8")
+        return _new_message(spec, bytes(data))
 
     def _node_spec(self, base: int, node: int, what: str) -> FrameSpec:
         if node not in self.nodes:
