@@ -26,6 +26,7 @@ from hil.protocol import (
     COMMAND,
     EMCY,
     FEEDBACK,
+    HEARTBEAT,
     NMT_ENTER_PRE_OPERATIONAL,
     NMT_RESET_COMMUNICATION,
     NMT_RESET_NODE,
@@ -434,3 +435,15 @@ def test_rpdo_timeout_with_braking_fault_reaction():
     assert sw_state(d.statusword) == FAULT_REACTION_ACTIVE
     d.set_actuals(-5, 0, 200)
     assert d.state == FAULT and d.target_torque_counts == 0
+
+
+@pytest.mark.parametrize("period_ms", [7, 100])
+def test_heartbeat_production_keeps_its_period(period_ms):
+    d = Drive(1, layout=LAYOUT, values={0x1017: period_ms})
+    d.power_on(0)
+    stamps = []
+    for t in range(0, 1000 * MS + 1, MS // 4):  # polled every 0.25 ms for 1 s
+        stamps += [t for m in d.on_time(t) if LAYOUT.decode(m).kind == HEARTBEAT]
+    assert stamps == [k * period_ms * MS for k in range(1, 1000 // period_ms + 1)]
+    write_u(d, 1000 * MS, 0x1017, 0, 0, 2)  # 0: producer off
+    assert d.on_time(2000 * MS) == []
