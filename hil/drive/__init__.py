@@ -33,6 +33,8 @@ from .drive import (
     SWITCH_ON_DISABLED,
     SWITCHED_ON,
     Drive,
+    DriveSet,
+    scaling_values,
 )
 
 __all__ = [
@@ -59,4 +61,6 @@ __all__ = [
     "SWITCHED_ON",
     "SWITCH_ON_DISABLED",
     "Drive",
+    "DriveSet",
+    "scaling_values",
 ]

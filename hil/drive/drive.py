@@ -58,6 +58,7 @@ from ..protocol import (
     NMT_STOP,
     NMT_STOPPED,
     Layout,
+    Scaling,
 )
 from ..protocol.codec import COB_HEARTBEAT_BASE, COB_SDO_RX_BASE, MAX_NODE_ID, POS, TORQUE, VEL
 
@@ -705,3 +706,56 @@ class Drive:
         if (var is None or not var.pdo_mappable or var.data_type not in _STRUCT or len(var) != entry & 0xFF
                 or not (var.writable if rx else var.readable)):
             raise SdoAbort(ABORT_NOT_MAPPABLE)
+
+
+def scaling_values(scaling: Scaling, joint: int) -> dict[int | Key, int]:
+    """Object values that describe the plant boundary of `joint` to a master (see `Drive(values=...)`).
+
+    CiA 402 torque units are per mille of the motor rated torque (0x6076, mN m), so one torque count of
+    `scaling.torque_unit_nm` N m is a rated torque of 1000 counts; 0x608F holds the encoder increments per
+    joint revolution. Raises ConfigError if a value does not fit its UNSIGNED32.
+    """
+    rated_mnm = round(scaling.torque_unit_nm[joint] * 1000 * 1000)
+    increments = round(scaling.counts_per_rev[joint])
+    for what, v in (("rated torque 0x6076 [mN m]", rated_mnm), ("encoder increments 0x608F:1", increments)):
+        if not 1 <= v <= 0xFFFF_FFFF:
+            raise ConfigError(f"drive {joint + 1}: {what} = {v} does not fit UNSIGNED32 (1..4294967295)")
+    return {0x6076: rated_mnm, (0x608F, 1): increments, (0x608F, 2): 1}
+
+
+class DriveSet:
+    """The drives of all joints of a cia402 layout (joint j = node j+1), as the plant node holds them.
+
+    Every frame goes to every drive (each ignores what is not addressed to it); the answers come back in
+    node order. Per SYNC the plant calls `set_actuals` with its sampled counts *before* `on_frame(t, sync)`,
+    so the TPDOs carry the sample of that SYNC; after every frame, `target_torque_counts` is the torque
+    to apply from now on.
+    """
+
+    def __init__(self, layout: Layout, values: list[Mapping[int | Key, Any]] | None = None) -> None:
+        if values is not None and len(values) != layout.n_joints:
+            raise ConfigError(f"drives: {len(values)} value sets for {layout.n_joints} joints")
+        self.layout = layout
+        self.drives = [Drive(j + 1, layout=layout, values=values[j] if values else None)
+                       for j in range(layout.n_joints)]
+
+    def power_on(self, t_ns: int) -> list[can.Message]:
+        return [m for d in self.drives for m in d.power_on(t_ns)]
+
+    def on_frame(self, t_ns: int, msg: can.Message) -> list[can.Message]:
+        return [m for d in self.drives for m in d.on_frame(t_ns, msg)]
+
+    def on_time(self, t_ns: int) -> list[can.Message]:
+        return [m for d in self.drives for m in d.on_time(t_ns)]
+
+    def set_actuals(self, pos_counts, vel_counts, torque_counts) -> None:
+        for d, p, v, tq in zip(self.drives, pos_counts, vel_counts, torque_counts):
+            d.set_actuals(p, v, tq)
+
+    @property
+    def target_torque_counts(self) -> tuple[int, ...]:
+        return tuple(d.target_torque_counts for d in self.drives)
+
+    @property
+    def torque_enabled(self) -> tuple[bool, ...]:
+        return tuple(d.torque_enabled for d in self.drives)
