@@ -169,6 +169,8 @@ class Drive:
         self._stored: dict[Key, Any] = {}
         for key, value in (values or {}).items():
             k = key if isinstance(key, tuple) else (key, 0)
+            if len(k) != 2 or not all(isinstance(x, int) and not isinstance(x, bool) for x in k):
+                raise ConfigError(f"drive {node}: object key {key!r} is not an index or an (index, subindex) pair")
             var = self._vars.get(k)
             if var is None:
                 raise ConfigError(f"drive {node}: object 0x{k[0]:04X}:{k[1]} is not in the EDS {Path(eds).name}")

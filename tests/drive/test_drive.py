@@ -21,7 +21,7 @@ from hil.drive import (
     SWITCHED_ON,
     Drive,
 )
-from hil.errors import ConfigError
+from hil.errors import ConfigError, HilError
 from hil.protocol import (
     COMMAND,
     EMCY,
@@ -447,3 +447,18 @@ def test_heartbeat_production_keeps_its_period(period_ms):
     assert stamps == [k * period_ms * MS for k in range(1, 1000 // period_ms + 1)]
     write_u(d, 1000 * MS, 0x1017, 0, 0, 2)  # 0: producer off
     assert d.on_time(2000 * MS) == []
+
+
+def test_more_bad_input_is_one_line(tmp_path):
+    with pytest.raises(ConfigError, match=r"^drive 1: object key '0x1017' is not an index"):
+        Drive(1, values={"0x1017": 5})
+    with pytest.raises(ConfigError, match=r"^drive 1: cannot read the EDS "):
+        Drive(1, eds=tmp_path / "missing.eds")
+    eds = tmp_path / "other.eds"
+    eds.write_text(EDS_PATH.read_text().replace("DefaultValue=0x606C0020", "DefaultValue=0x60770010"))
+    with pytest.raises(ConfigError, match=r"^drive 1: the EDS's default PDO mapping .* does not match the layout's "
+                                          r"TPDO1_1"):
+        Drive(1, eds=eds)
+    d = booted(1)
+    with pytest.raises(HilError, match=r"^drive 1: position 2147483648 or velocity 0 counts outside INT32"):
+        d.set_actuals(1 << 31, 0, 0)
