@@ -462,3 +462,37 @@ def test_more_bad_input_is_one_line(tmp_path):
     d = booted(1)
     with pytest.raises(HilError, match=r"^drive 1: position 2147483648 or velocity 0 counts outside INT32"):
         d.set_actuals(1 << 31, 0, 0)
+
+
+def test_killed_firmware_zero_torque_within_two_sync_periods():
+    """Issue 11's goal in virtual time: SYNC watchdog of 1 period, drive polled every T/4 -> torque 0 before 2 T."""
+    period = MS
+    d = Drive(1, layout=LAYOUT, values={0x1006: period // 1000, 0x2002: 1})
+    d.power_on(0)
+    nmt(d, 1)
+    for cw in (0x06, 0x07, 0x0F):
+        write_u(d, 1, 0x6040, 0, cw, 2)
+    t = 10 * period
+    for _ in range(5):
+        d.on_frame(t, LAYOUT.encode_sync(0))
+        d.on_frame(t + 1000, LAYOUT.encode_command([300, 0, 0])[0])
+        t += period
+    last_sync = t - period
+    zero_at = None
+    for k in range(1, 12):
+        now = last_sync + k * period // 4
+        d.on_time(now)
+        if zero_at is None and d.target_torque_counts == 0:
+            zero_at = now
+    assert zero_at == last_sync + period + period // 4 and zero_at - last_sync < 2 * period
+
+
+def test_leaving_operational_disables_the_power_stage_and_pdos():
+    d = enabled(2)
+    d.on_frame(2, LAYOUT.encode_command([0, 100, 0])[1])
+    assert d.target_torque_counts == 100
+    nmt(d, 3, NMT_ENTER_PRE_OPERATIONAL)
+    assert d.state == SWITCH_ON_DISABLED and d.target_torque_counts == 0
+    d.on_frame(4, LAYOUT.encode_command([0, 55, 0])[1])  # RPDOs are not processed in pre-operational
+    assert d.value(0x6071) == 100
+    assert d.on_frame(5, LAYOUT.encode_sync(0)) == []
