@@ -3,9 +3,8 @@ Lemma 5.4 (threshold zeta of the weighting function) and the Appendix (g_max).
 
 Sampling of the worst-case constants (seeded; each can be overridden by a given value):
 
-* state: t uniform (stratified) over [0, duration]; theta = theta_M(t) + d, |d_j| <= omega_0 and
-  dtheta = dtheta_M(t) + d', |d'_j| <= omega_0 / lam, i.e. (5.115)-(5.116) read as a tube of
-  radius omega_0 around the reference trajectory (see `design_ch5`);
+* state: t uniform (stratified) over [0, duration] and the state over one of two readings of
+  the state sets (`state_set`, below);
 * mean-value points: row k of every true-dynamics quantity (N~, f~ of (5.24)-(5.25)) at its own
   (theta~^k, dtheta~^k) in Pi_p(theta) x Pi_v(dtheta), (5.5)-(5.6); for v_j, v~_j of the Appendix too
   (the acceleration within the period, not only at the sampling instant);
@@ -23,6 +22,32 @@ Sampling of the worst-case constants (seeded; each can be overridden by a given 
 * row-separable quantities (g_bar, nu, v_j, v~_j: row k depends on row k's point only) take their
   sup over Pi_p x Pi_v to first order in T (`worst_case.row_box_sup`) instead of sampling it;
   alpha_m, alpha_M (N~ M^ mixes rows) sample the row points.
+
+Two readings of the state sets of the worst cases (`design.state_set`; both are computed and
+shown side by side, the chain and its checks use the one in force):
+
+* `mechanical`: Omega_p x Omega_v of the mechanical performance, |theta_j| <= theta_jmax,
+  |dtheta_j| <= dtheta_jmax (sec. 5.2); no condition, but conservative (sec. 5.4.2 says so). The
+  reference part of the desired acceleration (v_j of the Appendix) keeps x_M(t) and takes
+  e = x - x_M(t) over the whole box, which makes g_max (5.A12) negative for sec. 5.5.
+* `tube`: (5.115)-(5.116) read as a tube of radius omega_0 around the reference,
+  theta = theta_M(t) + d, |d_j| <= omega_0, dtheta = dtheta_M(t) + d', |d'_j| <= omega_0 / lam
+  (it contains the ball ||e|| <= omega_0 of the error e = [theta - theta_M; lam (dtheta - dtheta_M)]):
+  the thesis's own choice for sec. 5.5.
+
+The tube reading is circular (the bound keeps the state in the tube only if the worst cases over
+the tube hold) and the proof of Theorem 5.2 (induction over the samples i, Theorem 5.1 and Lemma
+5.2) closes the circle only if
+1. the initial state is inside: eps_0 + eps_t <= omega_0 (5.96);
+2. the bound stays inside: ||e(t)|| < max(eps(w), eps_0) + eps_t <= omega_0 (5.72), (5.97)-(5.98),
+   so that every sample e_i, and every state within a period, is in the tube the worst cases
+   were taken over, and the step i -> i+1 can use them (first exit: the first sample outside the
+   tube would need a step from a sample inside, which the bound forbids);
+3. the tube is inside the mechanical box, (5.90)-(5.91), because the mean-value points of
+   Pi_p x Pi_v (5.5)-(5.6) are built on dtheta_max, ddtheta_max;
+4. every sample that enters the controller is taken at t >= 0 (the firmware starts from the first
+   measurement, with the reference model started at it).
+1-3 are checked on the given configuration (`tube conditions`); 4 is a property of the controller.
 """
 
 from __future__ import annotations
@@ -36,7 +61,7 @@ import numpy as np
 
 from ..linear import Ch5Linear, ch5_linear
 from . import worst_case as wc
-from .table import DesignError, DesignTable
+from .table import STATE_SETS, DesignError, DesignTable, Readings
 
 OVERRIDABLE = ("alpha_m", "alpha_M", "nu", "T_p", "g_bar", "g_max")
 
@@ -155,11 +180,18 @@ def worst_case_ch5(
     samples: int = 20000,
     seed: int = 0,
     accel_set: str = "box",
+    state_set: str = "tube",
+    theta_max: np.ndarray | None = None,
 ) -> Ch5WorstCase:
     """Sampled alpha_m (5.11), alpha_M (5.12), sup ||Delta ddtheta~|| of (5.46), g_bar (5.49) and the
-    v_jmax, v~_j of (5.A5)-(5.A6); the sampling is described in the module docstring."""
+    v_jmax, v~_j of (5.A5)-(5.A6); the sampling is described in the module docstring.
+    `state_set` = "mechanical" needs `theta_max`."""
     if accel_set not in ("box", "trajectory"):
         raise ValueError(f"accel_set must be 'box' or 'trajectory', got {accel_set!r}")
+    if state_set not in STATE_SETS:
+        raise ValueError(f"state_set must be one of {list(STATE_SETS)}, got {state_set!r}")
+    if state_set == "mechanical" and theta_max is None:
+        raise ValueError("the mechanical state set needs theta_max")
     n, T, lam = lin.n, lin.T, lin.lam
     rng = np.random.default_rng(seed)
     phi_hat = box.phi_hat(model)
@@ -185,8 +217,12 @@ def worst_case_ch5(
         ts = 0.5 * (L.get(z, "t") + 1.0) * duration
         qM, dqM, _ = wc.trajectory_samples(trajectory, ts)
         qM1, dqM1, _ = wc.trajectory_samples(trajectory, ts + T)
-        d_q = omega_0 * L.get(z, "d_q")
-        d_dq = (omega_0 / lam) * L.get(z, "d_dq")
+        if state_set == "tube":
+            d_q = omega_0 * L.get(z, "d_q")
+            d_dq = (omega_0 / lam) * L.get(z, "d_dq")
+        else:  # the whole box, as offsets from the reference
+            d_q = theta_max * L.get(z, "d_q") - qM
+            d_dq = dtheta_max * L.get(z, "d_dq") - dqM
         # (5.32)-(5.35): B (u_M + K x_M) = x_M(i+1) - A x_M(i); the tube offset is e = x - x_M
         xM = np.hstack([qM, lam * dqM])
         xM1 = np.hstack([qM1, lam * dqM1])
@@ -292,6 +328,7 @@ def design_ch5(
     samples: int = 20000,
     seed: int = 0,
     accel_set: str = "box",
+    state_set: str = "mechanical",
 ) -> DesignTable:
     """Theorem 5.2: the allowable window [w_under, w_bar] of the gain w for the specified precision
     omega_d, with every constant of the chain (5.47)-(5.108).
@@ -301,6 +338,8 @@ def design_ch5(
     `overrides` replaces computed worst cases (keys in OVERRIDABLE); `printed` holds the thesis's
     printed values (by entry name) to compare against. Raises DesignError when omega_d is below
     the feasible precision eps_min + eps_t; the partial table rides on the exception.
+    `state_set` ("mechanical" or "tube", see the module docstring) is the reading of the state sets
+    the worst cases, the chain and its checks are held to; both are computed and shown.
     """
     n = model.n
     overrides = dict(overrides or {})
@@ -328,7 +367,9 @@ def design_ch5(
             "uncertain": {k: [float(lo), float(hi)] for k, lo, hi in zip(box.names, box.lo, box.hi)},
             "samples": int(samples),
             "seed": int(seed),
-            "state_sets": "tube |theta - theta_M(t)| <= omega_0, |dtheta - dtheta_M(t)| <= omega_0/lam (5.115)-(5.116)",
+            "state_sets": "mechanical: |theta_j| <= theta_jmax, |dtheta_j| <= dtheta_jmax; tube (5.115)-(5.116): "
+            "|theta - theta_M(t)| <= omega_0, |dtheta - dtheta_M(t)| <= omega_0/lam",
+            "state_set": state_set,
             "accel_set": accel_set,
         }
     )
@@ -362,12 +403,22 @@ def design_ch5(
     tab.add("sigma_BtPAM", "lambda_M(B^T P A_M)", "(5.51)", s_BPA, note="largest singular value")
     tab.add("sigma_AMtPBt", "lambda_M(A_M^T P B~)", "(5.46)", s_APBt, note="largest singular value")
 
-    # --- worst cases
-    wcr = worst_case_ch5(
-        model, box, lin, dtheta_max=dth_max, ddtheta_max=ddth_max, omega_0=omega_0,
-        trajectory=trajectory, duration=duration, samples=samples, seed=seed, accel_set=accel_set,
-    )  # fmt: skip
+    # --- worst cases, both readings
+    if state_set not in STATE_SETS:
+        raise ValueError(f"state_set must be one of {list(STATE_SETS)}, got {state_set!r}")
+    wcs = {
+        ss: worst_case_ch5(
+            model, box, lin, dtheta_max=dth_max, ddtheta_max=ddth_max, omega_0=omega_0,
+            trajectory=trajectory, duration=duration, samples=samples, seed=seed, accel_set=accel_set,
+            state_set=ss, theta_max=th_max,
+        )  # fmt: skip
+        for ss in STATE_SETS
+    }
+    wcr = wcs[state_set]
     tab.info["worst_case_at"] = wcr.where
+    tab.info["worst_case_at_by_state_set"] = {ss: w.where for ss, w in wcs.items()}
+    tab.theorem = "Theorem 5.2"
+    tab.target = f"omega_d = {omega_d:g}"
     not_reach = (
         "the printed value is not reachable: the sets contain phi = phi_hat, theta~ = theta, where N~ M^ = I"
     )
@@ -395,6 +446,27 @@ def design_ch5(
     if a_m <= 0.0:
         raise DesignError(f"Assumption 5.5 fails: alpha_m = {a_m:.4g} <= 0 over the parameter box", tab)
     bound = Ch5Bound(lmQ, tp.value, g_bar, nu, s_BPA, a_m, a_M, c, float(ev_P[0]), float(ev_P[-1]))
+    V0 = float(e0v @ lin.P @ e0v)
+    eps0 = math.sqrt(V0 / ev_P[0])
+    rd = Readings(state_set)
+    tab.readings = rd
+    inf = {ss: _in_force(w, overrides, s_APBt, ddth_max) for ss, w in wcs.items()}
+    for name, label in (("alpha_m", "alpha_m (5.11)"), ("alpha_M", "alpha_M (5.12)"), ("g_bar", "g_bar (5.49)"),
+                        ("nu", "nu (5.46)"), ("g_max", "g_max (5.A12)")):  # fmt: skip
+        rd.add(label + " computed", **{ss: v["computed"][name] for ss, v in inf.items()})
+    chain = {}
+    for ss, v in inf.items():
+        f = v["in_force"]
+        b = Ch5Bound(lmQ, tp.value, f["g_bar"], f["nu"], s_BPA, f["alpha_m"], f["alpha_M"], c, float(ev_P[0]),
+                     float(ev_P[-1]))  # fmt: skip
+        wm = f["g_max"] / f["g_bar"] if f["g_bar"] > 0.0 else math.inf
+        em = math.nan if not wm > 0.0 else (b.eps(1.0) if wm >= 1.0 else b.eps(wm))
+        chain[ss] = em + et
+    given = sorted(k for k in ("alpha_m", "alpha_M", "g_bar", "nu", "g_max", "T_p") if k in overrides)
+    rd.add("eps_min + eps_t (5.95)", **chain)
+    if given:
+        rd.notes.append(f"eps_min + eps_t with the given {', '.join(given)} (design.overrides) in both readings")
+    rd.add("(5.98) eps_min + eps_t <= omega_d", **{ss: bool(v <= omega_d) for ss, v in chain.items()})
 
     # --- Theorem 5.2 chain
     w_max = tab.add("w_max", "w_max", "(5.94)", g_max / g_bar, printed=pr("w_max")).value
@@ -406,8 +478,6 @@ def design_ch5(
     tab.add("beta_0", "beta(0)", "(5.51)", bound.beta(0.0))
     tab.add("eps_min", "eps_min", "(5.95)", e_min, printed=pr("eps_min"))
     tab.add("eps_min_plus_eps_t", "eps_min + eps_t", "(5.95)", e_min + et, printed=pr("eps_min_plus_eps_t"))
-    V0 = float(e0v @ lin.P @ e0v)
-    eps0 = math.sqrt(V0 / ev_P[0])
     tab.add("eps_0", "eps_0", "(5.75)", eps0, printed=pr("eps_0"))
     tab.check("omega_0 >= eps_0 + eps_t", omega_0 >= eps0 + et,
               f"omega_0 = {omega_0:.4g}, eps_0 + eps_t = {eps0 + et:.4g}", "(5.96)")  # fmt: skip
@@ -416,6 +486,10 @@ def design_ch5(
     tab.check("eps_min + eps_t <= omega_d <= omega_0", e_min + et <= omega_d <= omega_0,
               f"{e_min + et:.5g} <= {omega_d:.4g} <= {omega_0:.4g}", "(5.98)")  # fmt: skip
     _trajectory_checks(tab, trajectory, duration, th_max, dth_max, ddth_max, omega_0, lam)
+    unmet = tube_conditions(trajectory, duration, th_max, dth_max, omega_0, lam, eps0 + et)
+    rd.add("tube conditions", mechanical="not needed", tube="met" if not unmet else "NOT met")
+    if state_set == "tube" and unmet:  # condition 2 needs the bound: completed below if the chain gets there
+        _tube_check(tab, unmet)
     if omega_d < e_min + et:
         raise DesignError(
             f"specified precision below eps_min: omega_d = {omega_d:.4g} < eps_min + eps_t = {e_min + et:.4g} (5.98)",
@@ -440,7 +514,14 @@ def design_ch5(
     tab.add("gamma_w", "gamma(w)", "(5.52)", bound.gamma(w_val))
     tab.add("delta_w", "delta(w)", "(5.50)", d_w)
     tab.add("eps_w", "eps(w)", "(5.73)", d_w / c)
-    tab.add("error_bound", "max(eps, eps_0) + eps_t", "(5.72)", max(d_w / c, eps0) + et)
+    err_b = tab.add("error_bound", "max(eps, eps_0) + eps_t", "(5.72)", max(d_w / c, eps0) + et).value
+    omega = tab.value("omega")
+    tab.guarantee = f"||e(t)|| < omega = {omega:.4g} for all t >= 0 (5.101)"
+    if err_b > omega_0:
+        unmet.append(f"the bound max(eps(w), eps_0) + eps_t = {err_b:.4g} leaves the tube omega_0 = {omega_0:.4g}")
+        rd.set("tube conditions", tube="NOT met")
+    if state_set == "tube":
+        _tube_check(tab, unmet)
     z_b = bound.zeta_bound(w_val)
     tab.add("zeta_bound", "zeta_max", "(5.108)", z_b, printed=pr("zeta_bound"),
             note="threshold of z (5.107) at delta = delta(w)")  # fmt: skip
@@ -458,6 +539,53 @@ def design_ch5(
             "zeta < delta(w)", bool(zeta < d_w), f"zeta = {zeta:.4g}, delta(w) = {d_w:.4g}", "Lemma 5.4"
         )
     return tab
+
+
+_TUBE_CHECK = "tube conditions (proof of Theorem 5.2)"
+
+
+def _tube_check(tab: DesignTable, unmet: list[str]) -> None:
+    """Add or update the check of the tube reading's conditions."""
+    detail = "; ".join(unmet) or "e(0) inside (5.96), the bound (5.72) inside the tube, the tube inside the box (5.90)-(5.91)"
+    for ch in tab.checks:
+        if ch.name == _TUBE_CHECK:
+            ch.holds, ch.detail = not unmet, detail
+            return
+    tab.check(_TUBE_CHECK, not unmet, detail)
+
+
+def _in_force(w: Ch5WorstCase, overrides: Mapping[str, float], s_APBt: float, ddth_max: np.ndarray) -> dict:
+    """The worst cases of one reading: computed, and in force (given where overridden)."""
+    comp = {"alpha_m": w.alpha_m, "alpha_M": w.alpha_M, "g_bar": w.g_bar, "nu": s_APBt * w.delta_ddtheta_sup}
+    force = {k: float(overrides.get(k, v)) for k, v in comp.items()}
+    comp["g_max"] = g_max_of(comp["alpha_m"], ddth_max, w.v_max, w.v_tilde)
+    force["g_max"] = float(overrides.get("g_max", g_max_of(force["alpha_m"], ddth_max, w.v_max, w.v_tilde)))
+    return {"computed": comp, "in_force": force}
+
+
+def tube_conditions(
+    traj: Any,
+    duration: float,
+    th_max: np.ndarray,
+    dth_max: np.ndarray,
+    omega_0: float,
+    lam: float,
+    eps0_plus_eps_t: float,
+    points: int = 2001,
+) -> list[str]:
+    """Conditions 1 and 3 of the module docstring that the configuration does not meet (empty: all
+    met); condition 2 needs the chain's bound and is checked in `design_ch5`."""
+    unmet = []
+    if eps0_plus_eps_t > omega_0:
+        unmet.append(f"initial error outside the tube: eps_0 + eps_t = {eps0_plus_eps_t:.4g} > omega_0 = {omega_0:.4g}")
+    ts = np.linspace(0.0, duration, points)
+    q, dq, _ = wc.trajectory_samples(traj, ts)
+    mq, mdq = np.max(np.abs(q), 0) + omega_0, np.max(np.abs(dq), 0) + omega_0 / lam
+    if not np.all(mq <= th_max):
+        unmet.append(f"tube leaves the box: max |theta_M| + omega_0 = {_v(mq)} > theta_max = {_v(th_max)}")
+    if not np.all(mdq <= dth_max):
+        unmet.append(f"tube leaves the box: max |dtheta_M| + omega_0/lam = {_v(mdq)} > dtheta_max = {_v(dth_max)}")
+    return unmet
 
 
 def _trajectory_checks(

@@ -14,8 +14,46 @@ Sampling of the worst-case constants (seeded; each can be overridden by a given 
   the 2T box of (6.5) and dtheta(t_i) - dtheta_{i-1} in that of (6.6), iT uniform over the
   trajectory, t_i - iT uniform in [0, T); r_{i-1} = ddtheta_d(iT) - lam (dtheta_{i-1} - dtheta_d(iT))
   (6.16) and the current argument ddtheta_d(t_i) - lam (dtheta(t_i) - dtheta_d(t_i));
-* g_max: sup of g(y^) = sum_k a_k ||y^_k|| + a_{K+1} (6.53) over theta_{i-1} in Omega_p,
-  dtheta_{i-1} in Omega_d and iT over the trajectory, with the a_k in force (given or computed).
+* g_max: sup of g(y^) = sum_k a_k ||y^_k|| + a_{K+1} (6.53) over the sample (theta_{i-1},
+  dtheta_{i-1}) and iT over the trajectory, with the a_k in force (given or computed), under both
+  readings of the state set of (6.28) (`state_set`, below).
+
+Two readings of the state set of (6.28) (`design.state_set`; both are computed and shown side by
+side, the checks use the one in force):
+
+* `mechanical`: the literal Omega_p x Omega_d of (6.3)-(6.4), |theta_j| <= theta_jmax,
+  |dtheta_j| <= dtheta_jmax. Valid without conditions (no state can leave it), but far too wide:
+  g_max ~ 80 for Table 6.5, so gamma > eps lam and Theorem 6.1 guarantees nothing at eps = 0.0045.
+* `tube`: the set the bound itself keeps the state in, around the desired trajectory:
+  ||theta_{i-1} - theta_d(t_s)|| <= eps, ||dtheta_{i-1} - dtheta_d(t_s)|| <= 2 lam eps (Euclidean
+  balls, (6.46)-(6.47)), t_s = (i-1)T the time of the sample (t_s = 0 in the first interval, which
+  uses theta_0), with the desired values of r_{i-1} at iT (6.16). (The invariant set of the proof is
+  the smaller {||e|| <= eps, ||de + lam e|| <= lam eps}; the tube contains it, so its g_max is
+  still an upper bound over that set.)
+
+Using g_max of the tube is circular (the bound keeps the state in the tube only if g_max over the
+tube holds), and the proof of Theorem 6.1 closes the circle only under these conditions:
+
+1. initial state inside: ||e(0)|| < eps and ||s(0)|| = ||de(0) + lam e(0)|| < lam eps = delta + rho
+   (6.41), (6.45); the thesis assumes e(0) = de(0) = 0. Then ||s(t)|| < delta + rho gives
+   ||e(t)|| <= e^{-lam t} ||e(0)|| + (1 - e^{-lam t}) (delta + rho) / lam < eps and
+   ||de(t)|| <= ||s|| + lam ||e|| < 2 lam eps: the state is in the tube.
+2. the bound from t = 0: every sample that enters y^_{i-1} (6.15) is a measurement taken at a time
+   in [0, t], in the tube as soon as 1 holds; the controllers of firmware_model.controllers.ch6
+   meet it (the first interval uses theta_0, never a default or pre-start state). A run started
+   from a state not on the trajectory (a homing move, a restart) breaks it.
+3. first exit (continuity): s(t) is continuous (bounded torque), so if ||s|| ever reached
+   delta + rho there is a first time t* where it does; on [0, t*] the state is in the closed tube,
+   so every sample so far is in the set g_max was taken over, (6.38) holds at t* and gives
+   dV/dt < 0 there, a contradiction. The Delta y_i of (6.18)-(6.20) still use the mechanical reach
+   sets Pi_p, Pi_d of (6.5)-(6.6) (built on dtheta_max, ddtheta_max), so the tube must lie inside
+   Omega_p x Omega_d: |theta_dj(t)| + eps <= theta_jmax, |dtheta_dj(t)| + 2 lam eps <= dtheta_jmax.
+4. eps lam > gamma (6.44) with gamma from the tube of that same eps.
+
+Conditions 1 and 3 are checked on the given configuration (`tube conditions`), 4 is (6.44), 2 is a
+property of the controller. The other constants (alpha, beta (6.8)-(6.9), a_k (6.19)) stay on the
+mechanical sets in both readings: a bound over a superset remains a bound over the tube.
+The lower loop is continuous in the theorem (sec. 6.2); both readings share that assumption.
 """
 
 from __future__ import annotations
@@ -27,7 +65,7 @@ from typing import Any
 import numpy as np
 
 from . import worst_case as wc
-from .table import DesignError, DesignTable
+from .table import STATE_SETS, DesignError, DesignTable, Readings
 
 OVERRIDABLE = ("rho", "alpha", "beta", "a", "g_max")
 
@@ -105,6 +143,8 @@ def design_ch6(
     samples: int = 20000,
     seed: int = 0,
     rho_subdivisions: int = 64,
+    state_set: str = "mechanical",
+    e0: Sequence[float] | None = None,
 ) -> DesignTable:
     """Theorem 6.1 for a hierarchical controller with upper period T (T_low) and lower period
     T_high: gamma (6.29) and the condition eps lam > gamma (6.44), with every constant.
@@ -113,6 +153,9 @@ def design_ch6(
     `nominal` holds every physical parameter (uncertain ones at their nominal value), `ranges`
     the [min, max] of the uncertain ones. `overrides` (keys in OVERRIDABLE; "a" is the list
     a_1..a_{K+1}) replace computed values; `printed` holds the thesis's values by entry name.
+    `state_set` ("mechanical" or "tube", see the module docstring) is the reading of (6.28) the
+    checks are held to; `e0` = [theta(0) - theta_d(0); dtheta(0) - dtheta_d(0)] (2n, default 0 as
+    the thesis assumes) enters the conditions of the tube reading.
     """
     n = model.n
     K = len(model.blocks)
@@ -134,6 +177,11 @@ def design_ch6(
     ddth_max = wc.joint_vector(ddtheta_max, n, "ddtheta_max")
     if trajectory.n != n:
         raise ValueError(f"trajectory has {trajectory.n} joints, the arm has {n}")
+    if state_set not in STATE_SETS:
+        raise ValueError(f"state_set must be one of {list(STATE_SETS)}, got {state_set!r}")
+    e0v = np.zeros(2 * n) if e0 is None else np.asarray(e0, dtype=float)
+    if e0v.shape != (2 * n,):
+        raise ValueError(f"e0 must have 2n = {2 * n} elements [theta error; dtheta error]")
     box = wc.ParamBox.build(model, nominal, ranges)
 
     periods = f"T = {T * 1e3:g} ms" + (
@@ -146,7 +194,9 @@ def design_ch6(
             "uncertain": {kk: [float(lo), float(hi)] for kk, lo, hi in zip(box.names, box.lo, box.hi)},
             "samples": int(samples),
             "seed": int(seed),
-            "state_sets": "Omega_p, Omega_d = full mechanical ranges (6.3)-(6.4); Pi_p, Pi_d = 2T reach (6.5)-(6.6)",
+            "state_sets": "(6.28) mechanical: Omega_p x Omega_d (6.3)-(6.4); tube: ||e|| <= eps, ||de|| <= 2 lam eps; "
+            "alpha, beta, a_k on Omega_p, Omega_d; Pi_p, Pi_d = 2T reach (6.5)-(6.6)",
+            "state_set": state_set,
             "blocks": [list(b) for b in model.blocks],
         }
     )
@@ -209,20 +259,21 @@ def design_ch6(
                 note=f"a_1..a_{K}: sup lambda_M(M^-1 Delta E_k); a_{K + 1}: sup ||M^-1 E Delta y||").value  # fmt: skip
 
     # --- g_max, gamma, delta
-    gm = _worst_g(model, th_max, dth_max, lam, trajectory, duration, a, samples, seed + 2)
+    gms = {
+        ss: _worst_g(model, th_max, dth_max, lam, trajectory, duration, a, samples, seed + 2,
+                     state_set=ss, T=T, eps=eps)  # fmt: skip
+        for ss in STATE_SETS
+    }
+    gm = gms[state_set]
     tab.info["worst_case_at"]["g_max"] = gm["where"]
-    g_note = f"with the {'given' if 'a' in overrides else 'computed'} a_k"
+    tab.info["worst_case_at"]["g_max_by_state_set"] = {ss: g["where"] for ss, g in gms.items()}
+    g_note = f"state set: {state_set}; with the {'given' if 'a' in overrides else 'computed'} a_k"
     if all(pr(x) is not None for x in ("gamma", "rho", "alpha", "beta")) and k > 0.0 and pr("rho") > 0.0:
         implied = (pr("gamma") / (pr("rho") * (1.0 + pr("beta") / pr("alpha"))) - 1.0) * k
         g_note += f"; the printed gamma, rho, alpha, beta imply g_max = {implied:.4g} at k = {k:g}"
     g_max = tab.add("g_max", "g_max", "(6.28)", gm["value"], given=overrides.get("g_max"), printed=pr("g_max"),
                     worst_case=True, note=g_note).value  # fmt: skip
-    if rho == 0.0:
-        gamma, g_note = 0.0, "rho = 0: gamma = 0 for any k"
-    elif k > 0.0:
-        gamma, g_note = rho * (1.0 + beta / alpha) * (1.0 + g_max / k), ""
-    else:
-        gamma, g_note = math.inf, "k = 0 with rho > 0: (6.29) is unbounded"
+    gamma, g_note = _gamma(rho, alpha, beta, g_max, k)
     tab.add("gamma", "gamma", "(6.29)", gamma, printed=pr("gamma"), note=g_note)
     delta = eps * lam - rho
     tab.add("delta", "delta", "(6.45)", delta, printed=pr("delta"))
@@ -238,7 +289,79 @@ def design_ch6(
     tab.check("delta > gamma - rho", delta > gamma - rho, f"delta = {delta:.4g}, gamma - rho = {gamma - rho:.4g}",
               "(6.31)")  # fmt: skip
     _trajectory_checks(tab, trajectory, duration, th_max, dth_max, ddth_max)
+    unmet = tube_conditions(trajectory, duration, th_max, dth_max, lam, eps, e0v)
+    if state_set == "tube":
+        tab.check("tube conditions (proof of Theorem 6.1)", not unmet, "; ".join(unmet) if unmet else
+                  "e(0) and s(0) inside the tube, the tube inside Omega_p x Omega_d")  # fmt: skip
+
+    # --- both readings side by side
+    rd = Readings(state_set)
+    given_g = overrides.get("g_max")
+    rd.add("g_max computed (6.28)", **{ss: g["value"] for ss, g in gms.items()})
+    gam = {ss: _gamma(rho, alpha, beta, given_g if given_g is not None else g["value"], k)[0] for ss, g in gms.items()}
+    rd.add("gamma (6.29)", **gam)
+    if given_g is not None:
+        rd.notes.append("gamma with the given g_max (design.overrides) in both readings")
+    rd.add("eps_min = gamma / lam", **{ss: v / lam for ss, v in gam.items()})
+    rd.add("(6.44) eps lam > gamma", **{ss: bool(eps * lam > v) for ss, v in gam.items()})
+    rd.add("tube conditions", mechanical="not needed", tube="met" if not unmet else "NOT met")
+    tab.readings = rd
+
+    # --- what the checks mean
+    tab.theorem = "Theorem 6.1"
+    tab.target = f"eps = {eps:g}"
+    tab.guarantee = f"||e(t)|| < eps = {eps:g} and ||de/dt|| < 2 lam eps = {2.0 * lam * eps:g} for all t >= 0"
+    if T_high is None:
+        tab.scope = (f"Theorem 6.1 assumes a continuous lower loop and this single-rate loop is sampled at "
+                     f"T = {T * 1e3:g} ms")  # fmt: skip
+        tab.in_scope = False
+    else:
+        tab.scope = f"with the lower loop at T_high = {T_high * 1e3:g} ms taken as continuous, as the theorem assumes"
     return tab
+
+
+def _gamma(rho: float, alpha: float, beta: float, g_max: float, k: float) -> tuple[float, str]:
+    """(6.29), with the degenerate cases spelled out."""
+    if rho == 0.0:
+        return 0.0, "rho = 0: gamma = 0 for any k"
+    if k > 0.0:
+        return rho * (1.0 + beta / alpha) * (1.0 + g_max / k), ""
+    return math.inf, "k = 0 with rho > 0: (6.29) is unbounded"
+
+
+def tube_conditions(
+    trajectory: Any,
+    duration: float,
+    th_max: np.ndarray,
+    dth_max: np.ndarray,
+    lam: float,
+    eps: float,
+    e0: np.ndarray,
+    points: int = 2001,
+) -> list[str]:
+    """Conditions 1 and 3 of the module docstring that the configuration does not meet (empty: all
+    met): the initial state inside the tube, and the tube inside the mechanical box."""
+    n = len(th_max)
+    e, de = np.asarray(e0[:n], dtype=float), np.asarray(e0[n:], dtype=float)
+    unmet = []
+    ne, ns = float(np.linalg.norm(e)), float(np.linalg.norm(de + lam * e))
+    if not ne < eps:
+        unmet.append(f"initial error ||e(0)|| = {ne:.4g} is not < eps = {eps:.4g} (outside the tube)")
+    if not ns < lam * eps:
+        unmet.append(f"||s(0)|| = ||de(0) + lam e(0)|| = {ns:.4g} is not < lam eps = {lam * eps:.4g} (6.41)")
+    ts = np.linspace(0.0, duration, points)
+    q, dq, _ = wc.trajectory_samples(trajectory, ts)
+    mq = np.max(np.abs(q), axis=0) + eps
+    mdq = np.max(np.abs(dq), axis=0) + 2.0 * lam * eps
+    if not np.all(mq <= th_max):
+        unmet.append(f"tube leaves Omega_p: max |theta_d| + eps = {_vec(mq)} > theta_max = {_vec(th_max)}")
+    if not np.all(mdq <= dth_max):
+        unmet.append(f"tube leaves Omega_d: max |dtheta_d| + 2 lam eps = {_vec(mdq)} > dtheta_max = {_vec(dth_max)}")
+    return unmet
+
+
+def _vec(a: np.ndarray) -> str:
+    return "[" + ", ".join(f"{x:.4g}" for x in a) + "]"
 
 
 def _worst_alpha_beta_a(
@@ -372,7 +495,13 @@ def _worst_g(
     a: Sequence[float],
     samples: int,
     seed: int,
+    *,
+    state_set: str = "mechanical",
+    T: float = 0.0,
+    eps: float = 0.0,
 ) -> dict[str, Any]:
+    """g_max (6.28): sup of g(y^_{i-1}) (6.53) over the samples of `state_set` (module docstring;
+    the tube needs the upper period T and eps) and iT over [0, duration]."""
     n = model.n
     rng = np.random.default_rng(seed)
     blocks = list(model.blocks)
@@ -387,23 +516,35 @@ def _worst_g(
         L.set(z, "t", 2.0 * wc.stratified(rng, N, 0.0, 1.0) - 1.0)
         return z
 
-    def evaluate(z: np.ndarray) -> dict[str, np.ndarray]:
-        q0 = th_max * L.get(z, "theta")
-        dq0 = dth_max * L.get(z, "dtheta")
+    def sample(z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         t_up = 0.5 * (L.get(z, "t") + 1.0) * duration
+        if state_set == "mechanical":
+            return th_max * L.get(z, "theta"), dth_max * L.get(z, "dtheta"), t_up
+        q_s, dq_s, _ = wc.trajectory_samples(trajectory, np.maximum(t_up - T, 0.0))
+        return (q_s + eps * ball(L.get(z, "theta")), dq_s + 2.0 * lam * eps * ball(L.get(z, "dtheta")), t_up)
+
+    def evaluate(z: np.ndarray) -> dict[str, np.ndarray]:
+        q0, dq0, t_up = sample(z)
         dqd, ddqd = _desired(trajectory, t_up)
         y = wc.regressors(model, q0, dq0, ddqd - lam * (dq0 - dqd))  # (6.15)-(6.16)
         norms = np.stack([np.linalg.norm(y[:, lo:hi], axis=1) for lo, hi in blocks], axis=1)
         return {"g": norms @ a_blocks + a_last}
 
     ext = wc.search(evaluate, init, {"g": 1}, samples=int(samples), rng=rng)
-    zb = ext["g"].z[None, :]
+    q0, dq0, t_up = sample(ext["g"].z[None, :])
     where = {
-        "theta": [round(float(v), 6) for v in th_max * L.get(zb, "theta")[0]],
-        "dtheta": [round(float(v), 6) for v in dth_max * L.get(zb, "dtheta")[0]],
-        "t": round(float(0.5 * (L.get(zb, "t")[0] + 1.0) * duration), 6),
+        "theta": [round(float(v), 6) for v in q0[0]],
+        "dtheta": [round(float(v), 6) for v in dq0[0]],
+        "t": round(float(t_up[0]), 6),
     }
     return {"value": ext["g"].value, "where": where}
+
+
+def ball(z: np.ndarray) -> np.ndarray:
+    """Rows of the cube [-1, 1]^n onto the closed unit ball: z / max(1, ||z||) (the corners and
+    faces of the cube land on the sphere, where the extrema of these maps tend to sit)."""
+    norm = np.linalg.norm(z, axis=-1, keepdims=True)
+    return z / np.maximum(1.0, norm)
 
 
 def _trajectory_checks(

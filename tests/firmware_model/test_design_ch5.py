@@ -234,8 +234,9 @@ def test_printed_alpha_m_matches_the_real_parameters():
 
 
 def test_first_principles_design_reports_infeasibility():
+    # the tube (5.115)-(5.116) of sec. 5.4.2, as sec. 5.5 uses it
     with pytest.raises(DesignError, match="below eps_min") as ei:
-        design()
+        design(state_set="tube")
     tab = ei.value.table
     assert tab["alpha_m"].source == "computed" and tab.value("alpha_m") < 1.0
     assert tab["g_bar"].printed_value == 0.47
