@@ -79,7 +79,7 @@ def _design(cfg: RunConfig) -> Design:
             model, nominal, ranges, T=T, lam=lam, k1=fw["k1"], k2=fw["k2"], q1=fw["q1"], q2=fw["q2"], q3=fw["q3"],
             theta_max=lim["theta_max"], dtheta_max=lim["dtheta_max"], ddtheta_max=lim["ddtheta_max"],
             omega_d=fw["omega_d"], omega_0=fw["omega_0"], e0=e0, trajectory=traj, duration=duration,
-            w=fw["w"], kappa=fw["kappa"], zeta=fw["zeta"], accel_set=d["accel_set"], **common,
+            w=fw["w"], kappa=fw["kappa"], zeta=fw["zeta"], accel_set=d["accel_set"], state_set=d["state_set"], **common,
         )  # fmt: skip
         zeta = fw["zeta"] if fw["zeta"] is not None else tab.value("zeta_bound")
         params = ctl.Ch5Params(
@@ -101,7 +101,8 @@ def _design(cfg: RunConfig) -> Design:
         tab = design_ch6(
             model, nominal, ranges, T=T_low, T_high=T if hier else None, lam=fw["lam"], eps=fw["eps"], k=fw["k"],
             p=fw["p"], theta_max=lim["theta_max"], dtheta_max=lim["dtheta_max"], ddtheta_max=lim["ddtheta_max"],
-            trajectory=traj, duration=duration, **common,
+            trajectory=traj, duration=duration, state_set=d["state_set"],
+            e0=cfg.per_joint("arm.initial_error") + cfg.per_joint("arm.initial_velocity_error"), **common,
         )  # fmt: skip
         a = tuple(tab.value("a"))
         if hier:

@@ -147,6 +147,8 @@ SCHEMA = F(
                 "accel_set": F("enum", choices=("trajectory", "box"), default="trajectory",
                                doc="Ch.5: desired accelerations for g_bar and nu: along the reference (5.115)-(5.116), or the whole box"),
                 "seed": F("int", default=1),
+                "state_set": F("enum", choices=("mechanical", "tube"), default="mechanical",
+                               doc="state sets of the worst cases (Ch.5) / g_max (6.28): the mechanical box, or the tube the bound keeps the state in"),
             },
         ),
         "metrics": F(

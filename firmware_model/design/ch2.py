@@ -41,6 +41,11 @@ def design_ch2(
     tab = DesignTable("Ch.2 robust control (Theorem 2.1)" if not adaptive else "Ch.2 adaptive robust control (Theorem 2.2)")
     lam = eps_V / (2.0 * eps_P)
     tab.add("lam", "lambda", "(2.10)", lam, printed=printed.get("lam"))
+    tab.theorem = "Theorem 2.2" if adaptive else "Theorem 2.1"
+    tab.target = f"eps_P = {eps_P:g}"
+    tab.guarantee = f"||e|| < eps_P = {eps_P:g} and ||de/dt|| < eps_V = {eps_V:g}"
+    tab.scope = f"{tab.theorem} is a continuous-time result and this controller runs sampled"
+    tab.in_scope = False
     if adaptive:
         tab.info["note"] = "adaptive: gamma is estimated on line (2.21); no a priori region needed"
         return tab

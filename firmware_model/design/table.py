@@ -119,7 +119,7 @@ class Readings:
         ws = [max([len(h)] + [len(c[i]) for c in cells]) for i, h in enumerate(heads)]
         out = ["", f"state sets, both readings (design.state_set = {self.in_force}):"]
         if 2 + w0 + sum(2 + w for w in ws) <= WIDTH:
-            out.append("  " + "quantity".ljust(w0) + "".join("  " + h.ljust(w) for h, w in zip(heads, ws)))
+            out.append(("  " + "quantity".ljust(w0) + "".join("  " + h.ljust(w) for h, w in zip(heads, ws))).rstrip())
             out.append("  " + "-" * w0 + "".join("  " + "-" * w for w in ws))
             for (lab, _), c in zip(self.rows, cells):
                 out.append(("  " + lab.ljust(w0) + "".join("  " + x.ljust(w) for x, w in zip(c, ws))).rstrip())
@@ -222,7 +222,8 @@ class DesignTable:
                     f"the run is held to {sym} as a target only")  # fmt: skip
             return Verdict(False, failed, False, state_set, text)
         n = len(self.checks)
-        head = f"design: all {n} checks pass{under}" if n else "design: no checks apply"
+        head = {0: "design: no checks apply", 1: f"design: the one check passes{under}"}.get(
+            n, f"design: all {n} checks pass{under}")
         if not self.in_scope:
             text = f"{head}, but {self.scope}: {target} is a design target, not a guarantee"
             return Verdict(True, (), False, state_set, text)
@@ -276,7 +277,7 @@ class DesignTable:
                 head = " " * w_label + f"  {e.equation.ljust(w_eq)}  "
             lines.append(_wrap(f"{fmt(e.value)} [{e.source}]", head, " " * len(head)))
             detail = []
-            if e.source == GIVEN:
+            if e.source == GIVEN and e.computed_value is not None and e.computed_value != e.value:
                 detail.append(f"computed {fmt(e.computed_value)}")
             if e.printed_value is not None:
                 detail.append(f"printed {fmt(e.printed_value)}")

@@ -1,8 +1,12 @@
-"""hil design CONFIG: the scheme's design procedure (Ch.5 Theorems 5.1-5.2, Ch.6 Theorem 6.1, Ch.2 gains)."""
+"""hil design CONFIG: the scheme's design procedure (Ch.5 Theorems 5.1-5.2, Ch.6 Theorem 6.1, Ch.2 gains),
+ending with one line on what its checks mean for the bound."""
 
 from __future__ import annotations
 
 import json
+import textwrap
+
+from firmware_model.design.table import WIDTH
 
 from .. import compose
 from .. import config as cfgmod
@@ -16,12 +20,17 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    """Print the table (or one JSON document with the verdict in it); the text ends with the verdict
+    line. Exit status 1 when a check fails (the verdict says what that means for the bound)."""
     cfg = cfgmod.load(args.config)
     d = compose.design_of(cfg)
+    verdict = d.table.verdict()
     if args.json:
         print(json.dumps({"config": cfg.name, "scheme": cfg.scheme, "bound": d.bound, **d.table.to_dict()}, indent=2))
     else:
         print(d.table.format_text())
         print()
-        print(f"bound for runs: {d.bound['error_bound']}  ({d.bound['basis']})")
-    return 0 if d.table.ok else 1
+        print(textwrap.fill(f"bound for runs: {d.bound['error_bound']}  ({d.bound['basis']})", WIDTH,
+                            subsequent_indent="    "))  # fmt: skip
+        print(verdict.text)
+    return 0 if verdict.ok else 1

@@ -48,5 +48,7 @@ firmware:
   adapt_rho: 0.35
   gamma0: 0.0
   adapt_delta: 0.01
+# no design section: the adaptive scheme estimates gamma on line (2.21) and has no worst cases,
+# so design.state_set does not apply
 metrics:
   bound_after_s: 2.0     # Theorem 2.2 holds after some finite time; the thesis sees it after 2 s

@@ -41,4 +41,6 @@ firmware:
   eps_P: 0.2
   eps_V: 4.0
 design:
+  # state_set: not set, the Ch.2 gains do not use it: alpha, beta (2.3)-(2.4) must hold for any theta,
+  # so they are always taken over the whole joint box
   printed: {gamma: 3.39, lam: 10.0}

@@ -46,6 +46,12 @@ firmware:
   w: 0.992
   kappa: 3.0            # zeta: null = the largest threshold (5.108) allows
 design:
+  # tube: the thesis's own state sets for sec. 5.5 ((5.115)-(5.116), sec. 5.4.2), self-consistent
+  # here: eps_0 + eps_t = 0.034 <= omega_0 = 0.08 (e(0) inside), the bound omega = 0.065 <= omega_0
+  # (the state stays inside), the tube inside the joint box (5.90)-(5.91). The worst cases are all
+  # given (printed), so the reading changes only the computed values shown beside them; the
+  # mechanical box would give g_max < 0 (5.A12)
+  state_set: tube
   # the thesis's printed worst cases (sec. 5.5); `hil design` shows the computed ones beside them
   overrides: {alpha_m: 1.032, alpha_M: 1.250, nu: 3.0e-7, T_p: 1.0e-5, g_bar: 0.47, g_max: 1.0}
   printed: {eps_t: 4.357e-3, alpha_m: 1.032, alpha_M: 1.250, nu: 3.0e-7, T_p: 1.0e-5, g_bar: 0.47,

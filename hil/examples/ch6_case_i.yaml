@@ -43,6 +43,10 @@ firmware:
   p: 1.0
   computation_lag: false
 design:
+  # mechanical: the literal Omega_p x Omega_d (6.3)-(6.4), which needs no condition; with one loop
+  # (no interpolated desired values) rho = 0 and gamma = 0 under either reading, so (6.44) holds
+  # in both (and Theorem 6.1, whose lower loop is continuous, does not cover this sampled loop)
+  state_set: mechanical
   # Table 6.5's constants; `hil design` shows the computed worst cases beside them
   overrides: {alpha: 0.58, beta: 2.22, a: [1.518, 0.794, 0.478, 3.399, 3.569, 1.700, 0.0]}
   printed: {alpha: 0.58, beta: 2.22, a: [1.518, 0.794, 0.478, 3.399, 3.569, 1.700, 1.194], gamma: 1.5e-3, rho: 8.0e-6}

@@ -44,6 +44,12 @@ firmware:
   k: 0.3
   p: 1.0
 design:
+  # tube: g_max (6.28) over the set the bound keeps the state in (||e|| <= eps, ||de|| <= 2 lam eps
+  # around the trajectory), self-consistent here because the run starts on the trajectory
+  # (initial_error 0, inside the tube) and the tube fits in the joint box: g_max ~ 5.6 and (6.44)
+  # holds. The literal box (6.3)-(6.4) (`mechanical`) gives g_max ~ 80, gamma ~ 0.014 > eps lam:
+  # Theorem 6.1 would guarantee nothing at this eps. Both are shown by `hil design`
+  state_set: tube
   # Table 6.5's constants; `hil design` shows the computed worst cases beside them
   overrides: {alpha: 0.58, beta: 2.22, a: [1.518, 0.794, 0.478, 3.399, 3.569, 1.700, 1.194]}
   printed: {alpha: 0.58, beta: 2.22, a: [1.518, 0.794, 0.478, 3.399, 3.569, 1.700, 1.194], gamma: 1.5e-3, rho: 8.0e-6}
