@@ -242,3 +242,69 @@ def test_first_principles_design_reports_infeasibility():
     assert tab["g_bar"].printed_value == 0.47
     assert "differs from printed" in tab["g_bar"].note
     assert not tab.get_check("eps_min + eps_t <= omega_d <= omega_0").holds
+
+
+# --- two readings of the state sets, the tube conditions, the verdict
+
+
+@pytest.fixture(scope="module")
+def both_readings():
+    return {ss: design(overrides=PRINTED_WORST, w=0.992, state_set=ss, accel_set="trajectory", samples=3000)
+            for ss in ("mechanical", "tube")}  # fmt: skip
+
+
+def test_tube_worst_cases_are_inside_the_mechanical_ones(both_readings):
+    rd = both_readings["tube"].readings
+    get = rd.get
+    # the tube (5.115)-(5.116) lies inside the joint box ((5.90)-(5.91) hold): sups below, infs above
+    assert both_readings["tube"].get_check("tube conditions (proof of Theorem 5.2)").holds
+    assert get("alpha_m (5.11) computed", "tube") >= get("alpha_m (5.11) computed", "mechanical")
+    assert get("alpha_M (5.12) computed", "tube") <= get("alpha_M (5.12) computed", "mechanical")
+    assert get("g_bar (5.49) computed", "tube") <= get("g_bar (5.49) computed", "mechanical")
+    assert get("nu (5.46) computed", "tube") <= get("nu (5.46) computed", "mechanical")
+    # the Appendix's g_max needs the reference: over the whole box e = x - x_M makes it negative
+    assert get("g_max (5.A12) computed", "mechanical") < 0.0 < get("g_max (5.A12) computed", "tube")
+    # the same computation, whichever reading is in force
+    m = both_readings["mechanical"].readings
+    for label, vals in rd.rows:
+        if label.endswith("computed"):
+            assert m.get(label, "tube") == vals["tube"] and m.get(label, "mechanical") == vals["mechanical"]
+    # all worst cases given: the chain in force is the printed one under both readings
+    assert get("eps_min + eps_t (5.95)", "tube") == get("eps_min + eps_t (5.95)", "mechanical")
+    assert any("given" in note for note in rd.notes)
+
+
+def test_tube_in_force_takes_its_computed_values():
+    tab = design(overrides={"T_p": 1.0e-5}, state_set="tube", accel_set="trajectory", samples=1500)
+    rd = tab.readings
+    assert tab.value("alpha_m") == rd.get("alpha_m (5.11) computed", "tube")
+    assert tab.value("g_bar") == rd.get("g_bar (5.49) computed", "tube")
+    assert tab.info["state_set"] == "tube"
+
+
+def test_initial_error_outside_the_tube_is_reported():
+    # e(0) = 0.07: eps_0 + eps_t > omega_0 = 0.08, the initial state is outside the tube
+    tab = design(overrides=PRINTED_WORST, w=0.992, state_set="tube", e0=[0.07, 0.0, 0.0, 0.0])
+    c = tab.get_check("tube conditions (proof of Theorem 5.2)")
+    assert not c.holds and "initial error outside the tube" in c.detail
+    assert tab.readings.get("tube conditions", "tube") == "NOT met"
+    v = tab.verdict()
+    assert not v.ok and "tube conditions (proof of Theorem 5.2)" in v.failed
+    assert "guarantees nothing for omega_d = 0.065" in v.text
+
+
+def test_verdict_lines_ch5(printed_chain):
+    v = printed_chain.verdict()
+    assert v.ok and v.guaranteed and v.state_set == "mechanical"
+    assert v.text == (f"design: all {len(printed_chain.checks)} checks pass under the mechanical reading: "
+                      "Theorem 5.2 guarantees ||e(t)|| < omega = 0.065 for all t >= 0 (5.101)")  # fmt: skip
+    bad = design(overrides=PRINTED_WORST, w=1.3).verdict()  # above w_bar = 1.252
+    assert not bad.ok and bad.failed == ("(5.99)-(5.100) w_under <= w <= w_bar",)
+    assert bad.text.startswith("design: (5.99)-(5.100) w_under <= w <= w_bar fails under the mechanical reading: "
+                               "Theorem 5.2 guarantees nothing for omega_d = 0.065")  # fmt: skip
+
+
+def test_text_fits_100_columns(printed_chain):
+    text = printed_chain.format_text()
+    assert max(len(ln) for ln in text.splitlines()) <= 100
+    assert "state sets, both readings (design.state_set = mechanical)" in text

@@ -161,3 +161,153 @@ def test_bad_inputs():
         design(overrides=dict(gamma=1.0))
     with pytest.raises(ValueError, match="T_high"):
         design(T_high=1e-2)
+
+
+# --- two readings of the state set of (6.28), the tube conditions, the verdict
+
+G_MAX_ROW = "g_max computed (6.28)"
+
+
+def g_of(y: np.ndarray, a) -> np.ndarray:
+    """(6.53) straight from its definition: sum_k a_k ||y_k|| + a_{K+1}, blocks of ThreeDof."""
+    blocks = ThreeDof.blocks
+    return sum(a[k] * np.linalg.norm(y[:, lo:hi], axis=1) for k, (lo, hi) in enumerate(blocks)) + a[len(blocks)]
+
+
+def brute_force_g_tube(eps: float, lam: float, T: float, a, count: int, seed: int) -> tuple[float, float, float]:
+    """Independent estimate of g_max over the tube: samples uniform in the balls ||e|| <= eps,
+    ||de|| <= 2 lam eps (and half of them on the spheres) around the trajectory at the sample time
+    t_s = max(iT - T, 0), the desired values of r at iT. Returns (max g, max |theta|, max |dtheta|)."""
+    model = ThreeDof()
+    rng = np.random.default_rng(seed)
+    n = model.n
+
+    def in_ball(r: float) -> np.ndarray:
+        d = rng.standard_normal((count, n))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        rad = np.where(rng.random(count) < 0.5, 1.0, rng.random(count) ** (1.0 / n))
+        return r * d * rad[:, None]
+
+    t_up = rng.uniform(0.0, 3.0, count)
+    q_s, dq_s, _ = wc.trajectory_samples(TRAJ, np.maximum(t_up - T, 0.0))
+    _, dqd, ddqd = wc.trajectory_samples(TRAJ, t_up)
+    q0 = q_s + in_ball(eps)
+    dq0 = dq_s + in_ball(2.0 * lam * eps)
+    r = ddqd - lam * (dq0 - dqd)
+    y = np.array([model.regressor(x, v, w) for x, v, w in zip(q0.tolist(), dq0.tolist(), r.tolist())])
+    return float(g_of(y, a).max()), float(np.abs(q0).max()), float(np.abs(dq0).max())
+
+
+@pytest.fixture(scope="module")
+def tube_ii():
+    ov = dict(alpha=0.58, beta=2.22, a=A_PRINTED)
+    return design(eps=0.0045, p=1.0, overrides=ov, state_set="tube", samples=4000)
+
+
+def test_tube_g_max_is_below_the_mechanical_one_and_matches_brute_force(tube_ii):
+    rd = tube_ii.readings
+    g_tube, g_mech = rd.get(G_MAX_ROW, "tube"), rd.get(G_MAX_ROW, "mechanical")
+    assert tube_ii.value("g_max") == g_tube  # the reading in force
+    # the tube is a subset of Omega_p x Omega_d: every sample of it lies in the joint box ...
+    bf, q_abs, dq_abs = brute_force_g_tube(0.0045, 1.0, 8e-3, A_PRINTED, count=20000, seed=7)
+    assert q_abs <= math.pi and dq_abs <= 2.0
+    # ... so its sup is below the box's: far below here (the box allows dtheta up to 2 rad/s)
+    assert g_tube < g_mech
+    assert g_mech > 5.0 * g_tube
+    # the search and an independent brute-force sample agree (both are inner estimates of the sup)
+    assert bf <= g_tube * (1.0 + 1e-6)
+    assert bf >= 0.97 * g_tube
+    # the reported worst case is a point of the tube and attains g_max
+    where = tube_ii.info["worst_case_at"]["g_max"]
+    t = where["t"]
+    qd, dqd_s, _ = TRAJ.eval(max(t - 8e-3, 0.0))
+    assert np.linalg.norm(np.subtract(where["theta"], qd)) <= 0.0045 + 1e-5
+    assert np.linalg.norm(np.subtract(where["dtheta"], dqd_s)) <= 2.0 * 0.0045 + 1e-5
+    _, dqd, ddqd = TRAJ.eval(t)
+    r = [ddqd[j] - (where["dtheta"][j] - dqd[j]) for j in range(3)]
+    y = np.array([ThreeDof().regressor(where["theta"], where["dtheta"], r)])
+    assert g_of(y, A_PRINTED)[0] == pytest.approx(g_tube, rel=1e-4)
+
+
+def test_both_readings_gamma_and_6_44(tube_ii):
+    rd = tube_ii.readings
+    v = tube_ii.value
+    for ss in ("mechanical", "tube"):
+        gamma = v("rho") * (1 + 2.22 / 0.58) * (1 + rd.get(G_MAX_ROW, ss) / 0.3)  # (6.29)
+        assert rd.get("gamma (6.29)", ss) == pytest.approx(gamma, rel=1e-12)
+        assert rd.get("(6.44) eps lam > gamma", ss) == (0.0045 > gamma)
+    assert rd.get("(6.44) eps lam > gamma", "tube") and not rd.get("(6.44) eps lam > gamma", "mechanical")
+    assert v("gamma") == rd.get("gamma (6.29)", "tube")
+    assert tube_ii.get_check("eps lam > gamma").holds
+    assert tube_ii.get_check("tube conditions (proof of Theorem 6.1)").holds
+    json.dumps(tube_ii.to_dict())
+
+
+def test_tube_conditions_report_a_violation():
+    from firmware_model.design.ch6 import tube_conditions
+
+    th, dth = np.full(3, math.pi), np.full(3, 2.0)
+    ok = tube_conditions(TRAJ, 3.0, th, dth, 1.0, 0.002, np.zeros(6))
+    assert ok == []
+    # just inside: ||e(0)|| < eps and ||de(0) + lam e(0)|| < lam eps
+    assert tube_conditions(TRAJ, 3.0, th, dth, 1.0, 0.002, np.array([0.0012, 0.0012, 0, -0.0012, -0.0012, 0])) == []
+    out = tube_conditions(TRAJ, 3.0, th, dth, 1.0, 0.002, np.array([0.003, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    assert any("initial error ||e(0)|| = 0.003 is not < eps = 0.002 (outside the tube)" in u for u in out)
+    # inside in e but s(0) = de(0) + lam e(0) outside (6.41)
+    out = tube_conditions(TRAJ, 3.0, th, dth, 1.0, 0.002, np.array([0.0, 0.0, 0.0, 0.0025, 0.0, 0.0]))
+    assert len(out) == 1 and "||s(0)||" in out[0]
+    # the tube leaves Omega_d: max |dtheta_d| = pi/6 = 0.5236, + 2 lam eps = 0.004
+    out = tube_conditions(TRAJ, 3.0, th, np.full(3, 0.526), 1.0, 0.002, np.zeros(6))
+    assert len(out) == 1 and "Omega_d" in out[0]
+
+
+def test_initial_error_outside_the_tube_fails_the_design():
+    ov = dict(alpha=0.58, beta=2.22, a=A_PRINTED, rho=8.0e-6, g_max=11.35)  # Table 6.5: (6.44) holds at 0.002
+    tab = design(overrides=ov, state_set="tube", e0=[0.003, 0.0, 0.0, 0.0, 0.0, 0.0])
+    c = tab.get_check("tube conditions (proof of Theorem 6.1)")
+    assert not c.holds and "outside the tube" in c.detail
+    v = tab.verdict()
+    assert not v.ok and not v.guaranteed
+    assert v.failed == ("tube conditions (proof of Theorem 6.1)",)
+    assert v.text.startswith("design: tube conditions (proof of Theorem 6.1) fails under the tube reading")
+    assert tab.readings.get("tube conditions", "tube") == "NOT met"
+    # the mechanical reading needs no condition: the same start is no failure there
+    mech = design(overrides=ov, state_set="mechanical", e0=[0.003, 0.0, 0.0, 0.0, 0.0, 0.0])
+    assert mech.ok and "tube conditions (proof of Theorem 6.1)" not in [c.name for c in mech.checks]
+
+
+def test_verdict_lines(with_printed):
+    ok = with_printed[0.002].verdict()
+    assert ok.ok and ok.guaranteed and ok.failed == () and ok.state_set == "mechanical"
+    assert ok.text.startswith(f"design: all {len(with_printed[0.002].checks)} checks pass under the mechanical reading")
+    assert "Theorem 6.1 guarantees ||e(t)|| < eps = 0.002 and ||de/dt|| < 2 lam eps = 0.004" in ok.text
+    bad = with_printed[0.001].verdict()
+    assert not bad.ok and not bad.guaranteed
+    assert bad.failed == ("(6.44) eps lam > gamma", "(6.31) delta > gamma - rho")
+    assert bad.text == (
+        "design: (6.44) eps lam > gamma and (6.31) delta > gamma - rho fail under the mechanical reading: "
+        "Theorem 6.1 guarantees nothing for eps = 0.001; the run is held to eps as a target only"
+    )
+    assert "\n" not in bad.text and with_printed[0.001].to_dict()["verdict"]["text"] == bad.text
+
+
+def test_single_rate_verdict_is_a_target_not_a_guarantee():
+    tab = design(T=5e-3, T_high=None, k=0.0, eps=0.0295, overrides=dict(a=A_PRINTED[:-1] + [0.0]))
+    v = tab.verdict()
+    assert v.ok and not v.guaranteed
+    assert "single-rate loop is sampled at T = 5 ms: eps = 0.0295 is a design target, not a guarantee" in v.text
+
+
+def test_text_table_fits_100_columns(tube_ii, with_printed):
+    for tab, in_force in ((tube_ii, "tube"), (with_printed[0.001], "mechanical")):
+        text = tab.format_text()
+        assert max(len(ln) for ln in text.splitlines()) <= 100
+        assert f"state sets, both readings (design.state_set = {in_force})" in text
+        assert f"{in_force} (in force)" in text
+
+
+def test_unknown_state_set_is_refused():
+    with pytest.raises(ValueError, match="state_set"):
+        design(state_set="ball")
+    with pytest.raises(ValueError, match="2n"):
+        design(e0=[0.0, 0.0])
