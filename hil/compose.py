@@ -60,6 +60,7 @@ def design_inputs(cfg: RunConfig) -> DesignInputs:
         theta_max=a.limits.theta_max, dtheta_max=a.limits.dtheta_max, ddtheta_max=a.limits.ddtheta_max,
         initial_error=a.initial_error, initial_velocity_error=a.initial_velocity_error, params=cfg.firmware.params,
         overrides=d.overrides, printed=d.printed, samples=d.samples, seed=d.seed, accel_set=d.accel_set,
+        state_set=d.state_set,
     )  # fmt: skip
 
 

@@ -149,6 +149,8 @@ SCHEMA = F(
                 "accel_set": F("enum", choices=("trajectory", "box"), default="trajectory",
                                doc="Ch.5: desired accelerations for g_bar and nu: along the reference (5.115)-(5.116), or the whole box"),
                 "seed": F("int", default=1),
+                "state_set": F("enum", choices=("mechanical", "tube"), default="mechanical",
+                               doc="state sets of the worst cases (Ch.5) / g_max (6.28): the mechanical box, or the tube the bound keeps the state in"),
             },
         ),
         "metrics": F(
@@ -272,6 +274,7 @@ class DesignSection:
     samples: int
     accel_set: str
     seed: int
+    state_set: str  # mechanical | tube: the state sets of the worst cases (firmware_model.design)
 
 
 @dataclass(frozen=True)
@@ -552,7 +555,7 @@ def from_mapping(doc: Any, path: str = "<config>") -> RunConfig:
     params = {k: v for k, v in fw.items() if k not in ("scheme", "period_s", "upper_period_s", "computation_delay_s")}
     firmware = FirmwareSection(scheme, lower_ns, upper_ratio, delay_ns, params)
     d = raw["design"]
-    design = DesignSection(dict(d["overrides"]), dict(d["printed"]), d["samples"], d["accel_set"], d["seed"])
+    design = DesignSection(dict(d["overrides"]), dict(d["printed"]), d["samples"], d["accel_set"], d["seed"], d["state_set"])
     m = raw["metrics"]
     metrics = MetricsSection(seconds_to_ns(m["bound_after_s"], where("metrics.bound_after_s")), m["ripple_window_s"],
                              m["max_overrun_fraction"], m["max_missed_feedback_fraction"])

@@ -39,6 +39,7 @@ class DesignInputs:
     samples: int
     seed: int
     accel_set: str
+    state_set: str  # mechanical | tube
 
     @property
     def period_s(self) -> float:

@@ -16,6 +16,7 @@ def design(i: DesignInputs) -> Design:
         i.model, i.nominal, i.ranges, T=i.period_s, lam=lam, k1=i.p("k1"), k2=i.p("k2"), q1=i.p("q1"), q2=i.p("q2"),
         q3=i.p("q3"), omega_d=i.p("omega_d"), omega_0=i.p("omega_0"), e0=e0, trajectory=i.trajectory,
         duration=i.duration_s, w=i.p("w"), kappa=i.p("kappa"), zeta=i.p("zeta"), accel_set=i.accel_set,
+        state_set=i.state_set,
         **i.limits(), **i.sampling(),
     )  # fmt: skip
     zeta = i.p("zeta") if i.p("zeta") is not None else tab.value("zeta_bound")

@@ -14,7 +14,7 @@ def _table(i: DesignInputs, hierarchical: bool):
     return design_ch6(
         i.model, i.nominal, i.ranges, T=i.upper_period_s, T_high=i.period_s if hierarchical else None, lam=i.p("lam"),
         eps=i.p("eps"), k=i.p("k"), p=i.p("p"), trajectory=i.trajectory, duration=i.duration_s, **i.limits(),
-        **i.sampling(),
+        state_set=i.state_set, e0=list(i.initial_error) + list(i.initial_velocity_error), **i.sampling(),
     )  # fmt: skip
 
 
