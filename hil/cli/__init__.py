@@ -12,7 +12,7 @@ import sys
 
 from ..errors import HilError
 
-SUBCOMMANDS = ("simulate", "design", "examples", "run", "node", "bus", "trace", "dbc")
+SUBCOMMANDS = ("simulate", "design", "examples", "run", "node", "bus", "trace", "dbc", "sweep")
 
 
 def build_parser() -> argparse.ArgumentParser:
