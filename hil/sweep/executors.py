@@ -15,6 +15,7 @@ import multiprocessing
 import os
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from ..errors import HilError
@@ -42,37 +43,54 @@ class SerialExecutor:
 
 
 class LocalExecutor:
+    """One pool for the executor's life (find-margin runs several batches through it)."""
+
     name = "local"
 
     def __init__(self, workers: int | None = None) -> None:
         self.workers = workers or allowed_cpus()
+        self.pool: ProcessPoolExecutor | None = None
+        self.size = 0
+
+    def _pool(self, n_tasks: int) -> ProcessPoolExecutor:
+        n = max(1, min(self.workers, n_tasks))
+        if self.pool is not None and self.size < n:
+            self.pool.shutdown()
+            self.pool = None
+        if self.pool is None:
+            # the runs do tiny linear algebra: one BLAS thread per worker (read at numpy import)
+            for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+                os.environ.setdefault(var, "1")
+            self.pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"))
+            self.size = n
+        return self.pool
 
     def run(self, tasks: list[dict[str, Any]], done: Done) -> None:
         if not tasks:
             return
-        n = max(1, min(self.workers, len(tasks)))
-        # the runs do tiny linear algebra: one BLAS thread per worker (the env is read at numpy import)
-        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-            os.environ.setdefault(var, "1")
-        with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn")) as pool:
-            pending = {pool.submit(execute, t): i for i, t in enumerate(tasks)}
-            try:
-                while pending:
-                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                    for f in finished:
-                        i = pending.pop(f)
-                        try:
-                            r = f.result()
-                        except Exception as e:  # a worker died (e.g. killed): the task fails, the others go on
-                            r = {"ok": False, "error": f"worker process failed: {error_line(e)}", "traceback": ""}
-                        done(i, r)
-            except BaseException:
-                for f in pending:
-                    f.cancel()
-                raise
+        pool = self._pool(len(tasks))
+        pending = {pool.submit(execute, t): i for i, t in enumerate(tasks)}
+        try:
+            while pending:
+                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    i = pending.pop(f)
+                    try:
+                        r = f.result()
+                    except Exception as e:  # a worker died (e.g. killed): its task fails, the others go on
+                        r = {"ok": False, "error": f"worker process failed: {error_line(e)}", "traceback": ""}
+                        if isinstance(e, BrokenProcessPool):
+                            self.pool = None  # the next batch gets a fresh pool
+                    done(i, r)
+        except BaseException:
+            for f in pending:
+                f.cancel()
+            raise
 
     def close(self) -> None:
-        pass
+        if self.pool is not None:
+            self.pool.shutdown(cancel_futures=True)
+            self.pool = None
 
 
 class DaskExecutor:
@@ -99,7 +117,9 @@ class DaskExecutor:
         futures = self.client.map(execute, tasks, pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
         try:
-            for f in as_completed(futures):
+            with self.client.as_current():
+                finished = as_completed(futures)
+            for f in finished:
                 i = index[f.key]
                 try:
                     r = f.result()

@@ -305,13 +305,14 @@ def error_line(e: BaseException) -> str:
 def execute(task: dict[str, Any]) -> dict[str, Any]:
     """Worker entry point (local processes and Dask): run one task, never raise.
     task: base_doc, base_path, overrides, seed, seed_key, mode, outputs, out_dir."""
+    host = host_fingerprint() if task["mode"] == "realtime" else None  # the host the run is about to see
     try:
         with contextlib.redirect_stdout(sys.stderr):
             summary = run_point(task["base_doc"], task["overrides"], task["seed"], task["out_dir"],
                                 seed_key=task["seed_key"], mode=task["mode"], outputs=task["outputs"],
                                 base_path=task["base_path"])  # fmt: skip
-        return {"ok": True, "summary": json.loads(json.dumps(summary, default=_json_default))}
+        return {"ok": True, "summary": json.loads(json.dumps(summary, default=_json_default)), "host": host}
     except KeyboardInterrupt:
         raise
     except BaseException as e:  # noqa: BLE001 - a worker reports every failure as data
-        return {"ok": False, "error": error_line(e), "traceback": traceback.format_exc()}
+        return {"ok": False, "error": error_line(e), "traceback": traceback.format_exc(), "host": host}
