@@ -286,7 +286,7 @@ def find_margin(spec: SweepSpec, key: str, out: Path, executor, tolerance: float
         first: dict[int, dict[float, bool]] = {}
         for s, x, rs in batch:
             holds, why = _holds_all(rs)
-            s["evaluations"].append({"value": _jsonable(value(x)), "holds_all_seeds": holds, "worst_margin": _worst_margin(rs),
+            s["evaluations"].append({"value": int(x) if integer else x, "holds_all_seeds": holds, "worst_margin": _worst_margin(rs),
                                      "keys": [r.key for r in rs]})  # fmt: skip
             if s["status"] == "error":
                 continue

@@ -28,9 +28,9 @@ def rows(path: Path) -> list[dict[str, str]]:
 def test_rerunning_a_sweep_executes_nothing_and_a_lost_run_is_redone(tiny, tmp_path):
     p = write_sweep(tiny.parent, """
 base: tiny.yaml
-seeds: 2
 vary:
   firmware.computation_delay_s: [0, 0.5T]
+  bus.actuation: [on_receipt, next_sync]
 """)
     out = tmp_path / "out"
     res = run_sweep(load(p), out, workers=2, progress=False)
@@ -49,6 +49,8 @@ vary:
         assert r["bound_holds"] == ("true" if s["bound_holds"] else "false")
         assert json.loads((out / "runs" / r["key"] / "point.json").read_text())["seed"] == int(r["seed"])
     assert {r["firmware.computation_delay_s/T"] for r in table} == {"0.0", "0.5"}
+    assert {r["bus.actuation"] for r in table} == {"on_receipt", "next_sync"}
+    assert [p.name for p in res.plots] == ["margin_firmware_computation_delay_s.png", "margin_bus_actuation.png"]
     for png in res.plots:
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -118,6 +120,17 @@ vary:
     assert len(rows(dask.results_csv)) == 8
     # and the Dask workers wrote the full outputs where they were asked to
     assert len(list((tmp_path / "dask").glob("runs/*/trace.mcap"))) == 8
+
+
+def test_outputs_summary_keeps_only_the_summaries_and_the_same_table(tiny, tmp_path):
+    text = "base: tiny.yaml\nvary:\n  firmware.w: [0.992, 1.2]\n"
+    full = run_sweep(load(write_sweep(tiny.parent, text, "a.yaml")), tmp_path / "a", workers=2, progress=False, plots=False)
+    lean = run_sweep(load(write_sweep(tiny.parent, text + "executor: {outputs: summary}\n", "b.yaml")), tmp_path / "b",
+                     workers=2, progress=False, plots=False)  # fmt: skip
+    assert lean.results_csv.read_text() == full.results_csv.read_text()
+    for r in lean.runs:
+        assert sorted(p.name for p in (tmp_path / "b" / "runs" / r.key).iterdir()) == ["point.json", "summary.json"]
+        assert (tmp_path / "a" / "runs" / r.key / "timeseries.npz").is_file()
 
 
 def test_dask_without_a_reachable_scheduler_is_one_line(tiny, tmp_path):

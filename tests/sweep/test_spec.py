@@ -140,3 +140,31 @@ def test_keys_under_an_open_map_are_accepted_and_a_missing_base_is_named(tiny):
     p = write_sweep(tiny.parent, "base: nowhere.yaml\n")
     with pytest.raises(ConfigError, match=r"sweep.yaml: base: nowhere.yaml: no such config"):
         spec.load(p)
+
+
+def test_the_documented_example_is_a_valid_sweep_file(tmp_path):
+    lines = spec.__doc__.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("    "))
+    block = list(itertools.takewhile(lambda line: line.startswith("    ") or not line.strip(), lines[start:]))
+    doc = yaml.safe_load("\n".join(line[4:] for line in block))
+    s = spec.from_mapping(doc, str(tmp_path / "example.yaml"))
+    assert [a.key for a in s.axes] == ["firmware.computation_delay_s", "firmware.w", "arm.initial_error"]
+    assert len(s.points()) == 4 * 3 * 3 and s.seeds == [1, 2, 3]
+    runs = engine.plan(s, s.points())
+    assert all(r.status == "pending" for r in runs)
+    assert {r.resolved["firmware.computation_delay_s"] for r in runs} == {0.0, 0.00025, 0.0005, 0.00075}
+
+
+def test_find_margin_tolerance_is_in_the_axis_unit(tiny):
+    s = spec.from_mapping({"base": str(tiny), "vary": {"firmware.computation_delay_s": [0, "0.75T"],
+                                                        "plant.viscous_friction": [0.0, 100.0],
+                                                        "firmware.period_s": [0.001, 0.002]}}, "s.yaml")
+    assert engine.parse_tolerance("0.05T", s.axis("firmware.computation_delay_s"), "--tolerance") == 0.05
+    assert engine.parse_tolerance("0.05", s.axis("firmware.computation_delay_s"), "--tolerance") == 0.05
+    assert engine.parse_tolerance("5", s.axis("plant.viscous_friction"), "--tolerance") == 5.0
+    with pytest.raises(ConfigError, match="swept in seconds"):
+        engine.parse_tolerance("0.1T", s.axis("firmware.period_s"), "--tolerance")
+    with pytest.raises(ConfigError, match="positive"):
+        engine.parse_tolerance("-1", s.axis("plant.viscous_friction"), "--tolerance")
+    with pytest.raises(ConfigError, match="not one of the keys in vary"):
+        s.axis("firmware.w")
