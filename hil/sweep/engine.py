@@ -118,8 +118,8 @@ def plan(spec: SweepSpec, points: list[dict[str, Any]]) -> list[Run]:
                     if isinstance(values[k], TMultiple):
                         r.in_T[k] = r.resolved[k] / cfg.raw["firmware"]["period_s"]
                 r.key = pt.run_key(cfg, seed, spec.mode)
-            except ConfigError as e:
-                r.status, r.error = "failed", str(e)
+            except Exception as e:  # noqa: BLE001 - one bad point must not stop the others
+                r.status, r.error = "failed", pt.error_line(e)
                 for k in values:
                     r.resolved.setdefault(k, values[k])
             runs.append(r)
@@ -156,7 +156,8 @@ def execute(spec: SweepSpec, runs: list[Run], out: Path, executor, progress: Pro
         r = todo[key][0]
         tasks.append({
             "base_doc": spec.base_doc, "base_path": str(spec.base_path), "overrides": {**spec.fixed, **r.values},
-            "seed": r.seed, "seed_key": spec.seed_key, "mode": spec.mode, "outputs": spec.executor["outputs"],
+            "seed": r.seed, "seed_key": spec.seed_key, "mode": spec.mode,
+            "outputs": "all" if spec.mode == "realtime" else spec.executor["outputs"],
             "out_dir": str((out / "runs" / key).resolve()),
         })  # fmt: skip
 

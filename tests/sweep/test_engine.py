@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -133,12 +134,17 @@ def test_outputs_summary_keeps_only_the_summaries_and_the_same_table(tiny, tmp_p
         assert (tmp_path / "a" / "runs" / r.key / "timeseries.npz").is_file()
 
 
-def test_dask_without_a_reachable_scheduler_is_one_line(tiny, tmp_path):
+def test_dask_without_a_scheduler_or_without_the_extra_is_one_line(tiny, tmp_path, monkeypatch, capsys):
     pytest.importorskip("distributed")
     from hil.errors import HilError
 
     with pytest.raises(HilError, match="needs a scheduler address"):
         executors.make("dask", scheduler=None)
+    monkeypatch.setitem(sys.modules, "distributed", None)  # as if the [dask] extra were not installed
+    p = write_sweep(tiny.parent, "base: tiny.yaml\n")
+    assert main(["sweep", str(p), "--out", str(tmp_path / "o"), "--executor", "dask", "--scheduler", "tcp://127.0.0.1:1"]) == 1
+    err = capsys.readouterr().err
+    assert err == "hil: error: --executor dask needs dask.distributed: pip install 'hil-emulator[dask]'\n"
 
 
 def test_find_margin_brackets_a_run_that_holds_and_one_that_fails(tiny, tmp_path):
