@@ -116,7 +116,7 @@ def plan(spec: SweepSpec, points: list[dict[str, Any]]) -> list[Run]:
                 for k in values:
                     r.resolved[k] = _get(doc, k)
                     if isinstance(values[k], TMultiple):
-                        r.in_T[k] = r.resolved[k] / cfg.raw["firmware"]["period_s"]
+                        r.in_T[k] = round(r.resolved[k] * 1e9) / cfg.lower_period_ns  # ns / ns: 0.9, not 0.8999...
                 r.key = pt.run_key(cfg, seed, spec.mode)
             except Exception as e:  # noqa: BLE001 - one bad point must not stop the others
                 r.status, r.error = "failed", pt.error_line(e)
