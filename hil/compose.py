@@ -105,10 +105,7 @@ def load_design(cfg: RunConfig, path: str | Path) -> Design:
 
 def design_key(cfg: RunConfig) -> str:
     """Content hash of everything the design reads, and of the design code."""
-    raw = cfg.raw
-    fw = {k: v for k, v in raw["firmware"].items() if k != "computation_delay_s"}  # not a design input
-    doc = {"version": __version__, "code": _code_digest(), "arm": raw["arm"], "trajectory": raw["trajectory"],
-           "firmware": fw, "design": raw["design"], "duration_s": raw["duration_s"]}  # fmt: skip
+    doc = {"version": __version__, "code": _code_digest(), **cfg.design_document()}
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=repr).encode()).hexdigest()
 
 

@@ -351,6 +351,14 @@ class RunConfig:
         """Number of lower-loop samples in [0, duration)."""
         return -(-self.duration_ns // self.firmware.period_ns)
 
+    def design_document(self) -> dict[str, Any]:
+        """The resolved sections a design procedure reads (its cache key): arm, trajectory, firmware
+        constants (not the computation delay, which no design uses), design options, duration."""
+        raw = self.raw
+        fw = {k: v for k, v in raw["firmware"].items() if k != "computation_delay_s"}
+        return {"arm": raw["arm"], "trajectory": raw["trajectory"], "firmware": fw, "design": raw["design"],
+                "duration_s": raw["duration_s"]}  # fmt: skip
+
     def with_overrides(self, overrides: dict[str, Any]) -> RunConfig:
         """A new config with dotted keys replaced (`{"bus.channel": "x", "run.trace": False}`), validated
         again from scratch, so an override can never produce a config a file could not."""

@@ -7,8 +7,6 @@ import os
 from collections import Counter
 from pathlib import Path
 
-import can
-
 from ..config import RunConfig
 from ..errors import HilError
 from ..protocol.codec import COB_HEARTBEAT_BASE
@@ -17,25 +15,11 @@ from ..protocol.from_config import layout_of  # noqa: F401 - the nodes' layout r
 PLANT_LOG = "plant.log.npz"
 FIRMWARE_LOG = "firmware.log.npz"
 
-NMT_COB = 0x000
-NMT_START = 0x01
-NMT_STOP = 0x02
-NMT_STATE_OPERATIONAL = 0x05
-NMT_STATE_STOPPED = 0x04
-
 MAX_ANOMALY_EVENTS = 200  # the first ones are kept with their time; every one is counted
 
 
 def heartbeat_id(node: int) -> int:
     return COB_HEARTBEAT_BASE + node
-
-
-def nmt_frame(command: int, node: int = 0) -> can.Message:
-    return can.Message(arbitration_id=NMT_COB, data=[command, node], is_extended_id=False)
-
-
-def heartbeat_frame(node: int, state: int) -> can.Message:
-    return can.Message(arbitration_id=heartbeat_id(node), data=[state], is_extended_id=False)
 
 
 class Anomalies:

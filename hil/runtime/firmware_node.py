@@ -28,6 +28,7 @@ import can
 from .. import compose
 from ..config import RunConfig
 from ..errors import HilError
+from ..protocol.codec import COB_NMT, NMT_STOP
 from ..protocol.layout import Collector
 from ..results import FirmwareLog
 from ..schedule import LockstepFrames, Schedule
@@ -138,7 +139,7 @@ class FirmwareNode:
             kind = "error_frame"
         elif msg.is_extended_id:
             kind = "extended_id"
-        elif cid == common.NMT_COB:
+        elif cid == COB_NMT:
             kind = "foreign_nmt"  # CAN has no sender address: the drives obey it; we can only report it
         elif cid in self.heartbeat_ids:
             return  # the drives' own heartbeats
@@ -225,7 +226,7 @@ class FirmwareNode:
 
     def stop_plant(self) -> None:
         try:
-            self.bus.send(common.nmt_frame(common.NMT_STOP, 0))
+            self.bus.send(self.layout.encode_nmt(NMT_STOP))
         except can.CanError:
             pass  # the bus is gone (hub stopped): nothing to stop
 

@@ -30,7 +30,15 @@ from .. import compose
 from ..config import RunConfig
 from ..errors import HilError
 from ..nodes import GroundTruth
-from ..protocol.codec import COB_SYNC, COB_TIME
+from ..protocol.codec import (
+    COB_NMT,
+    COB_SYNC,
+    COB_TIME,
+    NMT_ALL_NODES,
+    NMT_OPERATIONAL,
+    NMT_STOP,
+    NMT_STOPPED,
+)
 from ..protocol.layout import Collector
 from ..results import PlantLog
 from . import common
@@ -63,9 +71,9 @@ class PlantNode:
 
     # --- helpers
 
-    def heartbeat(self, state: int = common.NMT_STATE_OPERATIONAL) -> None:
+    def heartbeat(self, state: int = NMT_OPERATIONAL) -> None:
         for node in self.layout.nodes:
-            self.bus.send(common.heartbeat_frame(node, state))
+            self.bus.send(self.layout.encode_heartbeat(node, state))
 
     def _arrival(self, msg: can.Message) -> int:
         """Plant time of a frame's arrival: kernel receive stamp mapped to CLOCK_MONOTONIC (real time)."""
@@ -140,8 +148,8 @@ class PlantNode:
                 if self.core.on_command(t, counts):
                     self.apply_wall.append(time.monotonic_ns())
             return
-        if cid == common.NMT_COB:
-            if len(msg.data) == 2 and msg.data[0] == common.NMT_STOP and msg.data[1] in (0, *self.layout.nodes):
+        if cid == COB_NMT:
+            if len(msg.data) == 2 and msg.data[0] == NMT_STOP and msg.data[1] in (NMT_ALL_NODES, *self.layout.nodes):
                 self.stopped = True
             return
         if cid - common.heartbeat_id(0) in self.layout.nodes:
@@ -186,7 +194,7 @@ class PlantNode:
         if self.core.t_ns < end and not self.interrupted:
             self.core.finish(end)
         try:
-            self.heartbeat(common.NMT_STATE_STOPPED)
+            self.heartbeat(NMT_STOPPED)
         except can.CanError:
             pass  # the bus is gone: the log still gets saved
 
