@@ -4,7 +4,7 @@
     TraceWriter(path)                              MCAP writer with the trace's channels and schemas
     read_trace(path)                               reader tolerant of truncated files (all trace tools use it)
     BusRunRecording.start(out_dir, cfg, ...)       the recorder process around a `hil run` (see `bus_run`)
-    python -m hil.recording.recorder ...           the recorder process itself (see `recorder`)
+    hil recorder ...                               the recorder process itself (see `recorder`)
     SideChannel(path)                              non-blocking telemetry client for the nodes
 
 Channel list and payloads: `hil.recording.schemas`.

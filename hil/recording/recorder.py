@@ -1,6 +1,6 @@
 """The recorder process of bus runs: a listener node on the bus plus a side-channel socket, writing one MCAP trace.
 
-    python -m hil.recording.recorder --out run/trace.mcap --transport socketcan --channel vcan0 \\
+    hil recorder --out run/trace.mcap --transport socketcan --channel vcan0 \\
         --side /tmp/hil-run/side.sock --config CFG [--clock virtual|monotonic|time_origin] [--t0-ns N] [--ready-fd N]
 
 It runs in its own process because an MCAP chunk flush blocks for 10-24 ms, which must never land in
@@ -31,7 +31,6 @@ log_time their sender gave (nodes use the same clock and t0).
 
 from __future__ import annotations
 
-import argparse
 import os
 import queue
 import select
@@ -341,7 +340,7 @@ class RecorderProcess:
     def start(cls, out: str | Path, *, transport: str | None = None, channel: str | None = None,
               side_path: str | None = None, config: str | None = None, clock: str = "monotonic",
               t0_ns: int | None = None, mode: str | None = None, timeout: float = 20.0) -> RecorderProcess:  # fmt: skip
-        args = [sys.executable, "-m", "hil.recording.recorder", "--out", str(out), "--clock", clock]
+        args = [sys.executable, "-m", "hil", "recorder", "--out", str(out), "--clock", clock]
         for flag, v in (("--transport", transport), ("--channel", channel), ("--side", side_path),
                         ("--config", config), ("--t0-ns", t0_ns), ("--mode", mode)):
             if v is not None:
@@ -391,38 +390,3 @@ class RecorderProcess:
         err = getattr(self, "_err", None)
         if err is not None:
             err.close()
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m hil.recording.recorder", description=__doc__.split("\n\n")[0])
-    p.add_argument("--out", required=True, help="trace file to write (.mcap)")
-    p.add_argument("--transport", help="python-can interface / hil transport to listen on (none: side channel only)")
-    p.add_argument("--channel", help="bus channel")
-    p.add_argument("--side", help="AF_UNIX datagram socket path for node telemetry")
-    p.add_argument("--config", help="run config (for the frame layout, units and run facts)")
-    p.add_argument("--clock", choices=("virtual", "monotonic", "time_origin"), default="monotonic",
-                   help="time_origin: monotonic, t = 0 at the first TIME frame (real-time hil run)")
-    p.add_argument("--t0-ns", type=int, default=None, help="CLOCK_MONOTONIC ns of the run start")
-    p.add_argument("--mode", default=None, help="run mode for the metadata (lockstep, realtime)")
-    p.add_argument("--ready-fd", type=int, default=None, help="write b'R\\n' here when ready, then close it")
-    p.add_argument("--flush-interval", type=float, default=0.5, help="max seconds between flushes to the file")
-    a = p.parse_args(argv)
-    try:
-        cfg = None
-        if a.config:
-            from ..config import load  # noqa: PLC0415
-
-            cfg = load(a.config)
-        run_recorder(a.out, ready_fd=a.ready_fd, transport=a.transport, channel=a.channel, side_path=a.side,
-                     cfg=cfg, clock=a.clock, t0_ns=a.t0_ns, mode=a.mode, flush_interval_s=a.flush_interval)
-    except HilError as e:
-        print(f"hil recorder: error: {e}", file=sys.stderr)
-        return e.exit_status
-    return 0
-
-
-if __name__ == "__main__":
-    from ..runtime.lifeline import hold
-
-    hold()  # started by `hil run`: die with it
-    sys.exit(main())

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from firmware_model.design.table import Check, DesignTable, Entry
+from firmware_model.design.table import Check, DesignTable, Entry, Readings
 
 
 @dataclass(frozen=True)
@@ -80,18 +80,18 @@ class Design:
     controller_params: Any  # the controller's params dataclass
 
     def to_json(self) -> dict[str, Any]:
-        return {"format": DESIGN_FORMAT, "scheme": self.scheme, "table": self.table.to_dict(),
+        return {"format": DESIGN_FORMAT, "scheme": self.scheme, "table": table_to_json(self.table),
                 "bound": dataclasses.asdict(self.bound), "controller_params": _params_json(self.controller_params)}  # fmt: skip
 
     @classmethod
     def from_json(cls, doc: Mapping[str, Any], scheme: Scheme) -> Design:
         if doc.get("format") != DESIGN_FORMAT or doc.get("scheme") != scheme.name:
             raise ValueError(f"not a {scheme.name} design of format {DESIGN_FORMAT}")
-        return cls(scheme.name, table_from_dict(doc["table"]), Bound(**doc["bound"]),
+        return cls(scheme.name, table_from_json(doc["table"]), Bound(**doc["bound"]),
                    _params_from_json(scheme.params_type, doc["controller_params"]))  # fmt: skip
 
 
-DESIGN_FORMAT = "hil-design/1"
+DESIGN_FORMAT = "hil-design/2"
 
 
 def _params_json(p: Any) -> dict[str, Any]:
@@ -106,21 +106,24 @@ def _params_from_json(cls: type, d: Mapping[str, Any]) -> Any:
     return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
 
 
-def _unjson(v: Any) -> Any:
-    # DesignTable.to_dict spells inf/nan out as strings
-    if isinstance(v, str) and v in ("inf", "-inf", "nan"):
-        return float(v)
-    if isinstance(v, list):
-        return [_unjson(x) for x in v]
-    return v
+def table_to_json(table: DesignTable) -> dict[str, Any]:
+    """Every field of the table (entries, checks, readings, theorem and scope), for the cache and for
+    hil run's child processes: `table_from_json` gives back an equal table."""
+    return dataclasses.asdict(table)
 
 
-def table_from_dict(d: Mapping[str, Any]) -> DesignTable:
-    """Inverse of DesignTable.to_dict (values, sources, notes, checks and info round-trip exactly)."""
-    entries = [Entry(e["name"], e["symbol"], e["equation"], _unjson(e["value"]), e["source"], _unjson(e["computed_value"]),
-                     _unjson(e["printed_value"]), e["note"]) for e in d["entries"]]  # fmt: skip
-    checks = [Check(c["name"], bool(c["holds"]), c["detail"], c["equation"]) for c in d["checks"]]
-    return DesignTable(d["title"], entries, checks, dict(d.get("info") or {}))
+def table_from_json(d: Mapping[str, Any]) -> DesignTable:
+    kw = dict(d)
+    kw["entries"] = [Entry(**e) for e in d["entries"]]
+    kw["checks"] = [Check(**c) for c in d["checks"]]
+    r = d.get("readings")
+    if r is not None:
+        kw["readings"] = Readings(r["in_force"], [(lab, dict(vals)) for lab, vals in r["rows"]], list(r["notes"]))
+    names = {f.name for f in dataclasses.fields(DesignTable)}
+    unknown = set(kw) - names
+    if unknown:
+        raise ValueError(f"unknown design table fields {sorted(unknown)}")
+    return DesignTable(**kw)
 
 
 def state_error_norm(e: np.ndarray, de: np.ndarray, lam: float) -> np.ndarray:

@@ -67,7 +67,7 @@ def processes_of(out: Path) -> dict[str, int]:
         text = " ".join(args)
         if key not in text:
             continue
-        if "hil.recording.recorder" in text:
+        if " recorder " in f" {text} ":
             found["recorder"] = int(d.name)
         elif " plant " in f" {text} ":
             found["plant"] = int(d.name)
