@@ -15,16 +15,18 @@ from hil.trace.info import format_info, info
 
 
 def _with_summary(sim, path, **extra):
-    write_simulation_trace(path, sim.cfg, sim.ts, {**sim.summary, **extra}, layout_for_config(sim.cfg))
+    older = {k: v for k, v in sim.summary.items() if k not in ("verdict", "verdict_reason")}
+    write_simulation_trace(path, sim.cfg, sim.ts, {**older, **extra}, layout_for_config(sim.cfg))
     return path
 
 
-def test_a_trace_without_verdict_reads_as_before(golden, capsys):
-    r = info(read_trace(golden))
-    assert "verdict" not in (read_trace(golden).summary() or {})
+def test_a_trace_without_verdict_reads_as_before(sim, tmp_path, capsys):
+    old = _with_summary(sim, tmp_path / "old.mcap")  # a trace written before summaries had a verdict
+    r = info(read_trace(old))
+    assert "verdict" not in (read_trace(old).summary() or {})
     assert r["verdict"] is None
     assert not any(line.startswith("verdict") for line in format_info(r).splitlines())
-    assert main(["trace", "info", str(golden), "--json"]) == 0
+    assert main(["trace", "info", str(old), "--json"]) == 0
     out, err = capsys.readouterr()
     assert json.loads(out)["verdict"] is None and err == ""
 
