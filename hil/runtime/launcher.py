@@ -112,7 +112,7 @@ def run(cfg: RunConfig, mode: str, transport: str, out: Path) -> dict[str, Any]:
     try:
         if transport == "local":
             from ..transports import hub_running
-            from ..transports.hub import HubProcess
+            from ..transports.localbus import HubProcess
 
             if not hub_running(channel):
                 hub = HubProcess(channel)

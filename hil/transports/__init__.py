@@ -2,8 +2,8 @@
 
 Transports carry `can.Message` frames only (never decoded signals); `hil.transports.select.open_bus`
 picks one. The local bus is a python-can interface plugin (`interface="hil_local"`, see
-`hil.transports.localbus`) talking to a hub process (`hil.transports.hub`, CLI `hil bus CHANNEL`) over
-an AF_UNIX SOCK_SEQPACKET socket whose path is derived from the channel name:
+`hil.transports.localbus`) talking to a hub process (`hil.transports.localbus.hub`, CLI `hil bus CHANNEL`)
+over an AF_UNIX SOCK_SEQPACKET socket whose path is derived from the channel name:
 
     $HIL_BUS_DIR/<channel>.sock                 if HIL_BUS_DIR is set (tests, several checkouts)
     $XDG_RUNTIME_DIR/hil-bus/<channel>.sock     else, if XDG_RUNTIME_DIR is set
@@ -11,7 +11,8 @@ an AF_UNIX SOCK_SEQPACKET socket whose path is derived from the channel name:
 
 Channels are plain names such as "hil0" (letters, digits, "_", ".", "-"; at most 64 characters). The
 directory is created with mode 0700; the hub also keeps a `<channel>.lock` file there (flock held while
-it runs), which is how `hub_running()` tells a live hub from a stale socket file.
+it runs), which is how `hub_running()` tells a live hub from a stale socket file. `unique_channel()`
+makes a fresh private channel name (one run's own bus).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import errno
 import fcntl
 import os
 import re
+import secrets
 from pathlib import Path
 
 import can
@@ -43,6 +45,16 @@ def check_channel(channel: object) -> str:
             f"at most 64 characters)"
         )
     return channel
+
+
+def unique_channel(prefix: str = "run") -> str:
+    """A fresh channel name nobody else uses: ``<prefix>-<pid>-<random>``, valid for `check_channel` and for
+    the socket path length in the current runtime directory (TransportError, one line, if not)."""
+    if not isinstance(prefix, str) or len(prefix) > 40:
+        raise TransportError(f"channel prefix {prefix!r}: expected a plain name of at most 40 characters")
+    name = check_channel(f"{prefix}-{os.getpid()}-{secrets.token_hex(4)}")
+    socket_path(name)  # the path length check
+    return name
 
 
 def runtime_dir(create: bool = False) -> Path:
@@ -116,4 +128,5 @@ __all__ = [
     "lock_path",
     "runtime_dir",
     "socket_path",
+    "unique_channel",
 ]

@@ -197,7 +197,7 @@ def test_lockstep_bus_run_trace_equals_simulate_and_info_counts_its_frames(sim, 
 
     try:
         from hil.runtime import launcher
-        from hil.transports.hub import HubProcess
+        from hil.transports.localbus import HubProcess
     except ImportError as e:  # pragma: no cover
         pytest.skip(f"runtime not available: {e}")
     ch = _channel()

@@ -67,7 +67,7 @@ def main() -> int:
     channel = "vcan0" if a.transport == "socketcan" else "bench0"
     hub = None
     if a.transport == "local":
-        from hil.transports.hub import HubProcess
+        from hil.transports.localbus import HubProcess
 
         hub = HubProcess(channel).start()
     ctx = mp.get_context("spawn")

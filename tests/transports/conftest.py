@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.transports.hub import HubProcess
+from hil.transports.localbus import HubProcess
 
 BUSNODE = Path(__file__).with_name("busnode.py")
 _names = itertools.count()

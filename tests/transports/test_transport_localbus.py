@@ -14,9 +14,8 @@ from conftest import LineReader
 
 from hil.protocol import Layout
 from hil.transports import TransportError, hub_running, list_channels, runtime_dir, socket_path
-from hil.transports.hub import HubProcess
-from hil.transports.hub import main as hub_main
-from hil.transports.localbus import LocalBus, LocalMessage
+from hil.transports.localbus import HubProcess, LocalBus, LocalMessage, channel_nodes
+from hil.transports.localbus.hub import main as hub_main
 
 
 def test_hub_start_stop_cleans_up(channel):
@@ -129,13 +128,14 @@ def test_total_order_across_processes(hub, channel, nodes):
         assert [c for _, a, c in listener if a == arb] == list(range(n))
 
 
-def test_burst_with_slow_receiver_is_lossless_and_blocks_the_sender(hub, channel, nodes):
+def test_burst_with_slow_receiver_is_lossless_within_its_queue(hub, channel, nodes):
+    """A slow receiver whose queue (the default) holds the whole burst loses nothing."""
     n = 20000
     nodes.start("--channel", channel, "--count", "0", "--expect", str(n), "--slow-every", "200")
     nodes.start("--channel", channel, "--id", "0x181", "--count", str(n), "--expect", "0")
-    rx, tx = nodes.go()
+    rx, _tx = nodes.go()
     assert [c for _, _, c in rx["got"]] == list(range(n))
-    assert tx["blocked"] > 0  # back-pressure happened: the hub waited on the slow receiver, the sender on the hub
+    assert rx["rx_dropped"] == 0
 
 
 def test_two_senders_that_read_only_after_sending_do_not_deadlock(hub, channel, nodes):
@@ -148,12 +148,23 @@ def test_two_senders_that_read_only_after_sending_do_not_deadlock(hub, channel, 
     assert [c for _, arb, c in b["got"]] == list(range(n)) and {arb for _, arb, _ in b["got"]} == {0x181}
 
 
-def test_send_timeout_when_the_bus_stays_blocked(hub, channel):
-    with LocalBus(channel) as a, LocalBus(channel) as _never_reads:
+def test_send_timeout_when_the_hub_stays_blocked(hub, channel):
+    """Only a hub that does not read makes a send wait (a receiver that does not read never does)."""
+    with LocalBus(channel) as a, LocalBus(channel) as b, LocalBus(channel, rx_queue=1) as _never_reads:
         msg = can.Message(arbitration_id=1, is_extended_id=False, data=bytes(8))
-        with pytest.raises(can.CanOperationError, match="send timed out after 0.2 s"):
-            for _ in range(100000):
-                a.send(msg, timeout=0.2)
+        os.kill(hub.pid, signal.SIGSTOP)
+        os.waitid(os.P_PID, hub.pid, os.WSTOPPED)
+        try:
+            sent = 0
+            with pytest.raises(can.CanOperationError, match="send timed out after 0.2 s"):
+                for sent in range(100000):  # noqa: B007
+                    msg.data = bytearray(sent.to_bytes(8, "little"))
+                    a.send(msg, timeout=0.2)
+        finally:
+            os.kill(hub.pid, signal.SIGCONT)
+        assert sent > 0
+        got = [int.from_bytes(b.recv(10).data, "little") for _ in range(sent)]
+        assert got == list(range(sent)) and b.recv(0) is None  # the frame that timed out was not sent
 
 
 def test_python_can_bus_through_entry_point(hub, channel):
@@ -178,6 +189,7 @@ def test_python_can_logger_receives_frames(hub, channel):
             line = out.line(60)
             assert line, f"can.logger did not connect: {lines} {proc.stderr.read() if proc.poll() is not None else ''}"
             lines.append(line)
+        assert [(n.name, n.pid) for n in channel_nodes(channel)] == [("can.logger", proc.pid)]  # default name
         lo = Layout.build(2, "fd")
         with LocalBus(channel) as bus:
             for m in [lo.encode_sync(9), *lo.encode_feedback([1, 2], [3, 4]),
@@ -230,7 +242,7 @@ def test_hub_stop_is_reported_to_nodes(channel):
 
 def test_hub_main_sigint_cleans_up(channel):
     r, w = os.pipe()
-    proc = subprocess.Popen([sys.executable, "-m", "hil.transports.hub", channel, "--ready-fd", str(w)], pass_fds=(w,),
+    proc = subprocess.Popen([sys.executable, "-m", "hil.transports.localbus", channel, "--ready-fd", str(w)], pass_fds=(w,),
                             stderr=subprocess.PIPE, text=True)
     os.close(w)
     assert LineReader(r).line(60).startswith("READY ")
@@ -243,7 +255,7 @@ def test_hub_main_sigint_cleans_up(channel):
 def test_in_thread_hub_with_stop_fd(channel):
     import threading
 
-    from hil.transports.hub import run_hub
+    from hil.transports.localbus import run_hub
 
     r, w = os.pipe()
     sr, sw = os.pipe()

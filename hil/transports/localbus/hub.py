@@ -1,19 +1,28 @@
 """The local bus hub: one process per channel that delivers every frame to every other node, in one order.
 
-    hil bus hil0                                  # standalone (the CLI calls main(["hil0"]))
-    python -m hil.transports.hub hil0 [-v]        # the same without the CLI
+    hil bus hil0 [-v]                             # standalone (the CLI calls run_cli)
+    python -m hil.transports.localbus hil0 [-v]   # the same without the CLI
     with HubProcess("hil0") as hub: ...           # from a launcher: starts, waits for "ready", stops
 
-Semantics (see also `hil.transports.localbus`):
+Semantics (see also `hil.transports.localbus.bus`; the bytes: `hil.transports.localbus.wire`):
 - one total order: the hub reads one frame at a time and hands it to every other node before it reads
   the next, so all nodes see the same sequence; each frame gets the next sequence number ``seq``;
-- never drops: forwarding blocks on a node whose receive queue is full (back-pressure: the hub then
-  stops reading, so the senders' sends block); a node that disconnects is removed;
+- no back-pressure across receivers: each node has its own queue of at most ``rx_queue`` frames (its
+  HELLO says how many): the frames in its socket plus a deque here, flushed when the socket is writable.
+  A frame for a node whose queue is full is dropped for that node alone and counted (`NodeInfo.dropped`,
+  and in the header of the next frame it gets); the hub never waits for a node, so it keeps reading
+  every sender and no sender ever waits for another node. A node reports how many frames it has read
+  (CREDIT packets), which is how the hub knows what is still queued in the socket;
+- delivery on close: a node leaves when the hub has read everything it sent (its BYE, or the end of
+  its socket): a reset (the node closed with unread frames) is not taken as the end;
 - own frames go back to the sender only if it asked for them (receive_own_messages), flagged as echo;
   FD frames are not delivered to nodes opened with fd=False (like a CAN_RAW socket without FD frames);
+- a query connection (HELLO flag) gets the list of nodes (`channel_nodes`) and is closed: no frame;
 - readiness is explicit: ``run_hub(channel, ready_fd)`` writes ``READY <socket path>\\n`` to ready_fd once
   the socket is listening; nothing here sleeps;
 - SIGTERM / SIGINT (or a byte on ``stop_fd``): close every socket, unlink the socket path, return 0.
+  With ``verbose``, one line per node joining and one stats line per node leaving (also for the nodes
+  still connected at the stop).
 
 A second hub on the same channel fails with a one-line error (the channel's lock file is held);
 a stale socket file left by a killed hub is replaced.
@@ -21,7 +30,7 @@ a stale socket file left by a killed hub is replaced.
 
 from __future__ import annotations
 
-import argparse
+import collections
 import contextlib
 import errno
 import fcntl
@@ -37,22 +46,13 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from . import TransportError, check_channel, hub_running, lock_path, runtime_dir, socket_path
-from .localbus import (
-    F_ECHO,
-    F_FD,
-    H_FD,
-    H_RECV_OWN,
-    HEADER_SIZE,
-    HELLO,
-    HELLO_ACK,
-    MAGIC,
-    MAX_PACKET,
-    VERSION,
-)
+from .. import TransportError, check_channel, hub_running, lock_path, runtime_dir, socket_path
+from . import wire
 
 _BATCH = 64  # frames read from one node before looking at the others (fairness)
 _START_TIMEOUT_S = 60.0  # the VM is slow to import python-can; this bounds a broken start, it is not a sleep
+_IN, _INOUT = select.POLLIN, select.POLLIN | select.POLLOUT
+_GONE = select.POLLHUP | select.POLLERR | select.POLLNVAL
 
 
 class _Stop(Exception):
@@ -64,15 +64,34 @@ def _raise_stop(signum, frame):  # noqa: ARG001
 
 
 class _Node:
-    __slots__ = ("sock", "fd", "number", "own", "fd_ok", "pid")
+    __slots__ = ("sock", "fd", "number", "own", "fd_ok", "pid", "name", "run_id", "cap", "out", "sent",
+                 "delivered", "credited", "dropped", "closing")
 
-    def __init__(self, sock: socket.socket, number: int, own: bool, fd_ok: bool, pid: int) -> None:
+    def __init__(self, sock: socket.socket, number: int, flags: int, pid: int, cap: int, name: str,
+                 run_id: str) -> None:
         self.sock = sock
         self.fd = sock.fileno()
         self.number = number
-        self.own = own
-        self.fd_ok = fd_ok
+        self.own = bool(flags & wire.H_RECV_OWN)
+        self.fd_ok = bool(flags & wire.H_FD)
         self.pid = pid
+        self.name = name
+        self.run_id = run_id
+        self.cap = cap  # rx_queue: frames delivered and not yet read, at most
+        self.out: collections.deque[bytes] = collections.deque()  # accepted, not yet in the socket
+        self.sent = 0  # frames this node sent
+        self.delivered = 0  # frames accepted into its queue
+        self.credited = 0  # frames it said it has read
+        self.dropped = 0  # frames dropped for it (queue full)
+        self.closing = False  # it closed its end: deliver nothing more, read what it sent
+
+    def info(self) -> wire.NodeInfo:
+        return wire.NodeInfo(self.number, self.pid, self.name, self.run_id, self.cap, self.sent, self.delivered,
+                             self.dropped, self.delivered - self.credited)
+
+    def label(self) -> str:
+        run = f", run {self.run_id}" if self.run_id else ""
+        return f"node {self.number} '{self.name}' (pid {self.pid}{run})"
 
 
 class Hub:
@@ -83,13 +102,13 @@ class Hub:
         self.verbose = verbose
         self.path = socket_path(channel, create_dir=True)
         self.seq = 0
-        self.nodes: dict[int, _Node] = {}  # by fd
+        self.nodes: dict[int, _Node] = {}  # by fd, in joining order
         self.pending: dict[int, socket.socket] = {}  # connected, HELLO not yet read
         self._count = 0
         self._lock_fd = -1
         self._srv: socket.socket | None = None
-        self._stop_fd: int | None = None
         self._ino: int | None = None
+        self._poller = select.poll()
 
     def log(self, text: str) -> None:
         if self.verbose:
@@ -124,6 +143,7 @@ class Hub:
 
     def close(self) -> None:
         for node in list(self.nodes.values()):
+            self.log(f"{node.label()} still connected at stop: {self._stats(node)}")
             node.sock.close()
         self.nodes.clear()
         for s in self.pending.values():
@@ -140,17 +160,24 @@ class Hub:
             self._lock_fd = -1
         self.log("stopped")
 
+    def node_infos(self) -> list[wire.NodeInfo]:
+        return [n.info() for n in self.nodes.values()]
+
+    @staticmethod
+    def _stats(node: _Node) -> str:
+        return (f"sent {node.sent}, delivered {node.delivered}, dropped {node.dropped} "
+                f"(rx_queue {node.cap}), unread {node.delivered - node.credited}")
+
     # --- loop ---------------------------------------------------------------------------------------------
 
     def serve(self, stop_fd: int | None = None) -> None:
         assert self._srv is not None
-        self._stop_fd = stop_fd
         srv_fd = self._srv.fileno()
-        poller = select.poll()
+        poller = self._poller
         poller.register(srv_fd, select.POLLIN)
         if stop_fd is not None:
             poller.register(stop_fd, select.POLLIN)
-        self._poller = poller
+        nodes = self.nodes
         while True:
             for fd, ev in poller.poll():
                 if fd == stop_fd:
@@ -159,11 +186,13 @@ class Hub:
                     self._accept()
                 elif fd in self.pending:
                     self._hello(fd)
-                elif fd in self.nodes:
-                    if ev & select.POLLIN:
-                        self._pump(self.nodes[fd])
-                    elif ev & (select.POLLHUP | select.POLLERR | select.POLLNVAL):
-                        self._drop(self.nodes[fd], "hung up")
+                elif (node := nodes.get(fd)) is not None:
+                    if ev & select.POLLOUT:
+                        self._flush(node)
+                    if ev & (select.POLLIN | select.POLLERR):
+                        self._pump(node)
+                    elif ev & _GONE:
+                        self._remove(node, "hung up")
 
     def _accept(self) -> None:
         while True:
@@ -181,95 +210,130 @@ class Hub:
     def _hello(self, fd: int) -> None:
         s = self.pending.pop(fd)
         try:
-            pkt = s.recv(64)
+            pkt = s.recv(wire.MAX_HELLO + 1)
         except BlockingIOError:
             self.pending[fd] = s
             return
         except OSError:
             pkt = b""
-        if len(pkt) != HELLO.size or not pkt.startswith(MAGIC):
+        version = wire.hello_version(pkt)
+        if version is None:
             self._poller.unregister(fd)
             s.close()  # a probe or a foreign client
             return
-        _, version, flags, pid = HELLO.unpack(pkt)
-        self._count += 1
-        status = 0 if version == VERSION else 1
         try:
-            s.setblocking(True)
-            s.send(HELLO_ACK.pack(MAGIC, VERSION, status, self._count, self.seq))
-            s.setblocking(False)
+            flags, pid, cap, name, run_id = wire.unpack_hello(pkt)
+            status = wire.ST_OK
+        except wire.WireError:
+            status = wire.ST_VERSION if version != wire.VERSION else wire.ST_MALFORMED
+        query = status == wire.ST_OK and bool(flags & wire.H_QUERY)
+        if status == wire.ST_OK and not query:
+            self._count += 1
+        try:
+            s.send(wire.pack_ack(status, 0 if query else self._count, self.seq))
+            if query:
+                s.send(wire.pack_nodes(self.node_infos()))
         except OSError:
-            status = 1
-        if status:
+            status = wire.ST_MALFORMED  # gone already, or a node list too long for its socket
+        if status != wire.ST_OK or query:
+            if status == wire.ST_VERSION:
+                self.log(f"refused a node speaking wire version {version} (this hub: {wire.VERSION})")
             self._poller.unregister(fd)
             s.close()
             return
-        node = _Node(s, self._count, bool(flags & H_RECV_OWN), bool(flags & H_FD), pid)
+        node = _Node(s, self._count, flags, pid, cap, name, run_id)
         self.nodes[fd] = node
-        self.log(f"node {node.number} (pid {pid}) joined, {len(self.nodes)} connected")
+        self.log(f"{node.label()} joined (rx_queue {cap}), {len(self.nodes)} connected")
 
-    def _drop(self, node: _Node, why: str) -> None:
+    def _remove(self, node: _Node, why: str) -> None:
         if self.nodes.pop(node.fd, None) is None:
             return
         with contextlib.suppress(KeyError, ValueError):
             self._poller.unregister(node.fd)
         node.sock.close()
-        self.log(f"node {node.number} (pid {node.pid}) {why}, {len(self.nodes)} connected")
+        self.log(f"{node.label()} {why}: {self._stats(node)}; {len(self.nodes)} connected")
+
+    def _closing(self, node: _Node) -> None:
+        """node's end is closed: deliver nothing more to it, keep reading what it sent."""
+        if not node.closing:
+            node.closing = True
+            node.out.clear()
+            with contextlib.suppress(KeyError, ValueError):
+                self._poller.modify(node.fd, _IN)
 
     def _pump(self, src: _Node) -> None:
-        """Forward up to _BATCH frames from src, one at a time, to every other node."""
+        """Forward up to _BATCH packets from src, one at a time, to every other node."""
         recv = src.sock.recv
         for _ in range(_BATCH):
             try:
-                pkt = recv(MAX_PACKET)
+                pkt = recv(wire.MAX_PACKET)
             except BlockingIOError:
                 return
-            except OSError:
-                pkt = b""
-            if len(pkt) < HEADER_SIZE:
-                self._drop(src, "left" if not pkt else "sent a short packet")
-                return
-            self.seq += 1
-            seq = self.seq.to_bytes(8, "little")
-            out = pkt[:8] + seq + pkt[16:]
-            is_fd = pkt[4] & F_FD
-            for node in list(self.nodes.values()):
-                if node is src:
-                    if node.own:
-                        self._deliver(node, out[:4] + bytes([out[4] | F_ECHO]) + out[5:])
-                    continue
-                if is_fd and not node.fd_ok:
-                    continue
-                self._deliver(node, out)
-            if src.fd not in self.nodes:
-                return
-
-    def _deliver(self, node: _Node, pkt: bytes) -> None:
-        """Send one packet to node, blocking while its queue is full (never drops)."""
-        try:
-            node.sock.send(pkt)
-            return
-        except BlockingIOError:
-            pass
-        except OSError:
-            self._drop(node, "left")
-            return
-        p = select.poll()
-        p.register(node.fd, select.POLLOUT)
-        if self._stop_fd is not None:
-            p.register(self._stop_fd, select.POLLIN)
-        while True:
-            events = p.poll()
-            if any(fd == self._stop_fd for fd, _ in events):
-                raise _Stop
-            try:
-                node.sock.send(pkt)
-                return
-            except BlockingIOError:
+            except ConnectionResetError:
+                # it closed with frames unread in its own queue: the error comes before what it sent last
+                self._closing(src)
                 continue
             except OSError:
-                self._drop(node, "left")
+                pkt = b""
+            if not pkt:
+                self._remove(src, "left")
                 return
+            try:
+                kind, flags, aux = wire.peek(pkt)
+            except wire.WireError:
+                self._remove(src, "sent a short packet")
+                return
+            if kind == wire.CREDIT:
+                src.credited = min(max(src.credited, aux), src.delivered)
+                continue
+            if kind == wire.BYE:
+                self._remove(src, "left")
+                return
+            if kind != wire.FRAME:
+                continue  # a later version's control packet: nothing to forward
+            src.sent += 1
+            self.seq += 1
+            seq = self.seq
+            is_fd = flags & wire.F_FD
+            for node in list(self.nodes.values()):
+                if node is src:
+                    if node.own and not node.closing:
+                        self._deliver(node, wire.restamp(pkt, seq, node.dropped, echo=True))
+                    continue
+                if node.closing or (is_fd and not node.fd_ok) or node.cap == 0:
+                    continue
+                self._deliver(node, wire.restamp(pkt, seq, node.dropped))
+
+    def _deliver(self, node: _Node, pkt: bytes) -> None:
+        """Queue one packet for node, or drop it for node alone if its queue is full; never waits."""
+        if node.delivered - node.credited >= node.cap:
+            node.dropped += 1
+            return
+        node.delivered += 1
+        if node.out:
+            node.out.append(pkt)
+            return
+        try:
+            node.sock.send(pkt)
+        except BlockingIOError:
+            node.out.append(pkt)
+            self._poller.modify(node.fd, _INOUT)
+        except OSError:
+            self._closing(node)
+
+    def _flush(self, node: _Node) -> None:
+        """Move node's deque into its socket while the socket takes packets."""
+        out, send = node.out, node.sock.send
+        while out:
+            try:
+                send(out[0])
+            except BlockingIOError:
+                return
+            except OSError:
+                self._closing(node)
+                return
+            out.popleft()
+        self._poller.modify(node.fd, _IN)
 
 
 def run_hub(channel: str, ready_fd: int | None = None, *, stop_fd: int | None = None, verbose: bool = False) -> int:
@@ -306,21 +370,27 @@ def run_hub(channel: str, ready_fd: int | None = None, *, stop_fd: int | None = 
     return 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """`hil bus CHANNEL`: run a local bus hub in the foreground until Ctrl-C / SIGTERM."""
-    p = argparse.ArgumentParser(prog="hil bus", description="run the local CAN bus hub of a channel")
-    p.add_argument("channel", nargs="?", default="hil0", help="channel name (default hil0)")
-    p.add_argument("--ready-fd", type=int, default=None, help=argparse.SUPPRESS)
-    p.add_argument("-v", "--verbose", action="store_true", help="log nodes joining and leaving")
-    a = p.parse_args(argv)
+def run_cli(channel: str, ready_fd: int | None = None, verbose: bool = False) -> int:
+    """`hil bus CHANNEL [-v]`: run a local bus hub in the foreground until Ctrl-C / SIGTERM; errors in one line."""
     try:
-        if a.ready_fd is None and sys.stderr.isatty():
-            print(f"hil bus: hub on channel '{a.channel}' at {socket_path(a.channel)} (Ctrl-C to stop)",
-                  file=sys.stderr)
-        return run_hub(a.channel, a.ready_fd, verbose=a.verbose)
+        if ready_fd is None and sys.stderr.isatty():
+            print(f"hil bus: hub on channel '{channel}' at {socket_path(channel)} (Ctrl-C to stop)", file=sys.stderr)
+        return run_hub(channel, ready_fd, verbose=verbose)
     except TransportError as e:
         print(f"hil bus: error: {e}", file=sys.stderr)
         return 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m hil.transports.localbus CHANNEL [-v]``: the parser of `hil bus` (hil.cli.bus), then run_cli."""
+    import argparse
+
+    from ...cli.bus import add_arguments
+
+    p = argparse.ArgumentParser(prog="hil bus", description="run the local CAN bus hub of a channel")
+    add_arguments(p)
+    a = p.parse_args(argv)
+    return run_cli(a.channel, a.ready_fd, a.verbose)
 
 
 class HubProcess:
@@ -343,9 +413,9 @@ class HubProcess:
         r, w = os.pipe()
         err = tempfile.TemporaryFile()
         env = dict(os.environ)
-        pkg_root = str(Path(__file__).resolve().parents[2])
+        pkg_root = str(Path(__file__).resolve().parents[3])
         env["PYTHONPATH"] = pkg_root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-        cmd = [self.python, "-m", "hil.transports.hub", self.channel, "--ready-fd", str(w)]
+        cmd = [self.python, "-m", "hil.transports.localbus", self.channel, "--ready-fd", str(w)]
         if self.verbose:
             cmd.append("-v")
         try:
@@ -419,7 +489,3 @@ def _read_line(fd: int, timeout: float) -> bytes | None:
             return buf
         buf += chunk
     return buf
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

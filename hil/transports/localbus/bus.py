@@ -1,0 +1,374 @@
+"""`LocalBus`: python-can interface plugin ``hil_local`` for the embedded local bus.
+
+    bus = can.Bus(interface="hil_local", channel="hil0")      # via the can.interface entry point
+    python -m can.logger -i hil_local -c hil0                 # python-can's tools work too
+
+Every node is one AF_UNIX SOCK_SEQPACKET connection to the channel's hub (`hil.transports.localbus.hub`),
+which delivers every frame to every *other* node in one total order, like a real bus (own frames come
+back only with ``receive_own_messages=True``, marked ``is_rx=False``, as with python-can's socketcan).
+
+Each receiver has its own bounded queue in the hub, ``rx_queue`` frames (chosen here, sent in the
+HELLO; the default never fills in a normal control run). When a node does not read and its queue is
+full, the hub drops frames *for that node only* and counts them, like the kernel does for a SocketCAN
+socket (SO_RXQ_OVFL): the senders and the other nodes never notice. The count reaches the node in the
+header of the next frame it gets (`rx_dropped`), and ``channel_nodes(channel)`` asks the hub for every
+node's counts. ``rx_queue=0`` receives nothing (a send-only node; nothing is counted as dropped).
+
+`send` never waits for another node. It waits only while the hub itself has not read this node's
+previous frames yet (the socket is full: a busy or stopped hub); meanwhile it keeps reading frames
+addressed to this node into a local queue. ``send(msg, timeout=None)`` waits indefinitely; with a
+timeout it raises CanOperationError when the hub has not taken the frame within it. `shutdown` tells
+the hub (BYE) so that every frame sent before it is delivered.
+
+Received messages are `LocalMessage` (a `can.Message` subclass) with ``timestamp`` = the kernel's
+SO_TIMESTAMPNS stamp (CLOCK_REALTIME, float seconds, as python-can's socketcan; it is the moment the
+hub queued the frame to this node) and the raw ``timestamp_ns`` (int), plus ``seq``, the hub's
+total-order sequence number (1, 2, ... per hub lifetime; a gap is a frame this node did not get: its
+own, FD frames on a bus opened with ``fd=False``, or frames dropped because its queue was full).
+
+Filters: python-can's software filtering (BusABC), `_recv_internal` returns ``filtered=False``.
+``fileno()`` is the socket: readable when a frame waits in the socket; frames queued locally during a
+waiting send are not signalled on it, so with select-based readers call ``recv(0)`` until None.
+
+The bytes on the socket: `hil.transports.localbus.wire`. A bus object exists only once the hub has
+registered it, so no frame sent after its constructor returned can be missed.
+"""
+
+from __future__ import annotations
+
+import collections
+import errno
+import os
+import select
+import socket
+import struct
+import sys
+import threading
+import time
+from typing import Any
+
+import can
+from can.bus import CanProtocol
+
+from .. import DEFAULT_LOCAL_CHANNEL, TransportError, check_channel, list_channels, socket_path
+from . import wire
+from .wire import F_BRS, F_ECHO, F_ERR, F_ESI, F_EXT, F_FD, F_RTR, NodeInfo
+
+#: frames a receiver may have unread in the hub before it loses frames: several seconds of a control
+#: run's traffic (about 10 frames per 1 ms tick), ~100 bytes each in the hub
+DEFAULT_RX_QUEUE = 2**16
+#: what a recorder should ask for (it must not lose frames while an MCAP chunk is flushed)
+RECORDER_RX_QUEUE = 2**20
+_CREDIT_STEPS = 8  # a node reports what it has read every rx_queue / _CREDIT_STEPS frames ...
+_MAX_CREDIT_STEP = 1024  # ... at most every this many frames
+
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_TIMESPEC = struct.Struct("@ll")
+_ANC_SIZE = socket.CMSG_SPACE(_TIMESPEC.size)
+_CONNECT_TIMEOUT_S = 60.0
+_QUERY_TIMEOUT_S = 10.0
+_QUERY_MAX = 1 << 20  # bytes of a node list answer
+
+
+def no_hub_message(channel: str, path: os.PathLike | str, detail: str = "") -> str:
+    why = f" ({detail})" if detail else ""
+    return (
+        f"no local bus hub on channel '{channel}' ({path}{why}): start one with `hil bus {channel}`, "
+        f"or use `hil run`, which starts it"
+    )
+
+
+def program_name() -> str:
+    """The default node name: the module of ``python -m MODULE``, else the script's file name."""
+    argv = getattr(sys, "orig_argv", None) or []
+    if "-m" in argv[:-1]:
+        return argv[argv.index("-m") + 1]
+    return os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else "python"
+
+
+def _connect(channel: str, hello: bytes, timeout: float) -> tuple[socket.socket, int, int]:
+    """A connected socket after a successful handshake, its node number and the hub's last seq."""
+    path = socket_path(channel)
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        try:
+            sock.connect(os.fspath(path))
+        except (FileNotFoundError, ConnectionRefusedError) as e:
+            raise TransportError(no_hub_message(channel, path, e.strerror.lower())) from None
+        except OSError as e:
+            raise TransportError(f"cannot connect to the local bus hub {path}: {e.strerror}") from None
+        sock.settimeout(timeout)
+        try:
+            sock.send(hello)
+            ack = sock.recv(64)
+        except TimeoutError:
+            raise TransportError(f"the local bus hub on '{channel}' ({path}) did not answer within {timeout:g} s") from None
+        except OSError as e:
+            raise TransportError(no_hub_message(channel, path, e.strerror.lower())) from None
+        try:
+            version, status, number, seq = wire.unpack_ack(ack)
+        except wire.WireError as e:
+            raise TransportError(f"{path}: {e}") from None
+        if version != wire.VERSION or status == wire.ST_VERSION:
+            raise TransportError(f"local bus hub {path} speaks version {version}, this node version {wire.VERSION}: "
+                                 f"restart the hub (`hil bus {channel}`) with this installation")
+        if status != wire.ST_OK:
+            raise TransportError(f"local bus hub {path} refused the handshake (status {status})")
+    except BaseException:
+        sock.close()
+        raise
+    return sock, number, seq
+
+
+def channel_nodes(channel: str, timeout: float = _QUERY_TIMEOUT_S) -> list[NodeInfo]:
+    """The nodes connected to the hub of `channel`, in joining order (a control request: no frame on the bus).
+
+    TransportError (one line) if no hub runs on the channel.
+    """
+    name = check_channel(channel)
+    sock, _, _ = _connect(name, wire.pack_hello(wire.H_QUERY, os.getpid(), 0, program_name()[:64], ""), timeout)
+    try:
+        try:
+            pkt = sock.recv(_QUERY_MAX)
+        except TimeoutError:
+            raise TransportError(f"the local bus hub on '{name}' sent no node list within {timeout:g} s") from None
+        except OSError as e:
+            raise TransportError(f"the local bus hub on '{name}': {e.strerror}") from None
+        try:
+            return wire.unpack_nodes(pkt)
+        except wire.WireError as e:
+            raise TransportError(f"the local bus hub on '{name}': {e}") from None
+    finally:
+        sock.close()
+
+
+class LocalMessage(can.Message):
+    """A received local-bus frame: can.Message plus the raw kernel stamp and the hub's sequence number."""
+
+    __slots__ = ("timestamp_ns", "seq")
+
+
+class LocalBus(can.BusABC):
+    """python-can bus on a local hub channel (see the module docstring).
+
+    rx_queue: frames this node may have unread in the hub before it loses frames (0: receive nothing);
+    name: shown by `channel_nodes` and the hub's log (default: the program name); run_id: an optional
+    string identifying the run this node belongs to (e.g. so a launcher can tell its nodes from others).
+    """
+
+    def __init__(
+        self,
+        channel: Any = DEFAULT_LOCAL_CHANNEL,
+        can_filters: can.typechecking.CanFilters | None = None,
+        receive_own_messages: bool = False,
+        fd: bool = True,
+        connect_timeout: float = _CONNECT_TIMEOUT_S,
+        rx_queue: int = DEFAULT_RX_QUEUE,
+        name: str | None = None,
+        run_id: str = "",
+        **kwargs: Any,
+    ) -> None:
+        ch = check_channel(DEFAULT_LOCAL_CHANNEL if channel is None else channel)
+        try:
+            rx_queue = int(rx_queue)  # python-can's config files and --bus-kwargs give strings
+        except (TypeError, ValueError):
+            rx_queue = -1
+        if not 0 <= rx_queue <= wire.MAX_RX_QUEUE:
+            raise TransportError(f"local bus rx_queue {rx_queue!r}: expected a frame count 0..{wire.MAX_RX_QUEUE}")
+        self.channel = ch
+        self.path = socket_path(ch)
+        self.fd = bool(fd)
+        self.receive_own_messages = bool(receive_own_messages)
+        self.rx_queue = rx_queue
+        self.name = program_name() if name is None else str(name)
+        self.run_id = str(run_id)
+        #: frames the hub dropped for this node (its queue was full) before the last frame it read
+        self.rx_dropped = 0
+        #: number of sends that found the hub's side of the socket full and had to wait for the hub
+        self.blocked_sends = 0
+        self._read = 0  # frames read from the socket
+        self._credited = 0  # last count reported to the hub
+        self._credit_step = max(1, min(_MAX_CREDIT_STEP, rx_queue // _CREDIT_STEPS))
+        self._pending: collections.deque[LocalMessage] = collections.deque()
+        self._rlock = threading.Lock()
+        flags = (wire.H_RECV_OWN if self.receive_own_messages else 0) | (wire.H_FD if self.fd else 0)
+        try:
+            hello = wire.pack_hello(flags, os.getpid(), rx_queue, self.name, self.run_id)
+        except wire.WireError as e:
+            raise TransportError(f"local bus node on '{ch}': {e}") from None
+        sock, self.node_id, _seq = _connect(ch, hello, connect_timeout)
+        sock.setblocking(False)
+        self._sock = sock
+        self._rpoll = select.poll()
+        self._rpoll.register(sock.fileno(), select.POLLIN)
+        self._wpoll = select.poll()
+        self._wpoll.register(sock.fileno(), select.POLLIN | select.POLLOUT)
+        self.channel_info = f"hil local bus '{ch}' ({self.path}), node {self.node_id}"
+        self._can_protocol = CanProtocol.CAN_FD if self.fd else CanProtocol.CAN_20
+        kwargs.pop("single_handle", None)  # python-can's CLI tools pass this
+        super().__init__(channel=ch, can_filters=can_filters, **kwargs)
+
+    # --- receiving ------------------------------------------------------------------------------------
+
+    def _read_one(self) -> LocalMessage:
+        """One frame from the socket (raises BlockingIOError if none). Call with self._rlock held."""
+        try:
+            pkt, anc, _flags, _addr = self._sock.recvmsg(wire.MAX_PACKET, _ANC_SIZE)
+        except (ConnectionResetError, BrokenPipeError):
+            pkt, anc = b"", []
+        except OSError as e:
+            if e.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
+                raise
+            raise can.CanOperationError(f"{self.channel_info}: receive failed: {e.strerror}", e.errno) from None
+        if not pkt:
+            raise can.CanOperationError(f"{self.channel_info}: the hub closed the connection (hub stopped)")
+        try:
+            kind, arb, fl, dlc, data, seq, dropped = wire.unpack_frame(pkt)
+        except wire.WireError as e:
+            raise can.CanOperationError(f"{self.channel_info}: {e} from the hub") from None
+        if kind != wire.FRAME:
+            raise can.CanOperationError(f"{self.channel_info}: unexpected packet kind {kind} from the hub")
+        self._read += 1
+        self.rx_dropped = dropped
+        if self._read - self._credited >= self._credit_step:
+            self._credit()
+        ts_ns = 0
+        for level, kind_, cdata in anc:
+            if level == socket.SOL_SOCKET and kind_ == SO_TIMESTAMPNS:
+                sec, nsec = _TIMESPEC.unpack_from(cdata)
+                ts_ns = sec * 1_000_000_000 + nsec
+        msg = LocalMessage(
+            timestamp=ts_ns / 1e9,
+            arbitration_id=arb,
+            is_extended_id=bool(fl & F_EXT),
+            is_remote_frame=bool(fl & F_RTR),
+            is_error_frame=bool(fl & F_ERR),
+            channel=self.channel,
+            dlc=dlc,
+            data=data,
+            is_fd=bool(fl & F_FD),
+            is_rx=not fl & F_ECHO,
+            bitrate_switch=bool(fl & F_BRS),
+            error_state_indicator=bool(fl & F_ESI),
+        )
+        msg.timestamp_ns = ts_ns
+        msg.seq = seq
+        return msg
+
+    def _credit(self) -> None:
+        """Tell the hub how many frames this node has read (cumulative; if the socket is full, next time)."""
+        try:
+            self._sock.send(wire.pack_control(wire.CREDIT, self._read))
+        except OSError:
+            return  # full (the hub is busy: the next read retries) or closed (the next call says so)
+        self._credited = self._read
+
+    def _drain(self) -> None:
+        """Move every frame waiting in the socket to the local queue (used while a send waits)."""
+        with self._rlock:
+            while True:
+                try:
+                    self._pending.append(self._read_one())
+                except BlockingIOError:
+                    return
+
+    def _take(self) -> can.Message | None:
+        """A frame queued during a waiting send, else one from the socket, else None (no waiting)."""
+        with self._rlock:
+            if self._pending:
+                return self._pending.popleft()
+            try:
+                return self._read_one()
+            except BlockingIOError:
+                return None
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        msg = self._take()
+        if msg is not None or (timeout is not None and timeout <= 0):
+            return msg, False
+        try:
+            events = self._rpoll.poll(None if timeout is None else timeout * 1000.0)
+        except OSError as e:
+            raise can.CanOperationError(f"{self.channel_info}: poll failed: {e.strerror}", e.errno) from None
+        return (self._take() if events else None), False
+
+    # --- sending --------------------------------------------------------------------------------------
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        data = msg.data
+        n = len(data)
+        fd = msg.is_fd
+        if n > (64 if fd else 8) or (msg.arbitration_id >> (29 if msg.is_extended_id else 11)):
+            raise ValueError(f"{self.channel_info}: invalid frame for sending: {msg}")
+        if fd and not self.fd:
+            raise can.CanOperationError(f"{self.channel_info}: CAN FD frame on a bus opened with fd=False")
+        flags = (
+            (F_EXT if msg.is_extended_id else 0)
+            | (F_FD | (F_BRS if msg.bitrate_switch else 0) | (F_ESI if msg.error_state_indicator else 0) if fd else 0)
+            | (F_ERR if msg.is_error_frame else 0)
+            | (F_RTR if msg.is_remote_frame else 0)
+        )
+        pkt = wire.pack_frame(msg.arbitration_id, flags, msg.dlc if msg.dlc <= 64 else n, bytes(data))
+        try:
+            self._sock.send(pkt)
+            return
+        except BlockingIOError:
+            pass
+        except OSError as e:
+            self._send_failed(e)
+        self._send_blocked(pkt, timeout)
+
+    def _send_blocked(self, pkt: bytes, timeout: float | None) -> None:
+        self.blocked_sends += 1
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            wait_ms = None if deadline is None else max(0.0, (deadline - time.monotonic()) * 1000.0)
+            events = self._wpoll.poll(wait_ms)
+            if not events and deadline is not None and time.monotonic() >= deadline:
+                raise can.CanOperationError(
+                    f"{self.channel_info}: send timed out after {timeout:g} s: the hub is not reading "
+                    f"(stopped or overloaded)"
+                )
+            mask = 0
+            for _fd, ev in events:
+                mask |= ev
+            if mask & select.POLLIN:
+                self._drain()
+            if mask & (select.POLLOUT | select.POLLHUP | select.POLLERR):
+                try:
+                    self._sock.send(pkt)
+                    return
+                except BlockingIOError:
+                    continue
+                except OSError as e:
+                    self._send_failed(e)
+
+    def _send_failed(self, e: OSError) -> None:
+        if e.errno in (errno.EPIPE, errno.ECONNRESET, errno.ENOTCONN):
+            raise can.CanOperationError(f"{self.channel_info}: the hub closed the connection (hub stopped)") from None
+        raise can.CanOperationError(f"{self.channel_info}: send failed: {e.strerror}", e.errno) from None
+
+    # --- misc -----------------------------------------------------------------------------------------
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
+    def shutdown(self) -> None:
+        if self._is_shutdown:
+            return
+        super().shutdown()
+        # BYE: the hub stops delivering to this node once it has forwarded everything sent before it.
+        # If the socket is full (a stopped hub) it is skipped: the hub still drains what was sent.
+        try:
+            self._sock.send(wire.pack_control(wire.BYE))
+        except OSError:
+            pass
+        self._sock.close()
+
+    @staticmethod
+    def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:
+        try:
+            return [{"interface": "hil_local", "channel": ch} for ch in list_channels()]
+        except TransportError:
+            return []

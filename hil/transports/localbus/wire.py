@@ -1,0 +1,179 @@
+"""The local bus wire format: the one place that knows the bytes (used by `bus` and `hub`, nobody else).
+
+One AF_UNIX SOCK_SEQPACKET message per packet, little endian. Every packet after the handshake starts
+with the same 24-byte header:
+
+    u32 arbitration id | u8 flags | u8 dlc | u8 data length | u8 kind | u64 seq | u64 aux | data
+
+kind:
+    FRAME   a CAN frame, both directions. node -> hub: seq = aux = 0. hub -> node: seq = the hub's
+            total-order sequence number, aux = the receiver's cumulative count of frames the hub dropped
+            for it before this one (its queue was full; like SocketCAN's SO_RXQ_OVFL counter)
+    CREDIT  node -> hub, no data: aux = the number of frames this node has read so far (cumulative); the
+            hub counts a receiver's queue as (frames accepted for it) - (its last credit)
+    BYE     node -> hub, no data: the node closes; every packet it sent before this one is delivered
+flags: 0x01 extended id, 0x02 FD, 0x04 BRS, 0x08 ESI, 0x10 error frame, 0x20 remote frame,
+       0x40 echo of the receiver's own frame (set by the hub)
+
+Handshake (the first packet of a connection, node -> hub):
+    HELLO   b"HILB" | u16 version | u16 flags | u32 pid | u32 rx_queue | u8 len(name) | u8 len(run_id)
+            | name (UTF-8) | run_id (UTF-8)
+            flags: 0x01 receive own frames, 0x02 FD frames, 0x04 query (no node: the hub answers the
+            list of nodes on the channel and closes)
+    ACK     b"HILB" | u16 version | u16 status | u32 node number | u64 last seq   (same layout in every
+            version, so a node always learns a version mismatch in words); status: 0 ok, 1 other
+            version, 2 malformed hello
+    NODES   after the ACK of a query: JSON list of `NodeInfo` dicts
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import asdict, dataclass
+
+VERSION = 2
+MAGIC = b"HILB"
+
+HEADER = struct.Struct("<IBBBBQQ")
+HEADER_SIZE = HEADER.size  # 24
+MAX_DATA = 64
+MAX_PACKET = HEADER_SIZE + MAX_DATA
+_SEQ_AUX = struct.Struct("<QQ")
+_FLAGS_AT, _KIND_AT, _SEQ_AT = 4, 7, 8  # byte offsets inside HEADER (used only in this module)
+
+FRAME, CREDIT, BYE = 0, 1, 2
+F_EXT, F_FD, F_BRS, F_ESI, F_ERR, F_RTR, F_ECHO = 0x01, 0x02, 0x04, 0x08, 0x10, 0x20, 0x40
+
+_HELLO = struct.Struct("<4sHHIIBB")
+_VERSION_PREFIX = struct.Struct("<4sH")
+ACK = struct.Struct("<4sHHIQ")
+ACK_SIZE = ACK.size
+H_RECV_OWN, H_FD, H_QUERY = 0x01, 0x02, 0x04
+ST_OK, ST_VERSION, ST_MALFORMED = 0, 1, 2
+MAX_NAME = 255  # bytes of UTF-8, name and run id each
+MAX_HELLO = _HELLO.size + 2 * MAX_NAME
+MAX_RX_QUEUE = 2**32 - 1
+
+
+class WireError(ValueError):
+    """A packet that does not follow this format."""
+
+
+# --- frames ----------------------------------------------------------------------------------------------
+
+
+def pack_frame(arbitration_id: int, flags: int, dlc: int, data: bytes) -> bytes:
+    """node -> hub frame packet (the caller has validated the frame)."""
+    return HEADER.pack(arbitration_id, flags, dlc, len(data), FRAME, 0, 0) + data
+
+
+def unpack_frame(pkt: bytes) -> tuple[int, int, int, int, bytes, int, int]:
+    """(kind, arbitration id, flags, dlc, data, seq, aux) of a packet; WireError if it is too short."""
+    if len(pkt) < HEADER_SIZE:
+        raise WireError(f"short packet of {len(pkt)} bytes")
+    arb, flags, dlc, length, kind, seq, aux = HEADER.unpack_from(pkt)
+    return kind, arb, flags, dlc, pkt[HEADER_SIZE:HEADER_SIZE + length], seq, aux
+
+
+def pack_control(kind: int, aux: int = 0) -> bytes:
+    """A CREDIT or BYE packet."""
+    return HEADER.pack(0, 0, 0, 0, kind, 0, aux)
+
+
+def peek(pkt: bytes) -> tuple[int, int, int]:
+    """(kind, flags, aux) of a node -> hub packet, without copying; WireError if too short."""
+    if len(pkt) < HEADER_SIZE:
+        raise WireError(f"short packet of {len(pkt)} bytes")
+    return pkt[_KIND_AT], pkt[_FLAGS_AT], _SEQ_AUX.unpack_from(pkt, _SEQ_AT)[1]
+
+
+def restamp(pkt: bytes, seq: int, dropped: int, echo: bool = False) -> bytes:
+    """The hub -> node copy of a node -> hub frame packet: sequence number, drop counter, echo flag."""
+    head = pkt[:_FLAGS_AT] + bytes([pkt[_FLAGS_AT] | F_ECHO]) + pkt[_FLAGS_AT + 1:_SEQ_AT] if echo else pkt[:_SEQ_AT]
+    return head + _SEQ_AUX.pack(seq, dropped) + pkt[HEADER_SIZE:]
+
+
+# --- handshake -------------------------------------------------------------------------------------------
+
+
+def _field(text: str, what: str) -> bytes:
+    b = text.encode()
+    if len(b) > MAX_NAME:
+        raise WireError(f"{what} {text[:40]!r}... is longer than {MAX_NAME} bytes")
+    return b
+
+
+def pack_hello(flags: int, pid: int, rx_queue: int, name: str, run_id: str, version: int = VERSION) -> bytes:
+    n, r = _field(name, "node name"), _field(run_id, "run id")
+    return _HELLO.pack(MAGIC, version, flags, pid, rx_queue, len(n), len(r)) + n + r
+
+
+def hello_version(pkt: bytes) -> int | None:
+    """The version a HELLO claims, None if it is not a HELLO at all (a probe, a foreign client)."""
+    if len(pkt) < _VERSION_PREFIX.size:
+        return None
+    magic, version = _VERSION_PREFIX.unpack_from(pkt)
+    return version if magic == MAGIC else None
+
+
+def unpack_hello(pkt: bytes) -> tuple[int, int, int, str, str]:
+    """(flags, pid, rx_queue, name, run_id) of a HELLO of this version; WireError if malformed."""
+    if len(pkt) < _HELLO.size:
+        raise WireError("short hello")
+    magic, version, flags, pid, rx_queue, ln, lr = _HELLO.unpack_from(pkt)
+    if magic != MAGIC or version != VERSION or len(pkt) != _HELLO.size + ln + lr:
+        raise WireError("malformed hello")
+    try:
+        name = pkt[_HELLO.size:_HELLO.size + ln].decode()
+        run_id = pkt[_HELLO.size + ln:].decode()
+    except UnicodeDecodeError:
+        raise WireError("hello name or run id is not UTF-8") from None
+    return flags, pid, rx_queue, name, run_id
+
+
+def pack_ack(status: int, number: int, seq: int) -> bytes:
+    return ACK.pack(MAGIC, VERSION, status, number, seq)
+
+
+def unpack_ack(pkt: bytes) -> tuple[int, int, int, int]:
+    """(version, status, node number, last seq); WireError if it is not an ACK."""
+    if len(pkt) != ACK.size or not pkt.startswith(MAGIC):
+        raise WireError("not a hil local bus hub (bad handshake)")
+    _, version, status, number, seq = ACK.unpack(pkt)
+    return version, status, number, seq
+
+
+# --- node list (answer to a query) -----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class NodeInfo:
+    """One node on a channel as the hub sees it.
+
+    delivered: frames the hub accepted into this node's queue; dropped: frames it dropped for this node
+    because that queue was full (delivered + dropped = every frame addressed to the node); queued: of
+    the delivered, those the node has not read yet as far as the hub knows (nodes report what they read
+    in steps, so this may be a little high); sent: frames this node sent.
+    """
+
+    number: int
+    pid: int
+    name: str
+    run_id: str
+    rx_queue: int
+    sent: int
+    delivered: int
+    dropped: int
+    queued: int
+
+
+def pack_nodes(nodes: list[NodeInfo]) -> bytes:
+    return json.dumps([asdict(n) for n in nodes]).encode()
+
+
+def unpack_nodes(pkt: bytes) -> list[NodeInfo]:
+    try:
+        return [NodeInfo(**d) for d in json.loads(pkt)]
+    except (ValueError, TypeError) as e:
+        raise WireError(f"bad node list from the hub: {e}") from None
