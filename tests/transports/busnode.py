@@ -1,19 +1,21 @@
 """A bus node run as a separate process by the transport tests (not a test module).
 
     python tests/transports/busnode.py --transport local --channel CH --id 0x101 --count N --expect M
-        [--mode interleave|send-first] [--slow-every K] [--fd] [--ext]
+        [--mode interleave|send-first] [--slow-every K] [--fd] [--ext] [--rx-queue N] [--abrupt]
 
 Protocol on stdin/stdout: opens the bus, prints READY, waits for a GO line, then sends `count` frames
 (id, data = u32 counter + u32 id) and receives until `expect` frames came in (`interleave`: polls for
 frames between sends; `send-first`: sends everything before reading anything). Then prints one JSON
-line: {"got": [[seq, id, counter], ...], "blocked": n} and exits. `--slow-every K` makes the receiver
-slow (a short pause every K frames), to exercise back-pressure; nothing is asserted on time.
+line: {"got": [[seq, id, counter], ...], "blocked": n, "rx_dropped": n} and exits. `--slow-every K` makes
+the receiver slow (a short pause every K frames); nothing is asserted on time. `--abrupt` exits without
+closing the bus (no BYE: the kernel closes the socket, with the frames it did not read still queued).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -36,8 +38,12 @@ def main() -> int:
     p.add_argument("--slow-every", type=int, default=0)
     p.add_argument("--fd", action="store_true")
     p.add_argument("--ext", action="store_true")
+    p.add_argument("--rx-queue", type=int, default=None)
+    p.add_argument("--abrupt", action="store_true")
     a = p.parse_args()
     kw = {"fd": True} if a.transport in ("socketcan", "local") else {}
+    if a.rx_queue is not None:
+        kw["rx_queue"] = a.rx_queue
     bus = open_bus(a.transport, a.channel, **kw)
     print("READY", flush=True)
     if sys.stdin.readline().strip() != "GO":
@@ -63,7 +69,10 @@ def main() -> int:
         if m is None:
             break
         take(m)
-    print(json.dumps({"got": got, "blocked": getattr(bus, "blocked_sends", -1)}), flush=True)
+    print(json.dumps({"got": got, "blocked": getattr(bus, "blocked_sends", -1),
+                      "rx_dropped": getattr(bus, "rx_dropped", -1)}), flush=True)
+    if a.abrupt:
+        os._exit(0)
     bus.shutdown()
     return 0
 
