@@ -12,6 +12,8 @@ import os
 import re
 import signal
 import socket
+import subprocess
+import sys
 import threading
 
 import can
@@ -271,3 +273,38 @@ def test_hil_bus_cli_takes_verbose():
     args = build_parser().parse_args(["bus", "ch1", "-v"])
     assert (args.channel, args.verbose, args.ready_fd) == ("ch1", True, None)
     assert build_parser().parse_args(["bus"]).channel == "hil0"
+
+
+def test_a_paused_can_logger_loses_only_its_own_frames(hub, channel):
+    """Issue 8: a paused `python -m can.logger` used to stall the bus. Now it only loses its own frames,
+    counted; its queue size and name come through python-can's --bus-kwargs."""
+    proc = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "hil_local", "-c", channel, "--bus-kwargs",
+                             "rx_queue=50", "name=paused-logger"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    out = LineReader(proc.stdout)
+    try:
+        lines: list[str] = []
+        while not any("Connected to LocalBus" in ln for ln in lines):
+            line = out.line(60)
+            assert line, f"can.logger did not connect: {lines} {proc.stderr.read() if proc.poll() is not None else ''}"
+            lines.append(line)
+        os.kill(proc.pid, signal.SIGSTOP)
+        os.waitid(os.P_PID, proc.pid, os.WSTOPPED)
+        try:
+            with LocalBus(channel, name="firmware") as tx, LocalBus(channel, name="plant") as rx:
+                for i in range(500):
+                    tx.send(_frame(i))
+                assert [_counter(m) for m in _recv_n(rx, 500)] == list(range(500))
+                info = _by_name(channel)
+        finally:
+            os.kill(proc.pid, signal.SIGCONT)
+        logger = info["paused-logger"]
+        assert (logger.rx_queue, logger.delivered, logger.dropped, logger.pid) == (50, 50, 450, proc.pid)
+        assert info["plant"].dropped == 0 and info["firmware"].sent == 500
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()

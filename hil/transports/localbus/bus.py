@@ -181,7 +181,7 @@ class LocalBus(can.BusABC):
         self.fd = bool(fd)
         self.receive_own_messages = bool(receive_own_messages)
         self.rx_queue = rx_queue
-        self.name = program_name() if name is None else str(name)
+        self.name = program_name()[:64] if name is None else str(name)
         self.run_id = str(run_id)
         #: frames the hub dropped for this node (its queue was full) before the last frame it read
         self.rx_dropped = 0
