@@ -49,6 +49,15 @@ def test_virtual_in_process():
         assert b.recv(5).arbitration_id == 0x80
 
 
+def test_local_bus_options_pass_through_every_transport(hub, channel):
+    """A launcher may pass rx_queue / name / run_id whatever the transport: the local bus uses them,
+    python-can's other buses ignore them."""
+    kw = {"rx_queue": 5, "name": "plant", "run_id": "r1"}
+    with sel.open_bus("local", channel, **kw) as a, sel.open_bus("virtual", "selftest2", **kw) as v:
+        assert (a.rx_queue, a.name, a.run_id) == (5, "plant", "r1")
+        v.send(can.Message(arbitration_id=0x80, is_extended_id=False, data=b""))
+
+
 def test_local_through_open_bus(hub, channel):
     with sel.open_bus("local", channel) as a, sel.open_bus("auto" if not sel.vcan_status("vcan0")[0] else "local",
                                                           channel) as b:
