@@ -348,7 +348,7 @@ class Supervisor:
 
     def _start_hub(self, fifo):
         from ..transports import hub_running
-        from ..transports.hub import HubProcess
+        from ..transports.localbus import HubProcess
 
         if not self.private and hub_running(self.channel):
             return contextlib.nullcontext()  # joining a hub somebody started (`hil bus`): not ours to stop
