@@ -113,7 +113,11 @@ class Recorder:
                 pass
             self.sock.settimeout(0.1)
         if self.bus is None and self.transport:
-            self.bus = open_bus(self.transport, self.channel)
+            from ..transports.localbus import RECORDER_RX_QUEUE
+
+            # a queue deep enough that a chunk flush never costs frames (and never back-pressures anyone)
+            self.bus = open_bus(self.transport, self.channel, name="recorder", rx_queue=RECORDER_RX_QUEUE,
+                                run_id=os.environ.get("HIL_RUN_ID"))  # fmt: skip
         w = self.writer = TraceWriter(self.out, layout=self.layout, flush_interval_s=self.flush_interval_s)
         frame_id = str(self.channel if self.channel is not None else (self.transport or "bus"))
         self.frames = FrameRecorder(w, self.layout, self.scaling, frame_id)
@@ -173,9 +177,14 @@ class Recorder:
             for m, st in early:
                 self.frames.record(m, max(0, st - self._offset_ns - self.t0_ns), st)
         fr = self.frames
+        rx_dropped = int(getattr(self.bus, "rx_dropped", 0) or 0)  # the local bus counts what our queue lost
         self.stats = {"frames": fr.frames, "undecoded_frames": fr.undecoded, "side_messages": self.side_messages,
-                      "bad_datagrams": self.bad_datagrams}  # fmt: skip
+                      "bad_datagrams": self.bad_datagrams, "bus_frames_dropped": rx_dropped}  # fmt: skip
         w = self.writer
+        if rx_dropped:
+            w.write(sc.EVENT, self._now_log_ns(), {"level": "warning", "source": "recorder",
+                                                   "text": f"the recorder's receive queue lost {rx_dropped} bus frames: "
+                                                           f"the trace misses them (the run itself did not)"})  # fmt: skip
         w.metadata("recorder", {k: str(v) for k, v in self.stats.items()})
         side = {name: {"sent": s, "dropped": d} for name, (s, d) in self.reports.items()}
         w.metadata("side_channel", {name: f'{{"sent": {v["sent"]}, "dropped": {v["dropped"]}}}' for name, v in side.items()})

@@ -15,6 +15,7 @@ from ..protocol.from_config import layout_of  # noqa: F401 - the nodes' layout r
 PLANT_LOG = "plant.log.npz"
 FIRMWARE_LOG = "firmware.log.npz"
 
+RX_DROPPED = "rx_dropped"  # Anomalies key: frames this node's receive queue lost (the local bus counts them)
 MAX_ANOMALY_EVENTS = 200  # the first ones are kept with their time; every one is counted
 
 
@@ -37,19 +38,30 @@ class Anomalies:
         if len(self.events) < MAX_ANOMALY_EVENTS:
             self.events.append((t_ns, kind, cob_id))
 
-    def counts(self) -> dict[str, int]:
-        return dict(self._counts)
+    def counts(self, bus=None) -> dict[str, int]:
+        """The counts, with the receive-queue drops of `bus` where it counts them."""
+        out = dict(self._counts)
+        dropped = int(getattr(bus, "rx_dropped", 0) or 0)
+        if dropped:
+            out[RX_DROPPED] = dropped
+        return out
 
     def __bool__(self) -> bool:
         return bool(self._counts)
 
 
-def open_bus(transport: str, channel: str, cfg: RunConfig, fd: bool, **extra):
+RUN_ID_ENV = "HIL_RUN_ID"  # set by `hil run` for its children: the local bus hub lists each node's run
+
+
+def open_bus(transport: str, channel: str, cfg: RunConfig, fd: bool, *, name: str | None = None, **extra):
+    """The node's bus; on the local bus it says who it is (name, this run's id) and gets its own receive
+    queue (transports that have none ignore these)."""
     from ..transports import TransportError
     from ..transports.select import open_bus as _open
 
+    ident = {"name": name, "run_id": os.environ.get(RUN_ID_ENV)} if name else {}
     try:
-        return _open(transport, channel, fd=fd, **cfg.bus.options, **extra)
+        return _open(transport, channel, fd=fd, **cfg.bus.options, **ident, **extra)
     except TransportError as e:
         raise HilError(str(e)) from None
 
@@ -66,7 +78,7 @@ def start_node(role: str, cfg: RunConfig, transport: str, channel: str, mode: st
     import sys
 
     out.mkdir(parents=True, exist_ok=True)
-    bus = open_bus(transport, channel, cfg, fd=cfg.bus.fd)
+    bus = open_bus(transport, channel, cfg, fd=cfg.bus.fd, name=role)
     try:
         node = make(bus)
         for w in realtime_setup(mode, cpu, fifo):

@@ -74,18 +74,22 @@ class FirmwareNode:
         self.anomalies = common.Anomalies()
         self.t_bus = 0  # the schedule time of the current tick (anomaly events)
 
-    def wait_for_drives(self, timeout_s: float) -> None:
+    def wait_for_drives(self, timeout_s: float) -> bool:
+        """True once every drive's heartbeat was seen; False if stopped meanwhile (nothing to report)."""
         want = set(self.heartbeat_ids)
         seen: set[int] = set()
         deadline = time.monotonic() + timeout_s
         while seen != want:
+            if self.stop_requested:
+                return False
             left = deadline - time.monotonic()
-            if left <= 0 or self.stop_requested:
+            if left <= 0:
                 missing = ", ".join(f"0x{c:03X}" for c in sorted(want - seen))
                 raise HilError(f"no heartbeat from the plant's drives ({missing}) within {timeout_s:g} s: is `hil plant` running on this bus?")
             msg = self.bus.recv(min(left, POLL_S))
             if msg is not None and msg.arbitration_id in want and not msg.is_extended_id:
                 seen.add(msg.arbitration_id)
+        return True
 
     def _collect(self, timeout_ns: int | None, lockstep_timeout_s: float | None = None) -> bool:
         """Read frames until the TPDO set is complete; False on timeout (real time) or stop request.
@@ -215,7 +219,8 @@ class FirmwareNode:
     def run(self) -> None:
         """Handshake, the run in this node's mode, then NMT stop."""
         r = self.cfg.run
-        self.wait_for_drives(r.handshake_timeout_s)
+        if not self.wait_for_drives(r.handshake_timeout_s):
+            return
         try:
             if self.mode == "lockstep":
                 self.run_lockstep(r.lockstep_timeout_s)
@@ -235,7 +240,7 @@ class FirmwareNode:
             self.core, ticks_planned=self.n_ticks, tick_k=_i64(self.tick_k), sync_tx_mono=_i64(self.sync_tx),
             lateness_ns=_i64(self.lateness), computed_k=_i64(self.computed_k), compute_lower_ns=_i64(self.compute_lower),
             compute_upper_ns=_i64(self.compute_upper), overruns=self.overruns, missed_feedback=self.missed_feedback,
-            stale_feedback=self.stale_feedback, anomalies=self.anomalies.counts(),
+            stale_feedback=self.stale_feedback, anomalies=self.anomalies.counts(self.bus),
         )  # fmt: skip
 
 

@@ -239,12 +239,26 @@ class _Signals:
 
 def private_channel() -> str:
     """A fresh channel name for one run's own hub (runs never meet by accident)."""
-    return f"run-{os.getpid()}-{secrets.token_hex(3)}"
+    from ..transports import unique_channel
+
+    return unique_channel("run")
 
 
-def _check_channel_free(transport: str, channel: str, cfg: RunConfig, fd: bool) -> None:
-    """A shared channel that carries another run's SYNC or heartbeats: refuse with one line."""
+def _check_channel_free(transport: str, channel: str, cfg: RunConfig, fd: bool, run_id: str) -> None:
+    """A shared channel with another run's nodes on it (the local hub lists them), or carrying SYNC or
+    heartbeat frames: refuse with one line naming it."""
     from ..protocol.codec import COB_SYNC
+
+    if transport == "local":
+        from ..transports import hub_running
+        from ..transports.localbus import channel_nodes
+
+        if hub_running(channel):
+            others = [n for n in channel_nodes(channel) if n.run_id and n.run_id != run_id]
+            if others:
+                who = ", ".join(f"{n.name} (pid {n.pid})" for n in others)
+                raise HilError(f"channel {channel!r} is in use by another run ({others[0].run_id}): {who}; use "
+                               f"another --channel, or none for a private one")  # fmt: skip
 
     bus = common.open_bus(transport, channel, cfg, fd=fd)
     try:
@@ -297,6 +311,7 @@ class Supervisor:
         self.counter: FrameCounter | None = None
         self.nodes: list[Child] = []
         self.t_start: float | None = None
+        self.run_id = f"{os.getpid()}-{secrets.token_hex(4)}"
 
     def run(self, cfg_file: Path, design_file: Path) -> dict[str, Any]:
         cfg = self.cfg
@@ -308,15 +323,18 @@ class Supervisor:
             try:
                 try:
                     os.environ[lifeline.ENV] = str(os.getpid())  # hub and recorder die with us too
+                    os.environ[common.RUN_ID_ENV] = self.run_id  # every node says which run it belongs to
                     stack.callback(os.environ.pop, lifeline.ENV, None)
+                    stack.callback(os.environ.pop, common.RUN_ID_ENV, None)
                     if self.transport == "local":
                         self.hub = stack.enter_context(self._start_hub(fifo))
                     if not self.private:
-                        _check_channel_free(self.transport, self.channel, cfg, self.layout.name == "fd")
+                        _check_channel_free(self.transport, self.channel, cfg, self.layout.name == "fd", self.run_id)
                     if cfg.run.trace:
                         self.rec = self._start_recorder(fifo)
                         stack.callback(self._stop_recorder)
-                    listen = common.open_bus(self.transport, self.channel, cfg, fd=self.layout.name == "fd")
+                    listen = common.open_bus(self.transport, self.channel, cfg, fd=self.layout.name == "fd",
+                                             name="hil run (frame counter)")  # fmt: skip
                     self.counter = stack.enter_context(FrameCounter(listen))
                     nodes = contextlib.ExitStack()
                     stack.enter_context(nodes)
@@ -432,6 +450,17 @@ class Supervisor:
 
     # --- the end
 
+    def _listener_drops(self) -> dict[str, int]:
+        """Frames the run's own listeners (recorder, frame counter) lost from their receive queues."""
+        if self.transport != "local":
+            return {}
+        from ..transports.localbus import channel_nodes
+
+        try:
+            return {n.name: n.dropped for n in channel_nodes(self.channel) if n.dropped and n.run_id == self.run_id}
+        except Exception:  # noqa: BLE001 - the hub is gone (that failure is reported on its own)
+            return {}
+
     def _finish(self, failure: str | None, interrupted: Interrupted | None) -> dict[str, Any]:
         out, cfg = self.out, self.cfg
         if failure is None and self.rec is not None and self.rec.proc is not None and self.rec.proc.proc.poll() is not None:
@@ -448,7 +477,8 @@ class Supervisor:
                 extra.update(interrupted_by=signal.Signals(interrupted.signum).name, exit_status=interrupted.exit_status)
             summary, ts = collect(cfg, self.design, out, self.mode, self.transport, self.channel, self.load,
                                   self.counter.drain().per_id() if self.counter else {}, P, F,
-                                  stopped=interrupted is not None or failure is not None, run_extra=extra)  # fmt: skip
+                                  stopped=interrupted is not None or failure is not None, run_extra=extra,
+                                  listener_drops=self._listener_drops())  # fmt: skip
         if self.rec is not None:
             events = []
             if failure:
@@ -575,7 +605,8 @@ def bus_load(cfg: RunConfig, layout, mode: str) -> dict[str, Any]:
 
 
 def collect(cfg, design, out: Path, mode, transport, channel, load, counts: dict[str, int], P, F,
-            stopped: bool, run_extra: dict[str, Any] | None = None) -> tuple[dict[str, Any], dict]:  # fmt: skip
+            stopped: bool, run_extra: dict[str, Any] | None = None,
+            listener_drops: dict[str, int] | None = None) -> tuple[dict[str, Any], dict]:  # fmt: skip
     """The summary and time series of a bus run from the nodes' logs (written to out)."""
     ts = results.timeseries(cfg, P, F)
     # a stopped run is summarized over what ran (the plant stops where it was)
@@ -584,7 +615,11 @@ def collect(cfg, design, out: Path, mode, transport, channel, load, counts: dict
     summary["run"] = {"mode": mode, "transport": transport, "channel": channel, "interrupted": bool(stopped),
                       "ticks_planned": int(F.ticks_planned), "ticks_executed": int(F.tick_k.size), **(run_extra or {})}  # fmt: skip
     summary["timing"] = report.timing(cfg, P, F)
-    summary["bus"] = {**load, "frames_per_id": counts, "ignored_frames": {"plant": P.anomalies, "firmware": F.anomalies}}
+    ignored = {"plant": dict(P.anomalies), "firmware": dict(F.anomalies)}
+    # frames a receive queue lost (local bus, per node: as SocketCAN's per-socket drops)
+    dropped = {node: c.pop(common.RX_DROPPED, 0) for node, c in ignored.items()}
+    dropped.update(listener_drops or {})
+    summary["bus"] = {**load, "frames_per_id": counts, "ignored_frames": ignored, "dropped_frames": dropped}
     results.finalize(summary, cfg)
     results.write_outputs(out, cfg, ts, summary, "npz")
     return summary, ts

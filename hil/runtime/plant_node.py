@@ -202,7 +202,7 @@ class PlantNode:
         from .firmware_node import _i64
 
         return PlantLog.of(self.truth, sync_rx_mono=_i64(self.sync_rx), apply_mono=_i64(self.apply_wall),
-                           frames_in=self.frames_in, anomalies=self.anomalies.counts())  # fmt: skip
+                           frames_in=self.frames_in, anomalies=self.anomalies.counts(self.bus))  # fmt: skip
 
 
 def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, ready_fd: int | None,

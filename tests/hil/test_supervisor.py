@@ -86,21 +86,28 @@ def hub_pid() -> int | None:
             env = (d / "environ").read_bytes()
         except OSError:
             continue
-        if "hil.transports" in text and "hub" in text and f"HIL_BUS_DIR={bus_dir}".encode() in env:
+        if "hil.transports.localbus" in text and f"HIL_BUS_DIR={bus_dir}".encode() in env:
             return int(d.name)
     return None
 
 
+def ticking(out: Path) -> bool:
+    """The recorder has flushed SYNC frames: the nodes are past the handshake, exchanging frames."""
+    try:
+        return any(m.arbitration_id == 0x080 for m in read_trace(out / "trace.mcap").frames())
+    except Exception:  # noqa: BLE001 - not written yet
+        return False
+
+
 def wait_running(p: subprocess.Popen, out: Path, roles=("plant", "firmware", "recorder")) -> dict[str, int]:
-    """Until every role runs and the firmware has been ticking for a moment (its SYNCs are in the trace)."""
+    """Until every role runs and the firmware is ticking (its SYNCs are in the trace)."""
     end = time.monotonic() + HANG_S
     while time.monotonic() < end:
         assert p.poll() is None, p.communicate()
         procs = processes_of(out)
-        if all(r in procs for r in roles) and (out / "trace.mcap").exists():
-            time.sleep(1.5)  # past the handshake: the nodes are exchanging frames
+        if all(r in procs for r in roles) and (out / "trace.mcap").exists() and ticking(out):
             return processes_of(out)
-        time.sleep(0.1)
+        time.sleep(0.2)
     raise AssertionError("the run did not start")
 
 

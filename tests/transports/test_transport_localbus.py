@@ -10,7 +10,7 @@ import time
 
 import can
 import pytest
-from conftest import LineReader
+from transport_testlib import LineReader
 
 from hil.protocol import Layout
 from hil.transports import TransportError, hub_running, list_channels, runtime_dir, socket_path

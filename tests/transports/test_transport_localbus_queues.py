@@ -18,9 +18,9 @@ import threading
 
 import can
 import pytest
-from conftest import LineReader
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from transport_testlib import LineReader
 
 from hil.cli import build_parser
 from hil.transports import TransportError, check_channel, socket_path, unique_channel

@@ -11,7 +11,7 @@ import os
 
 import can
 import pytest
-from conftest import Nodes
+from transport_testlib import Nodes
 
 from hil.protocol import Layout
 from hil.transports import TransportError
