@@ -18,6 +18,7 @@ from typing import Any
 import yaml
 
 from .errors import ConfigError
+from .protocol.codec import DEFAULT_BITRATE
 from .schema import Field, validate
 from .schemes import REGISTRY
 
@@ -171,7 +172,7 @@ SCHEMA = F(
             children={
                 "transport": F("str", default="auto", doc="auto | socketcan | local | virtual | any python-can interface"),
                 "channel": F("str", default=None, nullable=True, doc="default vcan0 (socketcan) / hil0 (local)"),
-                "bitrate": F("int", default=1_000_000, minimum=1),
+                "bitrate": F("int", default=DEFAULT_BITRATE, minimum=1),
                 "data_bitrate": F("int", default=None, nullable=True, minimum=1, doc="CAN FD data phase"),
                 "layout": F("enum", choices=("cia402", "packed", "fd"), default="cia402"),
                 "actuation": F("enum", choices=("on_receipt", "next_sync"), default="on_receipt",

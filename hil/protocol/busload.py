@@ -28,13 +28,10 @@ EMCY frames are event-driven and not counted. Load = bus-busy time per period / 
 
 from __future__ import annotations
 
-import argparse
-import sys
-from collections.abc import Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 
-from .codec import CodecError, FrameSpec
+from .codec import DEFAULT_BITRATE, CodecError, FrameSpec
 from .layout import LAYOUTS, Layout, pick_widths
 
 HEARTBEAT_PERIOD_NS = 100_000_000  # 100 ms, a common CiA 301 producer heartbeat time
@@ -175,7 +172,7 @@ def _mbit(rate: int) -> str:
     return f"{rate / 1e6:g}"
 
 
-def bus_load(layout: Layout, period_ns: int, bitrate: int = 1_000_000, data_bitrate: int | None = None, *,
+def bus_load(layout: Layout, period_ns: int, bitrate: int = DEFAULT_BITRATE, data_bitrate: int | None = None, *,
              time_frame: bool = False, heartbeat_period_ns: int | None = HEARTBEAT_PERIOD_NS) -> BusLoad:
     """Bus load of `layout` sampled every `period_ns` (the lower loop) at `bitrate` (and FD `data_bitrate`)."""
     for name, v in (("period_ns", period_ns), ("bitrate", bitrate)):
@@ -202,7 +199,7 @@ def bus_load(layout: Layout, period_ns: int, bitrate: int = 1_000_000, data_bitr
     return BusLoad(layout, period_ns, bitrate, dbr, time_frame, heartbeat_period_ns, tuple(loads))
 
 
-def compare(n_joints: int, period_ns: int, bitrate: int = 1_000_000, data_bitrate: int | None = None, *,
+def compare(n_joints: int, period_ns: int, bitrate: int = DEFAULT_BITRATE, data_bitrate: int | None = None, *,
             widths: dict[str, dict[str, int]] | None = None,
             max_counts: tuple[int, int, int] | None = None, **kw) -> dict[str, BusLoad]:
     """Bus load of every layout for one setup. Widths per layout: `widths[layout]`, or picked from
@@ -230,45 +227,3 @@ def advise(load: BusLoad, alternatives: dict[str, BusLoad] | None = None) -> str
             if name != load.layout.name:
                 lines.append(f"  alternative: {alt.headline()}")
     return "\n".join(lines)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m hil.protocol.busload",
-                                description="CAN bus load of the hil frame layouts")
-    p.add_argument("--joints", type=int, required=True)
-    p.add_argument("--period-us", type=float, required=True, help="lower-loop period (one SYNC per period)")
-    p.add_argument("--bitrate", type=int, default=1_000_000)
-    p.add_argument("--data-bitrate", type=int, default=None, help="CAN FD data-phase bit rate (default: --bitrate)")
-    p.add_argument("--layout", choices=(*LAYOUTS, "all"), default="all")
-    p.add_argument("--pos-bits", type=int)
-    p.add_argument("--vel-bits", type=int)
-    p.add_argument("--torque-bits", type=int)
-    p.add_argument("--max-counts", type=int, nargs=3, metavar=("POS", "VEL", "TORQUE"),
-                   help="largest |counts|: widths are picked per layout")
-    p.add_argument("--time-frame", action="store_true", help="include the TIME frame (lockstep mode)")
-    p.add_argument("--heartbeat-ms", type=float, default=HEARTBEAT_PERIOD_NS / 1e6, help="0: no heartbeats")
-    p.add_argument("--detail", action="store_true", help="per-frame table")
-    a = p.parse_args(argv)
-    try:
-        period_ns = round(a.period_us * 1000)
-        kw = {"time_frame": a.time_frame, "heartbeat_period_ns": round(a.heartbeat_ms * 1e6) or None}
-        explicit = {k: v for k, v in (("pos_bits", a.pos_bits), ("vel_bits", a.vel_bits),
-                                      ("torque_bits", a.torque_bits)) if v is not None}
-        widths = None
-        if explicit:
-            base = {"pos_bits": 32, "vel_bits": 32, "torque_bits": 16}
-            widths = {name: {**(pick_widths(*a.max_counts, layout=name) if a.max_counts else base), **explicit}
-                      for name in LAYOUTS}
-        loads = compare(a.joints, period_ns, a.bitrate, a.data_bitrate, widths=widths,
-                        max_counts=tuple(a.max_counts) if a.max_counts else None, **kw)
-    except CodecError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    names = LAYOUTS if a.layout == "all" else (a.layout,)
-    for name in names:
-        print(loads[name].table() if a.detail else advise(loads[name], loads if a.layout != "all" else None))
-    return 0 if a.layout == "all" or loads[a.layout].fits else 1
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

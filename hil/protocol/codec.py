@@ -27,6 +27,8 @@ from typing import NamedTuple
 
 # --- CANopen (CiA 301) / CiA 402 constants -------------------------------------------------------
 
+DEFAULT_BITRATE = 1_000_000  # bit/s: classic CAN's usual rate, the default of every layout and tool here
+
 COB_SYNC = 0x080
 COB_TIME = 0x100
 COB_EMCY_BASE = 0x080  # + node id

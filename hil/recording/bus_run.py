@@ -43,7 +43,7 @@ class BusRunRecording:
 
     @classmethod
     def start(cls, out_dir: str | Path, cfg, *, transport: str, channel: str | None, mode: str,
-              t0_ns: int | None = None, timeout: float = 60.0) -> BusRunRecording:  # fmt: skip
+              t0_ns: int | None = None, timeout: float = 120.0) -> BusRunRecording:  # fmt: skip
         from ..config import dump  # noqa: PLC0415
 
         # a short private directory: AF_UNIX socket paths are limited to 107 bytes

@@ -15,8 +15,8 @@ from collections.abc import Mapping
 
 from ..errors import ConfigError
 from ..protocol import CodecError, Layout, Scaling, pick_widths
+from ..protocol.codec import DEFAULT_BITRATE
 
-DEFAULT_BITRATE = 1_000_000
 _WIDTH_KEYS = ("pos_bits", "vel_bits", "torque_bits")
 
 

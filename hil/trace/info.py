@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..protocol.busload import frame_bits
-from ..protocol.codec import COMMAND, FEEDBACK, SYNC, CodecError
+from ..protocol.codec import COMMAND, DEFAULT_BITRATE, FEEDBACK, SYNC, CodecError
 from ..recording import schemas as sc
 from ..recording.reader import Trace
 from .common import FrameClassifier, flag_count, fmt, fmt_stats, id_text, missed_feedback, percentiles
@@ -49,7 +49,7 @@ def frame_stats(trace: Trace) -> dict[str, Any]:
     frames = trace.topic(sc.FRAMES)
     cls = FrameClassifier(trace)
     proto = trace.metadata.get("protocol", {})
-    bitrate = int(proto.get("bitrate", 1_000_000))
+    bitrate = int(proto.get("bitrate", DEFAULT_BITRATE))
     data_bitrate = int(proto.get("data_bitrate", bitrate))
     lay = cls.layout
     n_fb = len(lay.feedback_frames) if lay is not None else None

@@ -6,8 +6,9 @@ from fractions import Fraction
 
 import pytest
 
+from hil.cli.busload import main
 from hil.protocol import Layout, Scaling, pick_widths
-from hil.protocol.busload import advise, bus_load, compare, frame_bits, frame_time_ns, main
+from hil.protocol.busload import advise, bus_load, compare, frame_bits, frame_time_ns
 
 
 @pytest.mark.parametrize("n, worst, plain", [(0, 55, 47), (1, 65, 55), (2, 75, 63), (4, 95, 79), (6, 115, 95),
