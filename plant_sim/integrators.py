@@ -101,6 +101,14 @@ def make_stepper(name: str, model: ArmModel, phi: Vector, friction: Sequence[flo
     b = _normalise_friction(model, friction)
     phi = tuple(float(x) for x in phi)
     n = model.n
+    if name == "rk4" and b is None:
+        # the model's bound kernel (no per-call phi unpacking, tuple building or attribute lookups)
+        kernel = model.accel_kernel(phi)
+        if kernel is not None:
+            if model.name == "three_dof":
+                return _rk4_three_dof(kernel)
+            if model.name == "two_link_planar":
+                return _rk4_two_link(kernel)
     if name == "rk4" and n == 3:
         return _rk4_3(model, phi, b)
     if name == "rk4" and n == 2:
@@ -232,6 +240,72 @@ def _rk4_2(model: ArmModel, phi: tuple[float, ...], b: tuple[float, ...] | None)
         y1 = v1 + h * c1
         uu = (u0 - f0 * y0, u1 - f1 * y1) if has_f else u
         d0, d1 = acc(phi, (q0 + h * x0, q1 + h * x1), (y0, y1), uu)
+        h6 = h / 6.0
+        return (
+            [q0 + h6 * (v0 + 2.0 * w0 + 2.0 * x0 + y0), q1 + h6 * (v1 + 2.0 * w1 + 2.0 * x1 + y1)],
+            [v0 + h6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0), v1 + h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)],
+        )
+
+    return step
+
+
+# Steppers over a model's accel_kernel (see ArmModel.accel_kernel): the same stages as rk4_step,
+# operation by operation, with the state unpacked once per step.  Neither arm's dynamics depend on
+# q0 (the base joint's angle), so the stages' q0 values are not formed; q0 advances in the final sum.
+
+
+def _rk4_three_dof(acc) -> Stepper:
+    def step(q: Vector, dq: Vector, u: Vector, h: float) -> State:
+        hh = 0.5 * h
+        q0, q1, q2 = q
+        v0, v1, v2 = dq
+        u0, u1, u2 = u
+        a0, a1, a2 = acc(q1, q2, v0, v1, v2, u0, u1, u2)
+        w0 = v0 + hh * a0
+        w1 = v1 + hh * a1
+        w2 = v2 + hh * a2
+        b0, b1, b2 = acc(q1 + hh * v1, q2 + hh * v2, w0, w1, w2, u0, u1, u2)
+        x0 = v0 + hh * b0
+        x1 = v1 + hh * b1
+        x2 = v2 + hh * b2
+        c0, c1, c2 = acc(q1 + hh * w1, q2 + hh * w2, x0, x1, x2, u0, u1, u2)
+        y0 = v0 + h * c0
+        y1 = v1 + h * c1
+        y2 = v2 + h * c2
+        d0, d1, d2 = acc(q1 + h * x1, q2 + h * x2, y0, y1, y2, u0, u1, u2)
+        h6 = h / 6.0
+        return (
+            [
+                q0 + h6 * (v0 + 2.0 * w0 + 2.0 * x0 + y0),
+                q1 + h6 * (v1 + 2.0 * w1 + 2.0 * x1 + y1),
+                q2 + h6 * (v2 + 2.0 * w2 + 2.0 * x2 + y2),
+            ],
+            [
+                v0 + h6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0),
+                v1 + h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1),
+                v2 + h6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2),
+            ],
+        )
+
+    return step
+
+
+def _rk4_two_link(acc) -> Stepper:
+    def step(q: Vector, dq: Vector, u: Vector, h: float) -> State:
+        hh = 0.5 * h
+        q0, q1 = q
+        v0, v1 = dq
+        u0, u1 = u
+        a0, a1 = acc(q1, v0, v1, u0, u1)
+        w0 = v0 + hh * a0
+        w1 = v1 + hh * a1
+        b0, b1 = acc(q1 + hh * v1, w0, w1, u0, u1)
+        x0 = v0 + hh * b0
+        x1 = v1 + hh * b1
+        c0, c1 = acc(q1 + hh * w1, x0, x1, u0, u1)
+        y0 = v0 + h * c0
+        y1 = v1 + h * c1
+        d0, d1 = acc(q1 + h * x1, y0, y1, u0, u1)
         h6 = h / 6.0
         return (
             [q0 + h6 * (v0 + 2.0 * w0 + 2.0 * x0 + y0), q1 + h6 * (v1 + 2.0 * w1 + 2.0 * x1 + y1)],

@@ -54,6 +54,12 @@ class ArmModel:
         h = self.bias(phi, q, dq)
         return solve(self.mass_matrix(phi, q), [ui - hi for ui, hi in zip(u, h, strict=True)])
 
+    def accel_kernel(self, phi: Vector):
+        """`accel` with phi bound and flat float arguments, bit-identical to it, for the integrator's
+        inner loop; None if the model has none (the integrator then calls `accel`).  The argument list
+        is the model's own (see the subclasses); `plant_sim.integrators` knows both shipped ones."""
+        return None
+
     def E_times_y(self, phi: Vector, y: Vector) -> list[float]:
         return [sum(e * v for e, v in zip(row, y, strict=True)) for row in self.E(phi)]
 

@@ -123,3 +123,39 @@ class ThreeDof(ArmModel):
         r3 = u[2] - h3
         det = m22 * P1z - m23 * m23
         return [(u[0] - h1) / m11, (P1z * r2 - m23 * r3) / det, (m22 * r3 - m23 * r2) / det]
+
+    def accel_kernel(self, phi: Vector):
+        """`acc(q1, q2, d1, d2, d3, u0, u1, u2) -> (a0, a1, a2)`: `accel` with phi bound, for the
+        integrator's inner loop.  Bit-for-bit the same arithmetic as `accel` (q0 does not enter the
+        dynamics, so it is not an argument): the phi-only factors it folds are the leading operands of
+        left-associated products and sums (2 P2 c2 c23 = ((2 P2) c2) c23), so every rounding is the same."""
+        I1z, I2x, I3x, P0y, P0z, P1y, P1z, P2, P3, P4 = (float(x) for x in phi)
+        sin, cos = math.sin, math.cos
+        P2x2 = 2.0 * P2
+        P3xm2 = -2.0 * P3
+        P4x2 = 2.0 * P4
+        P0zP1z = P0z + P1z
+
+        def acc(q1: float, q2: float, d1: float, d2: float, d3: float, u0: float, u1: float, u2: float):
+            s2 = sin(q1)
+            c2 = cos(q1)
+            s3 = sin(q2)
+            c3 = cos(q2)
+            q23 = q1 + q2
+            s23 = sin(q23)
+            c23 = cos(q23)
+            a = c23 * s2 + s23 * c2
+            sc2 = s2 * c2
+            sc23 = s23 * c23
+            d11 = d1 * d1
+            s23c2 = s23 * c2
+            m11 = I1z + I2x * s2 * s2 + P0y * c2 * c2 + I3x * s23 * s23 + P1y * c23 * c23 + P2x2 * c2 * c23
+            m22 = P0zP1z + P2x2 * c3
+            m23 = P1z + P2 * c3
+            h1 = P3xm2 * sc2 * d1 * d2 - P4x2 * sc23 * d1 * (d2 + d3) - P2x2 * (a * d1 * d2 + s23c2 * d1 * d3)
+            r2 = u1 - (P3 * sc2 * d11 + P4 * sc23 * d11 + P2 * (a * d11 - s3 * d3 * (2.0 * d2 + d3)))
+            r3 = u2 - (P4 * sc23 * d11 + P2 * (s23c2 * d11 + s3 * d2 * d2))
+            det = m22 * P1z - m23 * m23
+            return (u0 - h1) / m11, (P1z * r2 - m23 * r3) / det, (m22 * r3 - m23 * r2) / det
+
+        return acc

@@ -66,6 +66,29 @@ class TwoLinkPlanar(ArmModel):
         det = m11 * p3 - m12 * m12
         return [(p3 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det]
 
+    def accel_kernel(self, phi: Vector):
+        """`acc(q1, d1, d2, u0, u1) -> (a0, a1)`: `accel` with phi bound, for the integrator's inner
+        loop.  Bit-for-bit the same arithmetic as `accel` (q0 does not enter the dynamics): p1 + p3 and
+        2 p2 are the leading operands of left-associated sums and products there, and p2 s2 is the
+        same leading product in r1 and r2, so every rounding is the same."""
+        p1, p2, p3 = (float(x) for x in phi)
+        sin, cos = math.sin, math.cos
+        p13 = p1 + p3
+        p2x2 = 2.0 * p2
+
+        def acc(q1: float, d1: float, d2: float, u0: float, u1: float):
+            s2 = sin(q1)
+            c2 = cos(q1)
+            m11 = p13 + p2x2 * c2
+            m12 = p3 + p2 * c2
+            ps = p2 * s2
+            r1 = u0 + ps * (2.0 * d1 * d2 + d2 * d2)
+            r2 = u1 - ps * d1 * d1
+            det = m11 * p3 - m12 * m12
+            return (p3 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
+
+        return acc
+
     # kinematics, for end-effector trajectories (section 2.5) and plots
     @staticmethod
     def forward_kinematics(q: Vector, l1: float, l2: float) -> tuple[float, float]:

@@ -6,7 +6,9 @@ import math
 
 import numpy as np
 import pytest
-from plant_testlib import MODEL_NAMES, REAL, random_cases, solve_piecewise
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from plant_testlib import MODEL_NAMES, REAL, random_cases, random_physical, solve_piecewise
 
 from plant_sim.integrators import INTEGRATORS, euler_step, make_stepper, rk4_step
 from plant_sim.models import get_model
@@ -150,3 +152,44 @@ def test_two_link_rigid_spin_is_uniform_rotation():
         q, dq = step(q, dq, u, 1e-3)
     assert q == pytest.approx([w * 1.0, q2], abs=1e-12)
     assert dq == pytest.approx([w, 0.0], abs=1e-12)
+
+
+# --- the models' bound accel kernels (the Plant's hot path) -----------------------------------------
+
+_angle = st.floats(-10.0, 10.0, allow_nan=False)
+_rate = st.floats(-50.0, 50.0, allow_nan=False)
+_torque = st.floats(-200.0, 200.0, allow_nan=False)
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_accel_kernel_is_bit_identical_to_accel(name, data):
+    model = get_model(name)
+    n = model.n
+    seed = data.draw(st.integers(0, 2**32 - 1))
+    phi = model.phi_from_physical(random_physical(name, np.random.default_rng(seed)))
+    q = data.draw(st.lists(_angle, min_size=n, max_size=n))
+    dq = data.draw(st.lists(_rate, min_size=n, max_size=n))
+    u = data.draw(st.lists(_torque, min_size=n, max_size=n))
+    acc = model.accel_kernel(phi)
+    got = acc(*q[1:], *dq, *u)
+    # the arm's dynamics do not depend on the base angle q0: any q0 gives the same result
+    want = model.accel(phi, [data.draw(_angle)] + q[1:], dq, u)
+    assert list(got) == want  # exact: same operations in the same order
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+@settings(max_examples=200, deadline=None)
+@given(data=st.data())
+def test_kernel_stepper_is_bit_identical_to_rk4_step(name, data):
+    model = get_model(name)
+    n = model.n
+    phi = model.phi_from_physical(random_physical(name, np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))))
+    q = data.draw(st.lists(_angle, min_size=n, max_size=n))
+    dq = data.draw(st.lists(_rate, min_size=n, max_size=n))
+    u = data.draw(st.lists(_torque, min_size=n, max_size=n))
+    h = data.draw(st.sampled_from([1e-5, 4e-5, 1e-4, 3.7e-4, 1e-3]))
+    step = make_stepper("rk4", model, phi)
+    assert step.__qualname__.startswith(("_rk4_three_dof", "_rk4_two_link"))  # the kernel path is the one tested
+    assert step(q, dq, u, h) == rk4_step(model, phi, q, dq, u, h)
