@@ -7,6 +7,7 @@ lockstep run sends, synthesized), so the two traces are comparable message by me
 from __future__ import annotations
 
 import base64
+import json
 from typing import Any
 
 import can
@@ -35,6 +36,29 @@ def frame_payload(msg: can.Message, stamp_ns: int, frame_id: str) -> dict[str, A
         "dlc": len(msg.data),
         "data": base64.b64encode(bytes(msg.data)).decode(),
     }
+
+
+_FRAME_JSON = (
+    '{"header":{"stamp":{"sec":%d,"nsec":%d},"frame_id":%s},"id":%d,"is_rtr":%s,"is_extended":%s,'
+    '"is_error":%s,"is_fd":%s,"bitrate_switch":%s,"error_state_indicator":%s,"dlc":%d,"data":"%s"}'
+)
+_BOOL = ("false", "true")
+
+
+def frame_json(msg: can.Message, stamp_ns: int, frame_id_json: str) -> bytes:
+    """The /can/frames message as `encode_json(frame_payload(msg, stamp_ns, frame_id))` encodes it, byte for
+    byte (tested), without building the payload dict: the recorder's per-frame path. `frame_id_json` is
+    `json.dumps(frame_id)`, encoded once by the caller."""
+    t = int(stamp_ns)
+    if t < 0:
+        t = 0
+    data = bytes(msg.data)
+    return (_FRAME_JSON % (
+        t // 1_000_000_000, t % 1_000_000_000, frame_id_json, msg.arbitration_id,
+        _BOOL[bool(msg.is_remote_frame)], _BOOL[bool(msg.is_extended_id)], _BOOL[bool(msg.is_error_frame)],
+        _BOOL[bool(msg.is_fd)], _BOOL[bool(msg.bitrate_switch)], _BOOL[bool(msg.error_state_indicator)],
+        len(data), base64.b64encode(data).decode(),
+    )).encode()  # fmt: skip
 
 
 def message_from_payload(p: dict[str, Any], timestamp: float, channel: str | None = None) -> can.Message:
@@ -78,13 +102,18 @@ class FrameRecorder:
         self.frame_id = frame_id
         self.frames = 0
         self.undecoded = 0
+        self._frame_id_json = json.dumps(frame_id)
+        self._write_encoded = getattr(writer, "write_encoded", None)
 
     def record(self, msg: can.Message, log_time_ns: int, stamp_ns: int | None = None) -> None:
         """Record one frame at `log_time_ns`; `stamp_ns` (default: the message's timestamp) goes to header.stamp."""
         if stamp_ns is None:
             stamp_ns = round((msg.timestamp or 0.0) * 1e9)
         w = self.writer
-        w.write(sc.FRAMES, log_time_ns, frame_payload(msg, stamp_ns, self.frame_id))
+        if self._write_encoded is not None and type(msg.arbitration_id) is int:
+            self._write_encoded(sc.FRAMES, log_time_ns, frame_json(msg, stamp_ns, self._frame_id_json))
+        else:
+            w.write(sc.FRAMES, log_time_ns, frame_payload(msg, stamp_ns, self.frame_id))
         self.frames += 1
         if self.layout is None:
             return

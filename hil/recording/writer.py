@@ -15,18 +15,31 @@ crash loses at most that); every finished chunk is written to the file at once, 
 recorder uses 0.5 s), so a killed process leaves a file that `read_trace` reads up to that point.
 Chunks are not compressed (MCAP's zstd / lz4 need packages this project does not depend on).
 
-Not for a control loop: `write` costs ~10-20 us and every chunk flush blocks for milliseconds. Nodes
+Not for a control loop: `write` costs ~5-10 us and every chunk flush blocks for milliseconds. Nodes
 send telemetry to the recorder process over `SideChannel` instead.
+
+Per-message path: the mcap package's `Writer.add_message` builds a record object and packs five fields
+one `struct.pack` at a time (~10 us a message here). `write_encoded` appends the same Message record to
+the writer's chunk in one pack and keeps the chunk's and the file's statistics and message index as
+`add_message` does, so the file is byte-for-byte the one `add_message` writes (tested); with an mcap
+whose writer internals differ it falls back to `add_message`.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import struct
 import time
 from pathlib import Path
 from typing import Any
 
+try:  # optional: ~10x faster than json on the per-message path; the same values either way
+    import orjson
+except ImportError:  # pragma: no cover - depends on the environment
+    orjson = None
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from .. import __version__
@@ -74,24 +87,127 @@ def _drop_none(o: Any) -> Any:
     return o
 
 
+# one encoder for every message: json.dumps with arguments builds a new JSONEncoder per call
+_ENCODE = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=_default).encode
+
+
+def _dumps_json(o: Any) -> bytes:
+    """Compact JSON with the standard library; ValueError on a non-finite number."""
+    return _ENCODE(o).encode()
+
+
+if orjson is not None:
+    _ORJSON_OPTIONS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
+
+    def _dumps(o: Any) -> bytes:
+        """orjson (non-finite numbers come out as null, which encode_json treats like json's ValueError);
+        the standard library for what orjson refuses (integers beyond 64 bits)."""
+        try:
+            return orjson.dumps(o, default=_default, option=_ORJSON_OPTIONS)
+        except TypeError:
+            return _dumps_json(o)
+else:  # pragma: no cover - depends on the environment
+    _dumps = _dumps_json
+
+
 def encode_json(payload: Any) -> bytes:
     """Compact UTF-8 JSON of a payload: numpy values become plain numbers; non-finite numbers become
-    None, and None members of objects are left out (Foxglove's schemas have no null type)."""
+    None, and None members of objects are left out (Foxglove's schemas have no null type).
+    With orjson installed its float spelling may differ from json's (1e-05 vs 0.00001): same values."""
     try:
-        data = json.dumps(payload, separators=(",", ":"), allow_nan=False, default=_default).encode()
+        data = _dumps(payload)
     except ValueError:
         data = b"null"  # has non-finite numbers: take the slow path below
-    if b"null" in data:
-        data = json.dumps(_drop_none(_finite(payload)), separators=(",", ":"), allow_nan=False,
-                          default=_default).encode()  # fmt: skip
-    return data
+    if b"null" not in data:
+        return data
+    if type(payload) is dict:
+        # None members at the top level (e.g. no velocity bound) are the common case: without them and
+        # with no null left, this is what the slow path below gives
+        try:
+            data = _dumps({k: v for k, v in payload.items() if v is not None})
+        except ValueError:
+            data = b"null"
+        if b"null" not in data:
+            return data
+    return _dumps(_drop_none(_finite(payload)))
+
+
+_MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
+_MESSAGE_OPCODE = int(Opcode.MESSAGE)
+
+
+class _MessageIndex(MessageIndex):
+    """mcap's MessageIndex, written with one pack for all its entries (the same bytes)."""
+
+    def write(self, stream) -> None:
+        recs = self.records
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(recs) * 16)
+        if recs:
+            stream.write(struct.pack(f"<{2 * len(recs)}Q", *[x for r in recs for x in r]))
+        stream.finish_record()
+
+
+class _ChunkAppender:
+    """Appends Message records to an mcap Writer's open chunk as `Writer.add_message` does, minus its
+    per-message object and packing overhead. Built only when the Writer has the internals it relies on."""
+
+    __slots__ = ("_writer", "_cb", "_stats", "_counts", "_chunk_size", "_finalize")
+
+    def __init__(self, writer: Writer) -> None:
+        self._writer = writer
+        self._cb = writer._Writer__chunk_builder  # noqa: SLF001
+        self._stats = writer._Writer__statistics  # noqa: SLF001
+        self._counts = self._stats.channel_message_counts
+        self._chunk_size = writer._Writer__chunk_size  # noqa: SLF001
+        self._finalize = writer._Writer__finalize_chunk  # noqa: SLF001
+        # the attributes add_message and its chunk builder use: refuse anything else up front
+        for obj, names in ((self._cb, ("record_writer", "message_indices", "num_messages", "message_start_time",
+                                       "message_end_time")),
+                           (self._stats, ("message_count", "message_start_time", "message_end_time"))):  # fmt: skip
+            for name in names:
+                getattr(obj, name)
+        self._cb.record_writer._buffer  # noqa: B018, SLF001
+
+    def add(self, cid: int, t: int, data: bytes, seq: int) -> None:
+        st = self._stats
+        if st.message_count == 0:
+            st.message_start_time = t
+        elif t < st.message_start_time:
+            st.message_start_time = t
+        if t > st.message_end_time:
+            st.message_end_time = t
+        self._counts[cid] += 1
+        st.message_count += 1
+        cb = self._cb
+        if cb.num_messages == 0:
+            cb.message_start_time = t
+        elif t < cb.message_start_time:
+            cb.message_start_time = t
+        if t > cb.message_end_time:
+            cb.message_end_time = t
+        buf = cb.record_writer._buffer  # noqa: SLF001  (replaced each time a chunk ends)
+        pos = buf.tell()
+        idx = cb.message_indices.get(cid)
+        if not idx:
+            idx = cb.message_indices[cid] = _MessageIndex(channel_id=cid, records=[])
+        idx.records.append((t, pos))
+        cb.num_messages += 1
+        buf.write(_MESSAGE_HEADER.pack(_MESSAGE_OPCODE, 22 + len(data), cid, seq, t, t))
+        buf.write(data)
+        if pos + 31 + len(data) > self._chunk_size:
+            self._finalize()
 
 
 class TraceWriter:
     """An MCAP trace being written. `path` is created (parents too) and overwritten."""
 
     def __init__(self, path: str | Path, *, layout: Layout | None = None, timing_loops: tuple[str, ...] = ("firmware",),
-                 chunk_size: int = DEFAULT_CHUNK_SIZE, flush_interval_s: float | None = None) -> None:  # fmt: skip
+                 chunk_size: int = DEFAULT_CHUNK_SIZE, flush_interval_s: float | None = None,
+                 fast_path: bool = True) -> None:  # fmt: skip
+        """fast_path=False: every message through mcap's public Writer.add_message (the reference the
+        fast path is tested against)."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.layout = layout
@@ -99,6 +215,12 @@ class TraceWriter:
         # zstd (mcap's own dependency): a 6 s run's trace is ~10x smaller than uncompressed
         self._mcap = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._mcap.start(profile="", library=LIBRARY)
+        self._append = None
+        if fast_path:
+            try:
+                self._append = _ChunkAppender(self._mcap).add
+            except AttributeError:  # another mcap version's internals: the public path
+                self._append = None
         self._schema_ids: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._sequence: dict[int, int] = {}
@@ -144,7 +266,10 @@ class TraceWriter:
         t = int(log_time_ns)
         if t < 0:
             t = 0
-        self._mcap.add_message(cid, t, data, t, seq)
+        if self._append is not None:
+            self._append(cid, t, data, seq)
+        else:
+            self._mcap.add_message(cid, t, data, t, seq)
         self.counts[topic] += 1
         if self._flush_interval is not None:
             now = time.monotonic()

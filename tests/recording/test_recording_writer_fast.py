@@ -1,0 +1,106 @@
+"""The writer's per-message fast path against the public mcap path and the plain json encoding.
+
+TraceWriter appends Message records straight into mcap's open chunk, FrameRecorder encodes /can/frames
+without a dict, encode_json may use orjson: each must give what the straightforward path gives (the same
+file bytes, the same JSON bytes, the same decoded values)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import can
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hil.recording import TraceWriter, read_trace
+from hil.recording import schemas as sc
+from hil.recording.frames import frame_json, frame_payload
+from hil.recording.writer import _dumps_json, _drop_none, _finite, encode_json
+
+TOPICS = (sc.TRUTH, sc.INTERNALS, sc.FRAMES, sc.EVENT, "/custom/topic", "/timing/firmware")
+
+_message = st.tuples(
+    st.sampled_from(TOPICS),
+    st.integers(-1000, 10**12),  # log time, negative ones clamp to 0
+    st.binary(min_size=0, max_size=300),
+    st.booleans(),  # flush after this message
+)
+
+
+def _write(path, messages, fast: bool, chunk_size: int) -> TraceWriter:
+    with TraceWriter(path, chunk_size=chunk_size, fast_path=fast) as w:
+        assert (w._append is not None) == fast  # the path under test is the one taken
+        w.metadata("run", {"mode": "test", "n": 3})
+        for topic, t, data, flush in messages:
+            w.write_encoded(topic, t, b'{"x":' + json.dumps(data.hex()).encode() + b"}")
+            if flush:
+                w.flush()
+    return w
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(messages=st.lists(_message, max_size=120), chunk_size=st.sampled_from([64, 1000, 256 * 1024]))
+def test_fast_path_writes_the_bytes_mcap_add_message_writes(tmp_path, messages, chunk_size):
+    a, b = tmp_path / "fast.mcap", tmp_path / "public.mcap"
+    wa = _write(a, messages, True, chunk_size)
+    wb = _write(b, messages, False, chunk_size)
+    assert a.read_bytes() == b.read_bytes()
+    assert wa.counts == wb.counts
+    # and the file reads back, message by message, in log-time order per topic
+    tr = read_trace(a)
+    assert tr.complete
+    for topic in TOPICS:
+        want = sorted((max(0, t), bytes.hex(d)) for tp, t, d, _f in messages if tp == topic)
+        assert sorted((t, p["x"]) for t, p in tr.topic(topic)) == want
+
+
+_bool = st.booleans()
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    arb=st.integers(0, 2**29 - 1), ext=_bool, rtr=_bool, err=_bool, fd=_bool, brs=_bool, esi=_bool,
+    data=st.binary(max_size=64), stamp=st.integers(-10**6, 10**15),
+    frame_id=st.sampled_from(["can0", "virtual", "vcan0", "hil0", "bus \"x\"", "caf\u00e9"]),
+)  # fmt: skip
+def test_frame_json_is_the_json_of_frame_payload(arb, ext, rtr, err, fd, brs, esi, data, stamp, frame_id):
+    msg = can.Message(arbitration_id=arb, is_extended_id=ext, is_remote_frame=rtr, is_error_frame=err, is_fd=fd,
+                      bitrate_switch=brs, error_state_indicator=esi, data=data, check=False)  # fmt: skip
+    want = _dumps_json(frame_payload(msg, stamp, frame_id))  # the standard library, byte for byte
+    assert frame_json(msg, stamp, json.dumps(frame_id)) == want
+
+
+def _reference_encode(payload) -> bytes:
+    """encode_json as it was before the fast path: json.dumps, then the slow path on any null."""
+    try:
+        data = json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
+    except ValueError:
+        data = b"null"
+    if b"null" in data:
+        data = json.dumps(_drop_none(_finite(payload)), separators=(",", ":"), allow_nan=False).encode()
+    return data
+
+
+_leaf = (st.none() | st.booleans() | st.integers(-2**63, 2**64 - 1) | st.text(max_size=6)
+         | st.floats(allow_nan=True, allow_infinity=True))  # fmt: skip
+_json = st.recursive(_leaf, lambda kids: st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=4), kids, max_size=4),
+                     max_leaves=20)  # fmt: skip
+
+
+@settings(max_examples=500, deadline=None)
+@given(payload=st.dictionaries(st.text(max_size=5), _json, max_size=6))
+def test_encode_json_gives_the_values_of_the_plain_encoding(payload):
+    got = encode_json(payload)
+    assert json.loads(got) == json.loads(_reference_encode(payload))
+    json.loads(got, parse_constant=_no_constant)  # strict JSON: no NaN / Infinity
+
+
+def _no_constant(name: str):
+    raise AssertionError(f"{name} in the JSON")
+
+
+def test_top_level_none_members_are_dropped_nested_nulls_in_lists_stay():
+    p = {"a": None, "b": [1.0, math.nan, None], "c": {"d": None, "e": math.inf}, "f": 2}
+    assert json.loads(encode_json(p)) == {"b": [1.0, None, None], "c": {}, "f": 2}
+    assert json.loads(encode_json({"a": None, "k": 1})) == {"k": 1}
