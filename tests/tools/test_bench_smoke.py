@@ -1,0 +1,37 @@
+"""`python -m tools.bench` runs and prints one valid JSON document (a smoke run: no timing is judged here)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_quick_json_is_one_document_with_the_machine_and_its_rows():
+    p = subprocess.run([sys.executable, "-m", "tools.bench", "--quick", "--json", "--only", "plant_step"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    report = json.loads(p.stdout)  # the whole of stdout is the one document
+    m = report["machine"]
+    assert m["cpus"] >= 1 and isinstance(m["fifo_allowed"], bool) and m["kernel"] and m["json_encoder"] in ("json", "orjson")
+    assert report["quick"] is True
+    names = [r["name"] for r in report["rows"]]
+    assert names == ["plant_step_three_dof", "plant_step_two_link_planar"]
+    for r in report["rows"]:
+        assert math.isfinite(r["value"]) and r["value"] > 0.0 and r["baseline"] > 0.0
+        assert r["ratio"] == r["value"] / r["baseline"]
+    assert "bench: plant_step" in p.stderr  # progress goes to stderr
+
+
+def test_table_names_the_machine_and_every_row():
+    p = subprocess.run([sys.executable, "-m", "tools.bench", "--quick", "--only", "plant_step"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    lines = p.stdout.splitlines()
+    assert "CPUs" in lines[0] and "kernel" in lines[0] and "SCHED_FIFO" in lines[0]
+    assert lines[1].split()[:3] == ["figure", "value", "unit"]
+    assert [ln.split()[0] for ln in lines[2:]] == ["plant_step_three_dof", "plant_step_two_link_planar"]
