@@ -31,19 +31,26 @@ class Cosine(Trajectory):
             raise ValueError("offset and amplitude must have the same length")
         if not self.phase:
             object.__setattr__(self, "phase", (0.0,) * len(self.offset))
+        w = self.omega
+        # per joint (offset, amplitude, -a w, -a w w, phase): the leading factors of the left-associated
+        # products -a * w * s and -a * w * w * c in eval, so folding them changes no rounding
+        object.__setattr__(self, "_terms", tuple((o, a, -a * w, -a * w * w, ph)
+                                                 for o, a, ph in zip(self.offset, self.amplitude, self.phase)))  # fmt: skip
 
     @property
     def n(self) -> int:
         return len(self.offset)
 
     def eval(self, t: float) -> tuple[list[float], list[float], list[float]]:
-        w = self.omega
+        wt = self.omega * t
+        cos, sin = math.cos, math.sin
         q, dq, ddq = [], [], []
-        for o, a, ph in zip(self.offset, self.amplitude, self.phase):
-            c, s = math.cos(w * t + ph), math.sin(w * t + ph)
+        for o, a, aw, aww, ph in self._terms:
+            x = wt + ph
+            c = cos(x)
             q.append(o + a * c)
-            dq.append(-a * w * s)
-            ddq.append(-a * w * w * c)
+            dq.append(aw * sin(x))
+            ddq.append(aww * c)
         return q, dq, ddq
 
 
