@@ -204,15 +204,21 @@ class Ch6Hierarchical:
         return [qd0[j] + dq_[j] * frac for j in range(n)], [dqd0[j] + ddq_[j] * frac for j in range(n)]
 
     def update_lower(self, k: int, t_ns: int, q: Sequence[float], dq: Sequence[float]) -> list[float]:
-        n, lam = self.n, self._lam
-        qdt, dqdt = self.desired_interpolated(t_ns)
-        s = [(dq[j] - dqdt[j]) + lam * (q[j] - qdt[j]) for j in range(n)]  # s~ (6.21)
+        lam = self._lam
+        if self._t_up_ns is None:
+            raise RuntimeError("update_upper must run before the lower loop (no upper sample yet)")
+        # desired_interpolated inlined (the lower loop's hot path): theta~_d = qd0 + dq_ frac,
+        # dtheta~_d = dqd0 + ddq_ frac (6.11)-(6.12), then s~ (6.21), the same operations in the same order
+        frac = (t_ns - self._t_up_ns) / self.upper_period_ns
+        (qd0, dqd0), (dq_, ddq_) = self._xd0, self._dxd  # type: ignore[misc]
+        s = [(v - (b + db * frac)) + lam * (x - (a + da * frac))
+             for x, v, a, da, b, db in zip(q, dq, qd0, dq_, dqd0, ddq_)]  # fmt: skip
         u_L, M, g = self._active  # type: ignore[misc]
         ns = norm(s)
         W = weight_W(ns, self._delta, self._p)  # (6.22)
         W_gain = W * (g + self._k) * self._inv_alpha
-        u_R = _robust(M, s, ns, W_gain, n)  # (6.23)
-        u = [u_L[j] + u_R[j] for j in range(n)]  # (6.13)
+        u_R = _robust(M, s, ns, W_gain, self.n)  # (6.23)
+        u = [a + b for a, b in zip(u_L, u_R)]  # (6.13)
         self._last_meas = (t_ns, list(q), list(dq))
         self._last = (s, W_gain, W, u_L, u_R, u)
         return list(u)
@@ -226,8 +232,8 @@ class Ch6Hierarchical:
         else:
             t_ns, q, dq = self._last_meas
             qd, dqd, _ = self.trajectory.eval(t_ns * 1e-9)
-            e = [q[j] - qd[j] for j in range(n)]
-            de = [dq[j] - dqd[j] for j in range(n)]
+            e = [a - b for a, b in zip(q, qd)]
+            de = [a - b for a, b in zip(dq, dqd)]
         return _telemetry(e, de, self._last)
 
 
