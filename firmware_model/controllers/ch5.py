@@ -9,14 +9,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from firmware_model.linear import Ch5Linear, ch5_linear
 from firmware_model.trajectory import Trajectory
 
 from .common import bind_model, check_nonnegative, check_period, check_positive, norm, weight_z
+
+if TYPE_CHECKING:
+    from firmware_model.linear import Ch5Linear
 
 
 @dataclass(frozen=True)
@@ -73,6 +75,10 @@ class Ch5DigitalRobust:
         n = self.n
         p = params
         T = p.period_ns * 1e-9
+        # imported here: firmware_model.linear needs scipy.linalg (~0.25 s to import), which a process
+        # running another scheme (or a cached design) never needs
+        from firmware_model.linear import ch5_linear  # noqa: PLC0415
+
         self.linear: Ch5Linear = ch5_linear(n, T, p.lam, p.k1, p.k2, p.q1, p.q2, p.q3)
         lin = self.linear
         self._A_M = _per_joint(lin.A_M, n)
