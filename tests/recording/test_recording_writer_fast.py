@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from hil.recording import TraceWriter, read_trace
 from hil.recording import schemas as sc
 from hil.recording.frames import frame_json, frame_payload
-from hil.recording.writer import _dumps_json, _drop_none, _finite, encode_json
+from hil.recording.writer import _drop_none, _dumps_json, _finite, encode_json
 
 TOPICS = (sc.TRUTH, sc.INTERNALS, sc.FRAMES, sc.EVENT, "/custom/topic", "/timing/firmware")
 
@@ -82,7 +82,7 @@ def _reference_encode(payload) -> bytes:
     return data
 
 
-_leaf = (st.none() | st.booleans() | st.integers(-2**63, 2**64 - 1) | st.text(max_size=6)
+_leaf = (st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.text(max_size=6)
          | st.floats(allow_nan=True, allow_infinity=True))  # fmt: skip
 _json = st.recursive(_leaf, lambda kids: st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=4), kids, max_size=4),
                      max_leaves=20)  # fmt: skip
@@ -104,3 +104,4 @@ def test_top_level_none_members_are_dropped_nested_nulls_in_lists_stay():
     p = {"a": None, "b": [1.0, math.nan, None], "c": {"d": None, "e": math.inf}, "f": 2}
     assert json.loads(encode_json(p)) == {"b": [1.0, None, None], "c": {}, "f": 2}
     assert json.loads(encode_json({"a": None, "k": 1})) == {"k": 1}
+
