@@ -9,6 +9,7 @@ SYNC; time comes from a virtual ticker, values travel by direct calls.
 
 from __future__ import annotations
 
+import gc
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +42,18 @@ def logs_of(plant: PlantCore, fw: FirmwareCore, n_ticks: int) -> tuple[PlantLog,
 
 
 def simulate(cfg: RunConfig, out_dir: Path | None, fmt: str = "npz", *, design: Design | None = None) -> tuple[dict[str, Any], list[Path]]:
+    # nothing on this path makes reference cycles worth collecting; a full collection over the growing
+    # logs costs 44 ms (ch6_case_ii) to 174 ms (ch5_fig5_4) each time (tools/bench)
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        return _simulate(cfg, out_dir, fmt, design)
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+def _simulate(cfg: RunConfig, out_dir: Path | None, fmt: str, design: Design | None) -> tuple[dict[str, Any], list[Path]]:
     plant, fw, design = run_virtual(cfg, design)
     P, F = logs_of(plant, fw, cfg.ticks)
     ts = timeseries(cfg, P, F)
