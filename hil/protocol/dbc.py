@@ -14,9 +14,6 @@ boundary (encoder increments, increments/s, torque units); FD frames carry the u
 
 from __future__ import annotations
 
-import argparse
-import sys
-from collections.abc import Sequence
 from pathlib import Path
 
 from .codec import (
@@ -28,10 +25,9 @@ from .codec import (
     SDO,
     SYNC,
     TIME,
-    CodecError,
     FrameSpec,
 )
-from .layout import FIRMWARE, LAYOUTS, Layout
+from .layout import FIRMWARE, Layout
 
 DBC_PATH = Path(__file__).with_name("hil.dbc")
 
@@ -125,42 +121,3 @@ def load_database(layout: Layout):
     import cantools  # noqa: PLC0415  (only needed here)
 
     return cantools.database.load_string(dbc_text(layout), database_format="dbc", strict=True)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m hil.protocol.dbc", description="write the DBC file of a layout")
-    p.add_argument("--layout", choices=LAYOUTS, default=DEFAULT_LAYOUT["layout"])
-    p.add_argument("--joints", type=int, default=DEFAULT_LAYOUT["n_joints"])
-    p.add_argument("--pos-bits", type=int)
-    p.add_argument("--vel-bits", type=int)
-    p.add_argument("--torque-bits", type=int)
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("-o", "--output", help="file to write (default: stdout)")
-    g.add_argument("--write", action="store_true", help=f"regenerate the shipped {DBC_PATH.name}")
-    a = p.parse_args(argv)
-    cfg = {"layout": a.layout, "n_joints": a.joints}
-    for key in ("pos_bits", "vel_bits", "torque_bits"):
-        if getattr(a, key) is not None:
-            cfg[key] = getattr(a, key)
-    try:
-        if a.write:
-            if {k: v for k, v in cfg.items()} != {k: DEFAULT_LAYOUT[k] for k in cfg}:
-                raise CodecError("--write regenerates the shipped default layout only; use -o for others")
-            layout = default_layout()
-        else:
-            layout = Layout.from_config(cfg)
-        text = dbc_text(layout)
-        if a.write or a.output:
-            path = DBC_PATH if a.write else Path(a.output)
-            path.write_text(text)
-            print(f"wrote {path}")
-        else:
-            sys.stdout.write(text)
-    except (CodecError, OSError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

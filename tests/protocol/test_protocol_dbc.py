@@ -6,8 +6,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from hil.cli.dbc import main
 from hil.protocol import Layout
-from hil.protocol.dbc import DBC_PATH, DEFAULT_LAYOUT, dbc_text, default_layout, load_database, main
+from hil.protocol.dbc import DBC_PATH, DEFAULT_LAYOUT, dbc_text, default_layout, load_database
 
 LAYOUTS = {
     "cia402": Layout.build(3, "cia402"),
@@ -22,7 +23,7 @@ DBS = {k: load_database(v) for k, v in LAYOUTS.items()}
 
 def test_shipped_dbc_is_the_generated_one():
     assert DBC_PATH.read_text() == dbc_text(default_layout()), (
-        "hil/protocol/hil.dbc is stale: regenerate with `.venv/bin/python -m hil.protocol.dbc --write`")
+        "hil/protocol/hil.dbc is stale: regenerate with `.venv/bin/hil dbc --write`")
     assert default_layout().config() == DEFAULT_LAYOUT
 
 
@@ -85,6 +86,7 @@ def test_dbc_cli_writes_other_layouts(tmp_path, capsys):
     out = tmp_path / "fd.dbc"
     assert main(["--layout", "fd", "--joints", "2", "-o", str(out)]) == 0
     assert out.read_text() == dbc_text(Layout.build(2, "fd"))
+    capsys.readouterr()
     assert main(["--layout", "cia402", "--pos-bits", "24"]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: protocol.pos_bits: 24 is not allowed") and err.count("\n") == 1
+    assert err.startswith("hil: error: --layout cia402: protocol.pos_bits: 24 is not allowed") and err.count("\n") == 1
