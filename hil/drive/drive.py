@@ -181,6 +181,8 @@ class Drive:
                                   f"({var.name})") from None
             self._stored[k] = value
         self._check_layout()
+        if self.layout.torque_bits == 32:  # the documented wider integer: RPDO1 maps 0x2071 (INT32)
+            self._stored.setdefault((0x1600, 1), 0x2071_0020)
         self._sdo_rx = COB_SDO_RX_BASE + node
         self.nmt_state: int | None = None  # None: not powered
         self.state = NOT_READY_TO_SWITCH_ON
@@ -197,13 +199,16 @@ class Drive:
 
     @property
     def target_torque_counts(self) -> int:
-        """The torque the plant applies now, in torque counts (0x6071 limited by 0x6072 in OPERATION ENABLED)."""
+        """The torque the plant applies now, in torque counts (0x6071 limited by 0x6072 in OPERATION ENABLED;
+        0x2071, the INT32 target torque of a layout with torque_bits 32, unlimited by the drive)."""
         st = self.state
         if st == OPERATION_ENABLED:
             if self._v[(0x6061, 0)] != MODE_CST:
                 return 0
+            tq = self._v[self._tq_key]
+            if self._tq_key != (0x6071, 0):
+                return tq  # the INT32 target torque 0x2071: the plant's actuator range limits it
             lim = self._v[(0x6072, 0)]
-            tq = self._v[(0x6071, 0)]
             return lim if tq > lim else -lim if tq < -lim else tq
         if st in (QUICK_STOP_ACTIVE, FAULT_REACTION_ACTIVE):
             return self._ramp_torque
@@ -401,17 +406,20 @@ class Drive:
         self._rpdos = [p for p in self._pdos if p.rx]
         self._tpdos = [p for p in self._pdos if not p.rx]
         self._rpdo_by_cob = {p.cob_id: p for p in self._rpdos if p.enabled}
+        # the target torque: 0x6071, or the INT32 0x2071 where an enabled RPDO maps it
+        wide = any((0x2071, 0) in p.keys for p in self._rpdos if p.enabled)
+        self._tq_key = (0x2071, 0) if wide else (0x6071, 0)
         self._pending: dict[int, tuple[int, ...]] = {}
 
     def _check_layout(self) -> None:
         lo = self.layout
-        if lo.name != "cia402" or (lo.pos_bits, lo.vel_bits, lo.torque_bits) != (32, 32, 16):
+        if lo.name != "cia402" or (lo.pos_bits, lo.vel_bits) != (32, 32) or lo.torque_bits not in (16, 32):
             raise ConfigError(f"drive {self.node}: the emulated drives speak the cia402 layout with CiA 402 field "
-                              f"sizes (32/32/16 bits), not {lo!r}")
+                              f"sizes (32/32/16 bits, or torque INT32 in 0x2071), not {lo!r}")
 
     def _check_default_mapping(self) -> None:
         """The EDS's default PDOs must be the layout's TPDO1_n / RPDO1_n (same COB-IDs, objects, sizes)."""
-        objects = {POS: 0x6064, VEL: 0x606C, TORQUE: 0x6071}
+        objects = {POS: 0x6064, VEL: 0x606C, TORQUE: 0x2071 if self.layout.torque_bits == 32 else 0x6071}
         for frames, pdos in ((self.layout.feedback_frames, self._tpdos), (self.layout.command_frames, self._rpdos)):
             for spec in frames:
                 if spec.node != self.node:

@@ -14,6 +14,7 @@ from hil.drive import (
     EDS_PATH,
     FAULT,
     FAULT_REACTION_ACTIVE,
+    MODE_CST,
     OPERATION_ENABLED,
     QUICK_STOP_ACTIVE,
     READY_TO_SWITCH_ON,
@@ -30,6 +31,7 @@ from hil.protocol import (
     NMT_ENTER_PRE_OPERATIONAL,
     NMT_RESET_COMMUNICATION,
     NMT_RESET_NODE,
+    NMT_START,
     NMT_STOP,
 )
 from hil.protocol.dbc import load_database
@@ -116,7 +118,30 @@ def test_bad_construction_is_a_one_line_config_error():
     from hil.protocol import Layout
 
     with pytest.raises(ConfigError, match=r"^drive 1: the emulated drives speak the cia402 layout"):
-        Drive(1, layout=Layout.build(1, "cia402", torque_bits=32))
+        Drive(1, layout=Layout.build(1, "cia402", pos_bits=64))
+    with pytest.raises(ConfigError, match=r"^drive 1: the emulated drives speak the cia402 layout"):
+        Drive(1, layout=Layout.build(1, "packed", pos_bits=20, vel_bits=20, torque_bits=16))
+
+
+def test_wide_torque_layout_maps_the_int32_target_torque():
+    """torque_bits 32 (the documented wider integer): RPDO1 maps 0x2071 INT32; the value reaches the plant
+    unlimited by 0x6072 (the actuator limits it)."""
+    from hil.protocol import Layout
+
+    lay = Layout.build(2, "cia402", torque_bits=32)
+    d = Drive(2, layout=lay)
+    assert d.pdo_mapping(rx=True) == (0x202, True, 255, [(0x2071, 0, 32)])
+    d.power_on(0)
+    d.on_frame(0, lay.encode_nmt(NMT_START, 2))
+    for cw in (6, 7, 15):
+        write_u(d, 2, 0x6040, 0, cw, 2)
+    write_u(d, 2, 0x6060, 0, MODE_CST, 1)
+    assert d.state == OPERATION_ENABLED
+    big = 3 * 32767 + 5
+    d.on_frame(1, lay.encode_command([0, big])[1])
+    assert d.target_torque_counts == big
+    d.on_frame(2, lay.encode_command([0, -big])[1])
+    assert d.target_torque_counts == -big
 
 
 # --- NMT -----------------------------------------------------------------------------------------
