@@ -18,6 +18,8 @@ from typing import Any
 import yaml
 
 from .errors import ConfigError
+from .faults import FaultsSection
+from .faults import parse as parse_faults
 from .schema import Field, validate
 from .schemes import REGISTRY
 
@@ -179,6 +181,25 @@ SCHEMA = F(
                 "options": F("map", default={}, open_keys=True, values=F("any"), doc="passed to can.Bus"),
             },
         ),
+        "faults": F(
+            "map",
+            default={},
+            doc="fault reactions and fault injection (hil.faults)",
+            children={
+                "seed": F("int", default=1, minimum=0),
+                "watchdogs": F(
+                    "map",
+                    default={},
+                    children={
+                        "heartbeat_ms": F("int", default=100, minimum=1, doc="master and drive heartbeat period (0x1017)"),
+                        "heartbeat_timeout_ms": F("int", default=300, minimum=0, doc="consumer time both ways (0x1016); 0 = off"),
+                        "sync_watchdog_periods": F("int", default=20, minimum=0, doc="drive fault after this many periods without SYNC (0x2002); 0 = off"),
+                        "rpdo_timeout_ms": F("int", default=0, minimum=0, doc="drive fault after this long without RPDO1 (0x1400:5); 0 = off"),
+                    },
+                ),
+                "inject": F("any", default=None, nullable=True, doc="list of faults to inject (hil.faults)"),
+            },
+        ),
         "run": F(
             "map",
             default={},
@@ -327,6 +348,7 @@ class RunConfig:
     metrics: MetricsSection
     bus: BusSection
     run: RunSection
+    faults: FaultsSection
     raw: dict[str, Any] = field(repr=False)  # the validated mapping, defaults filled in: dump() and overrides only
 
     # shorthands used on every path
@@ -576,6 +598,7 @@ def from_mapping(doc: Any, path: str = "<config>") -> RunConfig:
     run = RunSection(r["mode"], r["trace"], r["fifo_priority"], tuple(r["cpus"]) if r["cpus"] is not None else None,
                      round(r["spin_us"] * 1000), r["feedback_timeout_fraction"], r["handshake_timeout_s"],
                      r["lockstep_timeout_s"])  # fmt: skip
+    faults = parse_faults(raw["faults"], where("faults"))
     return RunConfig(
         path=path,
         name=raw["name"] or Path(path).stem,
@@ -590,6 +613,7 @@ def from_mapping(doc: Any, path: str = "<config>") -> RunConfig:
         metrics=metrics,
         bus=bus,
         run=run,
+        faults=faults,
         raw=raw,
     )
 

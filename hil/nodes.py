@@ -83,6 +83,15 @@ class PlantCore:
         self._apply(t_ns, counts)
         return True
 
+    def sample(self, t_ns: int) -> tuple[list[int], list[int]]:
+        """Integrate to t_ns and read the encoders, without the `next_sync` hold (the caller's drives hold)."""
+        self.plant.advance_to(t_ns)
+        return self.plant.sample()
+
+    def actuate(self, t_ns: int, counts: Sequence[int]) -> None:
+        """Apply `counts` at t_ns now (the drives of a bus run decided when: CiA 402 on receipt or at SYNC)."""
+        self._apply(t_ns, counts)
+
     def _apply(self, t_ns: int, counts: Sequence[int]) -> None:
         self.plant.advance_to(t_ns)
         self.plant.apply_torque_counts(counts)

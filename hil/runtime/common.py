@@ -89,3 +89,37 @@ def realtime_setup(mode: str, cpu: int | None, fifo: int | None) -> list[str]:
 
     # cpu_latency_us=0: keep idle CPUs out of deep halt; waking a halted vCPU costs 20-65 us here
     return list(rt.configure(cpu=cpu, fifo_priority=fifo, cpu_latency_us=0).warnings)
+
+
+# --- the CiA 402 drives of a cia402 run (hil.drive), the master's side of them ---------------------------
+
+MASTER_NODE_ID = 127  # the firmware's own CANopen node id: its heartbeat 0x77F (the drives consume it)
+
+#: EMCY codes with which a drive enters FAULT (hil.drive): the master stops the run on them; other EMCYs
+#: (0x8210 / 0x8220: a PDO of the wrong length, ignored by the drive) are counted as bus anomalies
+FAULT_EMCY = {0x8100: "SYNC watchdog", 0x8130: "heartbeat of the master lost", 0x8250: "RPDO timeout"}
+
+
+def has_drives(cfg: RunConfig) -> bool:
+    """The plant runs emulated CiA 402 drives (`hil.drive.DriveSet`) in the cia402 layout; the multi-axis
+    layouts (packed, fd) keep the plain PDO exchange (no NMT / SDO / 402 state machine)."""
+    return cfg.bus.layout == "cia402"
+
+
+def drive_values(cfg: RunConfig) -> list[dict]:
+    """Per joint, the object values that describe the plant boundary (rated torque, encoder resolution,
+    max torque = the actuator's range) to a master; see `hil.drive.scaling_values`."""
+    from ..drive import scaling_values
+    from ..protocol import Scaling
+
+    d = cfg.drives
+    scaling = Scaling(tuple(float(c) for c in d.counts_per_rev), tuple(r * d.torque_unit for r in d.rated_torque_nm))
+    return [{**scaling_values(scaling, j), 0x6072: min(m, 0xFFFF)} for j, m in enumerate(d.max_torque_counts)]
+
+
+def master_heartbeat(state: int):
+    """The master's own heartbeat frame (0x700 + MASTER_NODE_ID, one byte: its NMT state). The protocol's
+    layout encodes heartbeats of drive nodes only, so this one frame is built here (CiA 301 7.2.8.3.2.2)."""
+    import can
+
+    return can.Message(arbitration_id=heartbeat_id(MASTER_NODE_ID), data=bytes([state]), is_extended_id=False)

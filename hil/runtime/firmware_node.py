@@ -19,6 +19,7 @@ they are ignored and counted by kind (`FirmwareLog.anomalies`), the first few al
 
 from __future__ import annotations
 
+import math
 import time
 from array import array
 from pathlib import Path
@@ -28,7 +29,8 @@ import can
 from .. import compose
 from ..config import RunConfig
 from ..errors import HilError
-from ..protocol.codec import COB_NMT, NMT_STOP
+from ..faults import FrameFaults
+from ..protocol.codec import COB_EMCY_BASE, COB_NMT, NMT_STOP
 from ..protocol.layout import Collector
 from ..results import FirmwareLog
 from ..schedule import LockstepFrames, Schedule
@@ -73,6 +75,24 @@ class FirmwareNode:
         self.overruns = 0
         self.anomalies = common.Anomalies()
         self.t_bus = 0  # the schedule time of the current tick (anomaly events)
+        # the CANopen master: bring-up of the CiA 402 drives, heartbeats both ways, fault reactions
+        self.drives = common.has_drives(cfg)
+        self.wd = cfg.faults.watchdogs
+        self.emcy_ids = {COB_EMCY_BASE + n: n for n in self.layout.nodes}
+        self.hb_next = 0  # schedule time of the master's next heartbeat
+        self.drive_hb: dict[int, int] = {}  # node -> schedule time of its last heartbeat
+        self.faults = FrameFaults(cfg.faults, "firmware")
+        self.fb_lost = 0  # TPDOs of this SYNC lost (injected): the set cannot complete
+        self._inbox: list[can.Message] = []
+        self.kill = cfg.faults.node_fault("firmware", "kill")
+        self.bus_off = cfg.faults.node_fault("firmware", "bus_off")
+        self.quiet = [(f.at_ns[0], f.at_ns[0] + f.for_ns, f.kind) for f in cfg.faults.sync_losses()]
+        self.skipped_by_fault = 0
+        d, lim = cfg.drives, cfg.arm.limits
+        # plausibility: the largest encoder step per period the joint's speed limit allows (4x, as the layout's)
+        self.jump_counts = [math.ceil(4.0 * v * c / (2 * math.pi) * self.schedule.period_ns * 1e-9) + 2
+                            for v, c in zip(lim.dtheta_max, d.counts_per_rev)]  # fmt: skip
+        self.last_pos: tuple[int, tuple[int, ...]] | None = None
 
     def wait_for_drives(self, timeout_s: float) -> None:
         want = set(self.heartbeat_ids)
@@ -87,21 +107,119 @@ class FirmwareNode:
             if msg is not None and msg.arbitration_id in want and not msg.is_extended_id:
                 seen.add(msg.arbitration_id)
 
-    def _collect(self, timeout_ns: int | None, lockstep_timeout_s: float | None = None) -> bool:
-        """Read frames until the TPDO set is complete; False on timeout (real time) or stop request.
-        Lockstep (timeout_ns None): HilError after lockstep_timeout_s without the set."""
+    # --- the CANopen master: bring-up, heartbeats, fault reactions -----------------------------------------
+
+    def bring_up(self, timeout_s: float) -> None:
+        """Configure and enable every drive as a CANopen master does (hil.drive.master): SDO writes of the
+        heartbeats, SYNC watchdog, RPDO mode and timeout, cyclic synchronous torque mode in pre-operational;
+        NMT start; the 402 state machine to OPERATION ENABLED (checked in the statusword). On the bus, so in
+        the trace. It happens before the run's time origin: at drive time 0 (hil.runtime.plant_node)."""
+        from ..drive import master
+        from ..protocol import NMT_START
+
+        self.wait_for_drives(timeout_s)
+        lay, wd, T = self.layout, self.wd, self.schedule.period_ns
+        deadline = time.monotonic() + timeout_s
+        for node in lay.nodes:
+            reqs = master.configure_requests(
+                lay, node, master_id=common.MASTER_NODE_ID if wd.heartbeat_timeout_ms else None,
+                heartbeat_ms=wd.heartbeat_timeout_ms, sync_period_us=round(T / 1000),
+                sync_watchdog_periods=wd.sync_watchdog_periods, rpdo_synchronous=self.schedule.at_next_sync,
+                rpdo_timeout_ms=wd.rpdo_timeout_ms, producer_heartbeat_ms=wd.heartbeat_ms)  # fmt: skip
+            for req in reqs:
+                self._sdo(req, deadline)
+        self.bus.send(lay.encode_nmt(NMT_START))
+        for node in lay.nodes:
+            for req in master.enable_requests(lay, node):
+                self._sdo(req, deadline)
+            sw = self._sdo(master.sdo_read(lay, node, 0x6041), deadline)
+            if sw is None or sw & 0x6F != 0x27:
+                raise HilError(f"drive {node}: not in OPERATION ENABLED after the enable sequence (statusword 0x{sw or 0:04X})")
+        self.drive_hb = dict.fromkeys(lay.nodes, 0)
+
+    def _sdo(self, req: can.Message, deadline: float) -> int | None:
+        from ..drive import master
+        from ..protocol.codec import COB_SDO_TX_BASE
+
+        self.bus.send(req)
+        want = COB_SDO_TX_BASE + (req.arbitration_id & 0x7F)
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0 or self.stop_requested:
+                raise HilError(f"drive {req.arbitration_id & 0x7F}: no SDO response (0x{want:03X}) during the bring-up: "
+                               f"is `hil plant` running on this bus?")  # fmt: skip
+            msg = self.bus.recv(min(left, POLL_S))
+            if msg is None:
+                continue
+            if msg.arbitration_id == want and not msg.is_extended_id:
+                return master.check_sdo_response(msg, req)
+            self._foreign(msg)
+
+    def _housekeeping(self, t: int) -> None:
+        """Per tick, at its schedule time t: the master's heartbeat when due, the drives' heartbeats checked."""
+        if not self.drives:
+            return
+        hb = self.wd.heartbeat_ms * 1_000_000
+        if t >= self.hb_next:
+            from ..protocol import NMT_OPERATIONAL
+
+            self.bus.send(common.master_heartbeat(NMT_OPERATIONAL))
+            self.hb_next = t - t % hb + hb
+        timeout = self.wd.heartbeat_timeout_ms * 1_000_000
+        if timeout:
+            for node, last in self.drive_hb.items():
+                if t - last > timeout:
+                    raise HilError(f"drive {node}: no heartbeat for more than {self.wd.heartbeat_timeout_ms} ms "
+                                   f"(last at t = {last * 1e-9:.6f} s, now {t * 1e-9:.6f} s): the firmware stopped "
+                                   f"commanding and sent NMT stop")  # fmt: skip
+
+    def _emcy(self, msg: can.Message) -> None:
+        node = self.emcy_ids[msg.arbitration_id]
+        data = bytes(msg.data)
+        code = int.from_bytes(data[0:2], "little") if len(data) >= 2 else -1
+        if code in common.FAULT_EMCY:
+            raise HilError(f"drive {node}: EMCY 0x{code:04X} ({common.FAULT_EMCY[code]}) at t = {self.t_bus * 1e-9:.6f} s: "
+                           f"the firmware stopped commanding and sent NMT stop")  # fmt: skip
+        self.anomalies.add("emcy" if code == 0 else f"emcy_0x{code & 0xFFFF:04X}", msg.arbitration_id, self.t_bus)
+
+    def _recv(self, timeout_s: float) -> can.Message | None:
+        """One frame as this node reads it: injected receive faults applied (a lost TPDO is counted in
+        fb_lost, so a lockstep run knows its set will not complete)."""
+        inbox = self._inbox
+        while not inbox:
+            msg = self.bus.recv(timeout_s)
+            if msg is None:
+                return None
+            got = self.faults.on_receive(self.t_bus, msg)
+            if not got and msg.arbitration_id in self.fb_ids and self.owed.get(msg.arbitration_id, 0) > 0:
+                self.owed[msg.arbitration_id] -= 1
+                self.fb_lost += 1
+            inbox.extend(got)
+            if not got:
+                return _LOST
+        return inbox.pop(0)
+
+    def _collect(self, timeout_ns: int | None, lockstep_timeout_s: float | None = None) -> bool | None:
+        """Read frames until the TPDO set is complete; False on timeout (real time) or a lost TPDO (an
+        injected fault), None on a stop request. Lockstep (timeout_ns None): HilError after
+        lockstep_timeout_s without the set."""
         fb = self.fb
         fb.reset()
+        self.fb_lost = 0
         ids = self.fb_ids
-        recv = self.bus.recv
+        recv = self._recv if self.faults else self.bus.recv
         end = None if timeout_ns is None else time.monotonic_ns() + timeout_ns
         give_up = None if lockstep_timeout_s is None else time.monotonic() + lockstep_timeout_s
         while True:
             if end is None:
                 msg = recv(POLL_S)
+                if msg is _LOST:
+                    if self.fb_lost and not any(self.owed.values()):
+                        return False  # every answer of this SYNC is in or lost: the set cannot complete
+                    continue
                 if msg is None:
                     if self.stop_requested:
-                        return False
+                        return None
                     if give_up is not None and time.monotonic() > give_up:
                         raise HilError(f"lockstep: no complete TPDO set from the drives within {lockstep_timeout_s:g} s "
                                        f"(missing {', '.join(fb.missing())}): the plant stopped or died")  # fmt: skip
@@ -113,6 +231,10 @@ class FirmwareNode:
                 msg = recv(left * 1e-9)
                 if msg is None:
                     return False
+                if msg is _LOST:
+                    if self.fb_lost and not any(self.owed.values()):
+                        return False
+                    continue
             cid = msg.arbitration_id
             length = ids.get(cid)
             if length is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
@@ -131,6 +253,9 @@ class FirmwareNode:
                 self.stale_feedback += 1
                 continue
             if fb.add(msg):
+                if self.fb_lost:  # the set mixes this SYNC's answers with a lost one: not a sample
+                    return False
+                self._plausible(fb.pos)
                 return True
 
     def _foreign(self, msg: can.Message) -> None:
@@ -142,10 +267,50 @@ class FirmwareNode:
         elif cid == COB_NMT:
             kind = "foreign_nmt"  # CAN has no sender address: the drives obey it; we can only report it
         elif cid in self.heartbeat_ids:
+            node = cid - common.heartbeat_id(0)
+            if node in self.drive_hb:
+                self.drive_hb[node] = self.t_bus
             return  # the drives' own heartbeats
+        elif cid in self.emcy_ids and not msg.is_remote_frame:
+            self._emcy(msg)
+            return
         else:
             kind = "unknown_id"
         self.anomalies.add(kind, cid, self.t_bus)
+
+    def _plausible(self, pos) -> None:
+        """An encoder step larger than the joint's speed limit allows in one period: counted (a spoofed or
+        corrupted TPDO; CAN has no sender address, so a plausibility check is all a master can do)."""
+        last = self.last_pos
+        k = self.t_bus // self.schedule.period_ns
+        if last is not None and k > last[0]:
+            periods = k - last[0]
+            for j, (p, q) in enumerate(zip(pos, last[1])):
+                if abs(p - q) > self.jump_counts[j] * periods:
+                    self.anomalies.add("encoder_jump", self.layout.feedback_frames[0].cob_id + j, self.t_bus)
+        self.last_pos = (k, tuple(pos))
+
+    def _quiet(self, t: int) -> str | None:
+        """The injected fault that keeps the firmware from commanding at t (kill, stall, SYNC loss), or None."""
+        if self.kill is not None and t >= self.kill.at_ns[0]:
+            return "kill"
+        if self.bus_off is not None and t >= self.bus_off.at_ns[0]:
+            return "bus_off"
+        for a, b, kind in self.quiet:
+            if a <= t < b:
+                return kind
+        return None
+
+    def _quiet_tick(self, t: int, kind: str) -> None:
+        """Lockstep: a tick without SYNC / RPDO (the firmware is dead, stalled, or its SYNC is lost) while the
+        run's clock goes on: TIME frames T/4 apart, so the drives' watchdogs act on exact bus time."""
+        self.skipped_by_fault += 1
+        self.anomalies.add(f"injected_{kind}", 0, t)
+        if kind == "sync_loss":
+            self._housekeeping(t)  # alive: it still produces its heartbeat
+        step = max(1, self.schedule.period_ns // 4)
+        for i in range(4):
+            self.bus.send(self.layout.encode_time(t + i * step))
 
     def _owe(self) -> None:
         for cid in self.owed:
@@ -173,14 +338,22 @@ class FirmwareNode:
                 break
             k, t, _woke = ticker.next()
             self.t_bus = t
+            if (quiet := self._quiet(t)) is not None:
+                self._quiet_tick(t, quiet)
+                continue
             _t, msgs = self.frames.sync(k)
             self.bus.send(msgs[0])  # TIME(t_k)
+            self._housekeeping(t)
             self.sync_tx.append(time.monotonic_ns())
             self.tick_k.append(k)
             self.bus.send(msgs[1])  # SYNC
             self._owe()
-            if not self._collect(None, timeout_s):
+            got = self._collect(None, timeout_s)
+            if got is None:
                 break
+            if not got:  # a TPDO of this SYNC was lost (injected): no sample, no command this tick
+                self.missed_feedback += 1
+                continue
             cmd = self._step(k, t)
             _t_release, msgs = self.frames.release(k, cmd)
             self._send(msgs)
@@ -202,6 +375,10 @@ class FirmwareNode:
             self.lateness.append(woke - deadline)
             t = s.sample_instant(k)
             self.t_bus = t
+            if (quiet := self._quiet(t)) is not None:
+                self._realtime_fault(t, quiet)
+                continue
+            self._housekeeping(t)
             self.sync_tx.append(time.monotonic_ns())
             self.bus.send(lay.encode_sync(s.sync_counter(k)))
             self._owe()
@@ -212,11 +389,32 @@ class FirmwareNode:
             ticker.clock.advance_to(start + s.release_instant(k, t))  # the modelled computation delay, if any
             self._send(lay.encode_command(cmd))
 
+    def _realtime_fault(self, t: int, kind: str) -> None:
+        """Real time, best effort: kill = SIGKILL now; stall = sleep its length; SYNC loss = no SYNC this tick."""
+        self.skipped_by_fault += 1
+        self.anomalies.add(f"injected_{kind}", 0, t)
+        if kind == "kill":
+            import os
+            import signal
+
+            os.kill(os.getpid(), signal.SIGKILL)
+        if kind == "stall":
+            for a, b, k in self.quiet:
+                if k == "stall" and a <= t < b:
+                    time.sleep((b - t) * 1e-9)
+                    self.quiet.remove((a, b, k))
+                    break
+        elif kind == "sync_loss":
+            self._housekeeping(t)  # bus_off: nothing leaves this node any more
+
     def run(self) -> None:
-        """Handshake, the run in this node's mode, then NMT stop."""
+        """Handshake (the drives' bring-up in the cia402 layout), the run in this node's mode, then NMT stop."""
         r = self.cfg.run
-        self.wait_for_drives(r.handshake_timeout_s)
         try:
+            if self.drives:
+                self.bring_up(r.handshake_timeout_s)
+            else:
+                self.wait_for_drives(r.handshake_timeout_s)
             if self.mode == "lockstep":
                 self.run_lockstep(r.lockstep_timeout_s)
             else:
@@ -235,8 +433,11 @@ class FirmwareNode:
             self.core, ticks_planned=self.n_ticks, tick_k=_i64(self.tick_k), sync_tx_mono=_i64(self.sync_tx),
             lateness_ns=_i64(self.lateness), computed_k=_i64(self.computed_k), compute_lower_ns=_i64(self.compute_lower),
             compute_upper_ns=_i64(self.compute_upper), overruns=self.overruns, missed_feedback=self.missed_feedback,
-            stale_feedback=self.stale_feedback, anomalies=self.anomalies.counts(),
+            stale_feedback=self.stale_feedback, anomalies={**self.anomalies.counts(), **self.faults.anomaly_counts()},
         )  # fmt: skip
+
+
+_LOST = object()  # _recv: a frame this node lost (injected)
 
 
 def _i64(a):

@@ -28,10 +28,13 @@ import can
 
 from .. import compose
 from ..config import RunConfig
+from ..drive import DriveSet
 from ..errors import HilError
+from ..faults import FrameFaults
 from ..nodes import GroundTruth
 from ..protocol.codec import (
     COB_NMT,
+    COB_SDO_RX_BASE,
     COB_SYNC,
     COB_TIME,
     NMT_ALL_NODES,
@@ -41,6 +44,7 @@ from ..protocol.codec import (
 )
 from ..protocol.layout import Collector
 from ..results import PlantLog
+from ..schedule import Schedule
 from . import common
 
 ANNOUNCE_S = 0.2  # heartbeat interval while waiting for the firmware
@@ -68,12 +72,74 @@ class PlantNode:
         self.anomalies = common.Anomalies()
         self.stopped = False
         self.interrupted = False  # stopped by a signal, not by an NMT stop
+        # the emulated CiA 402 drives (cia402 layout): NMT, SDO, 402 state machine, watchdogs, EMCY
+        self.drives = DriveSet(self.layout, common.drive_values(cfg)) if common.has_drives(cfg) else None
+        self.applied = [0] * cfg.n  # the torque counts the plant applies now (the drives' decision)
+        self.rpdo_held = False  # next_sync: a complete RPDO set waits in the drives for the next SYNC
+        self.rpdo_period: set[int] = set()  # RPDO ids received since the last SYNC (a second one is a spoof)
+        self.master_hb = common.heartbeat_id(common.MASTER_NODE_ID)
+        sched = Schedule.of(cfg)
+        last = sched.n_ticks - 1
+        self.last_release = sched.release_instant(last, sched.sample_instant(last))
+        self.on_time_every = max(1, cfg.lower_period_ns // 8)  # real time: drives' on_time at most T/8 apart
+        self.next_on_time = 0
+        self.faults = FrameFaults(cfg.faults, "plant")
+        self.bus_off_at = (f.at_ns[0] if (f := cfg.faults.node_fault("plant", "bus_off")) else None)
+        self.kill_at = (f.at_ns[0] if (f := cfg.faults.node_fault("plant", "kill")) else None)
+        self.dead = False  # bus off: neither sends nor receives
 
     # --- helpers
 
     def heartbeat(self, state: int = NMT_OPERATIONAL) -> None:
+        if self.drives is not None:  # each drive announces its own NMT state
+            for d in self.drives.drives:
+                if d.nmt_state is not None:
+                    self.send(self.layout.encode_heartbeat(d.node, d.nmt_state))
+            return
         for node in self.layout.nodes:
-            self.bus.send(self.layout.encode_heartbeat(node, state))
+            self.send(self.layout.encode_heartbeat(node, state))
+
+    def send(self, msg: can.Message) -> None:
+        if not self.dead:
+            self.bus.send(msg)
+
+    def _send_all(self, msgs) -> None:
+        for m in msgs:
+            self.send(m)
+
+    def _drive_t(self, msg: can.Message | None) -> int:
+        """The drives' time of an event: the bus time (lockstep), the run clock (real time); 0 before the start."""
+        if self.mode == "realtime":
+            if self.start_mono is None:
+                return 0
+            return self._arrival(msg) if msg is not None else max(time.monotonic_ns() - self.start_mono, self.core.t_ns)
+        return self.bus_time if self.bus_time is not None else 0
+
+    def _actuate(self, t: int, force: bool = False) -> None:
+        """Apply the drives' torque at t: always on a completed RPDO set (force: the calls `hil simulate`
+        makes), otherwise when a drive changed it by itself (fault reaction, state change) between sets."""
+        target = list(self.drives.target_torque_counts)
+        if force or (target != self.applied and not self.cmd_seen):
+            self.core.actuate(max(t, self.core.t_ns), target)
+            self.applied = target
+
+    def _on_time(self, t: int) -> None:
+        """The drives' heartbeats and watchdogs at t; a fault reaction changes the torque now."""
+        self._check_node_faults(t)
+        if self.dead:
+            return
+        self._send_all(self.drives.on_time(t))
+        self._actuate(t)
+
+    def _check_node_faults(self, t: int) -> None:
+        if self.kill_at is not None and t >= self.kill_at:
+            import os
+            import signal
+
+            os.kill(os.getpid(), signal.SIGKILL)  # injected: the plant process dies here
+        if self.bus_off_at is not None and t >= self.bus_off_at and not self.dead:
+            self.dead = True
+            self.anomalies.add("injected_bus_off", 0, t)
 
     def _arrival(self, msg: can.Message) -> int:
         """Plant time of a frame's arrival: kernel receive stamp mapped to CLOCK_MONOTONIC (real time)."""
@@ -92,6 +158,16 @@ class PlantNode:
     # --- event handler
 
     def on_frame(self, msg: can.Message) -> None:
+        if self.faults:
+            for m in self.faults.on_receive(self._drive_t(msg), msg):
+                self._on_frame(m)
+            return
+        self._on_frame(msg)
+
+    def _on_frame(self, msg: can.Message) -> None:
+        if self.drives is not None:
+            self._on_frame_402(msg)
+            return
         self.frames_in += 1
         cid = msg.arbitration_id
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
@@ -156,10 +232,102 @@ class PlantNode:
             return  # our own heartbeats echoed by a bus that does that
         self.anomalies.add("unknown_id", cid, self.core.t_ns)
 
+    def _on_frame_402(self, msg: can.Message) -> None:
+        """A frame for the CiA 402 drives: the same robustness as the plain exchange (never a crash, every
+        ignored frame counted by kind); the torque applied is always the drives' decision."""
+        if self.dead:
+            return
+        self.frames_in += 1
+        cid = msg.arbitration_id
+        tnow = self.core.t_ns
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            self.anomalies.add("error_frame" if msg.is_error_frame else "extended_id" if msg.is_extended_id else "remote_frame",
+                               cid, tnow)  # fmt: skip
+            return
+        if cid == COB_TIME:
+            if len(msg.data) != 8:
+                self.anomalies.add("wrong_length", cid, tnow)
+                return
+            t = self.layout.decode(msg).values["t_ns"]
+            if self.mode == "realtime":
+                if self.start_mono is None:
+                    self.start_mono = t
+                return
+            if self.bus_time is not None and t < self.bus_time:
+                self.anomalies.add("time_backwards", cid, tnow)  # another run's TIME frame?
+                return
+            self.bus_time = t
+            self._on_time(t)
+            return
+        if cid == COB_SYNC:
+            t = self._now(msg)
+            if t is None or t < tnow:
+                self.anomalies.add("sync_out_of_run", cid, tnow)
+                return
+            self.sync_rx.append(time.monotonic_ns())
+            if self.cmd_seen:  # an incomplete RPDO set of the last period: gone with this SYNC
+                self.anomalies.add("incomplete_command", cid, t)
+                self.cmd.reset()
+                self.cmd_seen.clear()
+            self.rpdo_period.clear()
+            pos, vel = self.core.sample(t)  # SAMPLE: what the TPDOs of this SYNC carry
+            self.drives.set_actuals(pos, vel, self.applied)
+            out = self.drives.on_frame(t, msg)  # TPDOs; synchronous RPDO data takes effect
+            if self.rpdo_held:
+                self.rpdo_held = False
+                self._actuate(t, force=True)
+                self.apply_wall.append(time.monotonic_ns())
+            else:
+                self._actuate(t)
+            self._send_all(out)
+            return
+        length = self.command_ids.get(cid)
+        if length is not None:
+            t = self._now(msg)
+            if t is None:
+                self.anomalies.add("command_out_of_run", cid, tnow)
+                return
+            if cid in self.rpdo_period:  # a second RPDO of one id in one SYNC period: not for the drive
+                self.anomalies.add("duplicate_pdo", cid, tnow)
+                return
+            out = self.drives.on_frame(t, msg)  # wrong length: the drive ignores it with EMCY 0x8210 / 0x8220
+            self._send_all(out)
+            if len(msg.data) != length:
+                self.anomalies.add("wrong_length", cid, tnow)
+                return
+            self.rpdo_period.add(cid)
+            self.cmd_seen.add(cid)
+            if self.cmd.add(msg):
+                self.cmd.reset()
+                self.cmd_seen.clear()
+                if self.cfg.bus.actuation == "next_sync":
+                    self.rpdo_held = True
+                else:
+                    self._actuate(t, force=True)
+                    self.apply_wall.append(time.monotonic_ns())
+            return
+        if cid - common.heartbeat_id(0) in self.layout.nodes:
+            return  # our own heartbeats echoed by a bus that does that
+        if cid == COB_NMT or cid == self.master_hb or cid - COB_SDO_RX_BASE in self.layout.nodes:
+            t = self._drive_t(msg)
+            stop = cid == COB_NMT and len(msg.data) == 2 and msg.data[0] == NMT_STOP and msg.data[1] in (NMT_ALL_NODES, *self.layout.nodes)
+            self._send_all(self.drives.on_frame(t, msg))
+            if stop:
+                self.stopped = True
+                if t < self.last_release:  # stopped before the end: the drives' torque is off from now on
+                    self._actuate(t, force=True)
+            else:
+                self._actuate(t)
+            return
+        self.anomalies.add("unknown_id", cid, tnow)
+
     # --- main loop
 
     def run(self) -> None:
-        self.heartbeat()
+        if self.drives is not None:
+            self._send_all(self.drives.power_on(0))  # boot-up: NMT pre-operational, heartbeat 0x00
+        else:
+            self.heartbeat()
         sub = self.cfg.plant.substep_ns
         recv = self.bus.recv
         lockstep_timeout = self.cfg.run.lockstep_timeout_s
@@ -173,6 +341,9 @@ class PlantNode:
                 if grid > t:
                     self.core.plant.advance_to(grid)
                     t = grid
+                if self.drives is not None and now >= self.next_on_time:  # heartbeats, watchdogs: T/8 apart
+                    self.next_on_time = now + self.on_time_every
+                    self._on_time(max(now, t))
                 # wake at the next sub-step boundary to keep the integration current
                 msg = recv(max(0.0, (sub - (t % sub)) * 1e-9))
             else:
@@ -194,7 +365,10 @@ class PlantNode:
         if self.core.t_ns < end and not self.interrupted:
             self.core.finish(end)
         try:
-            self.heartbeat(NMT_STOPPED)
+            if self.drives is None:
+                self.heartbeat(NMT_STOPPED)
+            else:
+                self.heartbeat()  # the drives' states after the NMT stop
         except can.CanError:
             pass  # the bus is gone: the log still gets saved
 
@@ -202,7 +376,7 @@ class PlantNode:
         from .firmware_node import _i64
 
         return PlantLog.of(self.truth, sync_rx_mono=_i64(self.sync_rx), apply_mono=_i64(self.apply_wall),
-                           frames_in=self.frames_in, anomalies=self.anomalies.counts())  # fmt: skip
+                           frames_in=self.frames_in, anomalies={**self.anomalies.counts(), **self.faults.anomaly_counts()})  # fmt: skip
 
 
 def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, ready_fd: int | None,

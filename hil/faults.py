@@ -1,0 +1,237 @@
+"""Fault reactions and fault injection of a bus run (config section `faults:`).
+
+    faults:
+      seed: 1                      # every random draw below comes from this seed
+      watchdogs:                   # what the firmware configures in the drives (SDO) and watches itself
+        heartbeat_ms: 100          # period of the master's and the drives' heartbeats (0x1017)
+        heartbeat_timeout_ms: 300  # consumer time, both ways (drive 0x1016 / firmware); 0 = off
+        sync_watchdog_periods: 20  # drive: fault after this many periods without SYNC (0x2002); 0 = off
+        rpdo_timeout_ms: 0         # drive: fault after this long without RPDO1 (0x1400:5); 0 = off
+      inject:                      # faults to inject, each an event of the run
+        - {kind: drop, id: 0x181, probability: 0.01}          # frames lost on the way to a node
+        - {kind: drop, id: [0x181, 0x182], at_s: [0.5, 0.7]}  # the first frame at/after each instant
+        - {kind: duplicate, id: 0x201, probability: 0.1, to: plant}
+        - {kind: corrupt, id: 0x182, probability: 0.1}        # one data bit flipped
+        - {kind: kill, node: firmware, at_s: 1.0}             # the node dies (no frame from it again)
+        - {kind: sync_loss, at_s: 0.5, for_s: 0.01}           # the firmware sends no SYNC / RPDO
+        - {kind: stall, node: firmware, at_s: 0.5, for_s: 0.01}
+        - {kind: bus_off, node: plant, at_s: 0.5}             # the node neither sends nor receives
+
+Frame faults act on the receive path of one node (`to`: firmware (default) or plant): the frame is on
+the bus (the trace shows it), that node loses / doubles / reads it corrupted. Time is the run's time:
+the bus time in lockstep (exact and deterministic: draws are made per received frame of a matching id,
+in bus order), the run clock in real time (best effort). A killed or stalled firmware in lockstep stops
+its CANopen traffic (SYNC, RPDOs, heartbeat) while the run's clock (the TIME frames) goes on to the
+duration, so the drives' watchdogs run on exact bus time; in real time the process really stops
+(killed: SIGKILL; stalled: it sleeps).
+
+Pure: no bus, no clock; the nodes ask `FrameFaults.on_receive(t_ns, msg)` for what to deliver.
+"""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import can
+
+from .errors import ConfigError
+
+FRAME_KINDS = ("drop", "duplicate", "corrupt")
+NODE_KINDS = ("kill", "stall", "bus_off")
+KINDS = (*FRAME_KINDS, *NODE_KINDS, "sync_loss")
+NODES = ("firmware", "plant")
+
+
+@dataclass(frozen=True)
+class Watchdogs:
+    heartbeat_ms: int = 100
+    heartbeat_timeout_ms: int = 300
+    sync_watchdog_periods: int = 20
+    rpdo_timeout_ms: int = 0
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    kind: str
+    ids: tuple[int, ...] = ()  # frame faults
+    probability: float = 0.0
+    at_ns: tuple[int, ...] = ()  # frame faults: schedule; node faults / sync_loss: (start,)
+    for_ns: int = 0  # stall / sync_loss length
+    node: str = "firmware"  # frame faults: the receiving node; node faults: the node
+
+
+@dataclass(frozen=True)
+class FaultsSection:
+    seed: int
+    watchdogs: Watchdogs
+    inject: tuple[FaultSpec, ...]
+
+    def frame_faults(self, node: str) -> tuple[FaultSpec, ...]:
+        return tuple(f for f in self.inject if f.kind in FRAME_KINDS and f.node == node)
+
+    def node_fault(self, node: str, kind: str) -> FaultSpec | None:
+        return next((f for f in self.inject if f.kind == kind and f.node == node), None)
+
+    def sync_losses(self) -> tuple[FaultSpec, ...]:
+        return tuple(f for f in self.inject if f.kind == "sync_loss" or (f.kind == "stall" and f.node == "firmware"))
+
+    @property
+    def any(self) -> bool:
+        return bool(self.inject)
+
+
+def _ns(v: Any, where: str) -> int:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not v >= 0:
+        raise ConfigError(f"{where}: expected a number of seconds >= 0, got {v!r}")
+    return round(v * 1e9)
+
+
+def _int(v: Any, where: str, lo: int, hi: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise ConfigError(f"{where}: expected an integer in {lo}..{hi}, got {v!r}")
+    return v
+
+
+def parse(doc: Any, where: str) -> FaultsSection:
+    """The `faults:` mapping (already checked for its keys by the schema) -> FaultsSection; ConfigError naming the key."""
+    w = doc.get("watchdogs") or {}
+    wd = Watchdogs(
+        heartbeat_ms=_int(w.get("heartbeat_ms", 100), f"{where}.watchdogs.heartbeat_ms", 1, 0xFFFF),
+        heartbeat_timeout_ms=_int(w.get("heartbeat_timeout_ms", 300), f"{where}.watchdogs.heartbeat_timeout_ms", 0, 0xFFFF),
+        sync_watchdog_periods=_int(w.get("sync_watchdog_periods", 20), f"{where}.watchdogs.sync_watchdog_periods", 0, 0xFF),
+        rpdo_timeout_ms=_int(w.get("rpdo_timeout_ms", 0), f"{where}.watchdogs.rpdo_timeout_ms", 0, 0xFFFF),
+    )
+    if wd.heartbeat_timeout_ms and wd.heartbeat_timeout_ms <= wd.heartbeat_ms:
+        raise ConfigError(f"{where}.watchdogs.heartbeat_timeout_ms: {wd.heartbeat_timeout_ms} ms is not above "
+                          f"heartbeat_ms = {wd.heartbeat_ms} ms: every heartbeat would come too late")
+    inject = doc.get("inject") or []
+    if not isinstance(inject, list):
+        raise ConfigError(f"{where}.inject: expected a list of faults, got {type(inject).__name__}")
+    specs = []
+    for i, f in enumerate(inject):
+        specs.append(_spec(f, f"{where}.inject[{i}]"))
+    for node in NODES:
+        for kind in NODE_KINDS:
+            if sum(1 for s in specs if s.kind == kind and s.node == node) > 1:
+                raise ConfigError(f"{where}.inject: {kind} of the {node} given twice")
+    return FaultsSection(_int(doc.get("seed", 1), f"{where}.seed", 0, 2**63 - 1), wd, tuple(specs))
+
+
+def _spec(f: Any, where: str) -> FaultSpec:
+    if not isinstance(f, dict):
+        raise ConfigError(f"{where}: expected a mapping such as {{kind: drop, id: 0x181, probability: 0.01}}")
+    kind = f.get("kind")
+    if kind not in KINDS:
+        raise ConfigError(f"{where}.kind: {kind!r} is not one of {', '.join(KINDS)}")
+    allowed = {"kind"}
+    if kind in FRAME_KINDS:
+        allowed |= {"id", "probability", "at_s", "to"}
+    elif kind == "sync_loss":
+        allowed |= {"at_s", "for_s"}
+    else:
+        allowed |= {"node", "at_s"} | ({"for_s"} if kind == "stall" else set())
+    unknown = sorted(set(f) - allowed)
+    if unknown:
+        raise ConfigError(f"{where}.{unknown[0]}: not a key of a {kind} fault (keys: {', '.join(sorted(allowed))})")
+    if kind in FRAME_KINDS:
+        ids = f.get("id")
+        ids = ids if isinstance(ids, list) else [ids]
+        ids = tuple(_int(x, f"{where}.id", 1, 0x7FF) for x in ids)
+        to = f.get("to", "firmware")
+        if to not in NODES:
+            raise ConfigError(f"{where}.to: {to!r} is not firmware or plant")
+        has_p, has_at = "probability" in f, "at_s" in f
+        if has_p == has_at:
+            raise ConfigError(f"{where}: give either probability or at_s (a schedule)")
+        p = f.get("probability", 0.0)
+        if has_p and (isinstance(p, bool) or not isinstance(p, int | float) or not 0.0 <= p <= 1.0):
+            raise ConfigError(f"{where}.probability: expected a number in 0..1, got {p!r}")
+        at = f.get("at_s", [])
+        at = at if isinstance(at, list) else [at]
+        at_ns = tuple(sorted(_ns(x, f"{where}.at_s") for x in at))
+        return FaultSpec(kind, ids, float(p), at_ns, 0, to)
+    if "at_s" not in f:
+        raise ConfigError(f"{where}.at_s: missing (when the {kind} happens)")
+    at = (_ns(f["at_s"], f"{where}.at_s"),)
+    if kind == "sync_loss" or kind == "stall":
+        if "for_s" not in f:
+            raise ConfigError(f"{where}.for_s: missing (how long the {kind} lasts)")
+        length = _ns(f["for_s"], f"{where}.for_s")
+        if length == 0:
+            raise ConfigError(f"{where}.for_s: must be above 0")
+    else:
+        length = 0
+    node = f.get("node", "firmware")
+    if node not in NODES:
+        raise ConfigError(f"{where}.node: {node!r} is not firmware or plant")
+    if kind == "stall" and node == "plant":
+        raise ConfigError(f"{where}.node: a stall of the plant is not modelled (stall the firmware, or kill / bus_off the plant)")
+    return FaultSpec(kind, (), 0.0, at, length, node)
+
+
+NONE = FaultsSection(1, Watchdogs(), ())
+
+
+class FrameFaults:
+    """The frame faults of one receiving node: deterministic for a given seed and frame sequence.
+
+    One random generator per fault spec (seeded from the section's seed and the spec's index), drawn
+    once per received frame of a matching id, so adding a fault for one id never changes the draws of
+    another. `counts[(kind, id)]` counts the injected faults; `events` keeps (t_ns, kind, id).
+    """
+
+    def __init__(self, section: FaultsSection, node: str) -> None:
+        self.specs = [(i, f) for i, f in enumerate(section.inject) if f.kind in FRAME_KINDS and f.node == node]
+        self.rngs = {i: random.Random(f"{section.seed}/{i}") for i, _ in self.specs}
+        self.next_at = {i: 0 for i, _ in self.specs}  # schedule position
+        self.by_id: dict[int, list[tuple[int, FaultSpec]]] = {}
+        for i, f in self.specs:
+            for cid in f.ids:
+                self.by_id.setdefault(cid, []).append((i, f))
+        self.counts: dict[tuple[str, int], int] = {}
+        self.events: list[tuple[int, str, int]] = []
+
+    def __bool__(self) -> bool:
+        return bool(self.specs)
+
+    def on_receive(self, t_ns: int, msg: can.Message) -> Sequence[can.Message]:
+        """The frames this node reads for one received frame: [] (dropped), [msg], [msg, msg] or [corrupted]."""
+        rules = self.by_id.get(msg.arbitration_id)
+        if not rules or msg.is_extended_id or msg.is_error_frame:
+            return (msg,)
+        out = [msg]
+        for i, f in rules:
+            if f.at_ns:
+                pos = self.next_at[i]
+                hit = pos < len(f.at_ns) and t_ns >= f.at_ns[pos]
+                if hit:
+                    while pos < len(f.at_ns) and t_ns >= f.at_ns[pos]:
+                        pos += 1  # instants already passed fire once, at this frame
+                    self.next_at[i] = pos
+            else:
+                hit = self.rngs[i].random() < f.probability
+            if not hit or not out:
+                continue
+            key = (f.kind, msg.arbitration_id)
+            self.counts[key] = self.counts.get(key, 0) + 1
+            self.events.append((t_ns, f.kind, msg.arbitration_id))
+            if f.kind == "drop":
+                out = []
+            elif f.kind == "duplicate":
+                out = out + [out[-1]]
+            else:  # corrupt: flip one data bit (the CRC of a real bus would catch it; we model a bad sender)
+                m = out[-1]
+                data = bytearray(m.data)
+                if data:
+                    bit = self.rngs[i].randrange(len(data) * 8)
+                    data[bit // 8] ^= 1 << (bit % 8)
+                out = out[:-1] + [can.Message(arbitration_id=m.arbitration_id, data=bytes(data), dlc=len(data),
+                                              is_extended_id=False, is_fd=m.is_fd, timestamp=m.timestamp)]
+        return out
+
+    def anomaly_counts(self) -> dict[str, int]:
+        """{"injected_drop_0x181": n, ...} for the node's anomaly report."""
+        return {f"injected_{k}_0x{cid:03X}": n for (k, cid), n in sorted(self.counts.items())}
