@@ -257,6 +257,8 @@ class FirmwareNode:
                     return False
                 self._plausible(fb.pos)
                 return True
+            if self.fb_lost and not any(self.owed.values()):
+                return False  # the rest of this SYNC's answers were lost
 
     def _foreign(self, msg: can.Message) -> None:
         cid = msg.arbitration_id
@@ -305,7 +307,7 @@ class FirmwareNode:
         """Lockstep: a tick without SYNC / RPDO (the firmware is dead, stalled, or its SYNC is lost) while the
         run's clock goes on: TIME frames T/4 apart, so the drives' watchdogs act on exact bus time."""
         self.skipped_by_fault += 1
-        self.anomalies.add(f"injected_{kind}", 0, t)
+        self.anomalies.add(f"{kind}_ticks_skipped", 0, t)
         if kind == "sync_loss":
             self._housekeeping(t)  # alive: it still produces its heartbeat
         step = max(1, self.schedule.period_ns // 4)
@@ -392,7 +394,7 @@ class FirmwareNode:
     def _realtime_fault(self, t: int, kind: str) -> None:
         """Real time, best effort: kill = SIGKILL now; stall = sleep its length; SYNC loss = no SYNC this tick."""
         self.skipped_by_fault += 1
-        self.anomalies.add(f"injected_{kind}", 0, t)
+        self.anomalies.add(f"{kind}_ticks_skipped", 0, t)
         if kind == "kill":
             import os
             import signal

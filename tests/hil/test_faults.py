@@ -1,0 +1,146 @@
+"""Fault reactions and seeded fault injection (hil.faults) in lockstep bus runs: exact, deterministic."""
+
+from __future__ import annotations
+
+import random
+
+import can
+import numpy as np
+import pytest
+
+from hil import config
+from hil.errors import ConfigError
+from hil.faults import FrameFaults
+from hil.faults import parse as parse_faults
+from hil.runtime import launcher
+
+T = 1_000_000  # the examples' period (ch5_fig5_4), ns
+
+
+@pytest.fixture(autouse=True)
+def _private_bus_dir(bus_dir):
+    return bus_dir
+
+
+def example(name: str, **overrides) -> config.RunConfig:
+    return config.load(f"examples/faults/{name}.yaml").with_overrides(overrides)
+
+
+def zero_torque_instant(out) -> tuple[int, np.ndarray]:
+    """The instant from which the plant applies zero torque on every joint to the end (ground truth)."""
+    ts = np.load(out / "timeseries.npz")
+    t, u = ts["t_ns"], ts["u_applied"]
+    nonzero = np.nonzero(np.any(u != 0.0, axis=1))[0]
+    assert nonzero.size and nonzero[-1] + 1 < t.size
+    # the truth at t[i] is the torque of the step that ends at t[i]: the change happened at t[last nonzero]
+    return int(t[nonzero[-1]]), u
+
+
+def test_killed_firmware_every_drive_torque_zero_within_two_sync_periods(tmp_path):
+    cfg = example("firmware_dies", duration_s=0.3, **{"bus.channel": "f1",
+                  "faults.inject": [{"kind": "kill", "node": "firmware", "at_s": 0.15}]})  # fmt: skip
+    s = launcher.run(cfg, "lockstep", "local", tmp_path / "out")
+    assert s["run"]["ticks_executed"] == 150  # SYNCs at 0 .. 149 ms, none from 150 ms
+    last_sync = 149 * T
+    t_zero, u = zero_torque_instant(tmp_path / "out")
+    assert np.any(u[:100] != 0.0)  # it was commanding before
+    # RPDO timeout 0x1400:5 = 1 ms after the last RPDO (released at the SYNC, no computation delay),
+    # detected at the first TIME frame after it (T/4 apart): exactly 1.25 periods after the last SYNC
+    assert t_zero - last_sync <= 2 * T
+    assert t_zero == last_sync + T + T // 4
+    frames = s["bus"]["frames_per_id"]
+    assert frames.get("0x081", 0) >= 1 and frames.get("0x082", 0) >= 1  # the drives' EMCYs are on the bus
+    assert frames["0x080"] == 150
+
+
+def test_lossy_feedback_counts_are_the_seeded_draws(tmp_path):
+    cfg = example("lossy_feedback", duration_s=0.4, **{"bus.channel": "f2"})
+    s = launcher.run(cfg, "lockstep", "local", tmp_path / "out")
+    ticks = cfg.ticks
+    assert s["run"]["ticks_executed"] == ticks and not s["run"]["interrupted"]  # the run completes
+    # the documented rule, written out: one draw per received frame of the id from Random("<seed>/<index>")
+    r181 = random.Random("7/0")
+    d181 = [r181.random() < 0.01 for _ in range(ticks)]
+    r182 = random.Random("7/1")
+    d182 = [r182.random() < 0.10 for _ in range(ticks)]
+    got = s["bus"]["ignored_frames"]["firmware"]
+    assert got.get("injected_drop_0x181", 0) == sum(d181)
+    assert got["injected_drop_0x182"] == sum(d182) > 0
+    assert s["timing"]["lower"]["missed_feedback"] == sum(a or b for a, b in zip(d181, d182))
+    assert s["bus"]["frames_per_id"]["0x182"] == ticks  # every TPDO was on the bus: lost at the receiver
+
+
+def test_drive_emcy_stops_the_firmware_with_one_line(tmp_path):
+    cfg = example("lossy_feedback", duration_s=0.3, **{"bus.channel": "f3", "faults.watchdogs.sync_watchdog_periods": 2,
+                  "faults.inject": [{"kind": "sync_loss", "at_s": 0.1, "for_s": 0.005}]})  # fmt: skip
+    with pytest.raises(launcher.ChildFailed) as e:
+        launcher.run(cfg, "lockstep", "local", tmp_path / "out")
+    msg = str(e.value)
+    assert "\n" not in msg and "drive 1: EMCY 0x8100 (SYNC watchdog)" in msg and "NMT stop" in msg
+    # the drives stopped the torque on their own, 2 periods + the TIME grid after the last SYNC (99 ms)
+    t_zero, _u = zero_torque_instant(tmp_path / "out")
+    assert t_zero == 99 * T + 2 * T + T // 4
+
+
+def test_no_faults_configured_is_no_injection():
+    cfg = config.load("ch5_fig5_4")
+    assert cfg.faults.inject == () and not FrameFaults(cfg.faults, "firmware")
+
+
+def msg(cid: int, data: bytes = bytes(8)) -> can.Message:
+    return can.Message(arbitration_id=cid, data=data, is_extended_id=False)
+
+
+def test_frame_faults_schedule_duplicate_and_corrupt():
+    sec = parse_faults({"seed": 3, "inject": [
+        {"kind": "drop", "id": 0x181, "at_s": [0.002, 0.0025, 0.010]},
+        {"kind": "duplicate", "id": 0x201, "probability": 1.0, "to": "plant"},
+        {"kind": "corrupt", "id": 0x182, "probability": 1.0},
+    ]}, "faults")  # fmt: skip
+    fw = FrameFaults(sec, "firmware")
+    kept = [len(fw.on_receive(k * T, msg(0x181))) for k in range(12)]
+    # the instants 2 and 2.5 ms fire once at the first frame at/after them (t = 2 ms, 3 ms), 10 ms at 10 ms
+    assert kept == [1, 1, 0, 0, 1, 1, 1, 1, 1, 1, 0, 1]
+    assert fw.counts[("drop", 0x181)] == 3
+    out = fw.on_receive(0, msg(0x182, bytes(range(8))))
+    diff = int.from_bytes(bytes(out[0].data), "big") ^ int.from_bytes(bytes(range(8)), "big")
+    assert len(out) == 1 and bin(diff).count("1") == 1  # exactly one bit flipped
+    m = msg(0x201)
+    assert [x is m for x in fw.on_receive(0, m)] == [True]  # a plant-side fault: the firmware reads it as sent
+    plant = FrameFaults(sec, "plant")
+    assert len(plant.on_receive(0, msg(0x201))) == 2 and len(plant.on_receive(0, msg(0x181))) == 1
+
+
+def test_frame_fault_draws_are_seeded_and_independent_per_spec():
+    def drops(seed, extra):
+        inject = [{"kind": "drop", "id": 0x181, "probability": 0.3}] + extra
+        f = FrameFaults(parse_faults({"seed": seed, "inject": inject}, "faults"), "firmware")
+        return [not f.on_receive(k, msg(0x181)) for k in range(200)]
+
+    a = drops(5, [])
+    assert a == drops(5, []) and a != drops(6, [])
+    # a fault on another id draws from its own generator: the 0x181 draws do not change
+    assert a == drops(5, [{"kind": "drop", "id": 0x182, "probability": 0.5}])
+    assert 30 < sum(a) < 90
+
+
+@pytest.mark.parametrize("doc, where", [
+    ({"inject": [{"kind": "explode"}]}, "faults.inject[0].kind"),
+    ({"inject": [{"kind": "drop", "id": 0x181}]}, "faults.inject[0]: give either probability or at_s"),
+    ({"inject": [{"kind": "drop", "id": 0x181, "probability": 2}]}, "faults.inject[0].probability"),
+    ({"inject": [{"kind": "drop", "id": 0x181, "probability": 0.1, "node": "plant"}]}, "faults.inject[0].node"),
+    ({"inject": [{"kind": "stall", "node": "plant", "at_s": 1, "for_s": 1}]}, "faults.inject[0].node"),
+    ({"inject": [{"kind": "sync_loss", "at_s": 1}]}, "faults.inject[0].for_s"),
+    ({"inject": [{"kind": "kill", "at_s": 1}, {"kind": "kill", "at_s": 2}]}, "faults.inject: kill of the firmware given twice"),
+    ({"inject": {"kind": "kill"}}, "faults.inject: expected a list"),
+    ({"watchdogs": {"heartbeat_ms": 100, "heartbeat_timeout_ms": 50}}, "faults.watchdogs.heartbeat_timeout_ms"),
+])  # fmt: skip
+def test_bad_faults_are_one_line_config_errors(doc, where):
+    with pytest.raises(ConfigError) as e:
+        parse_faults(doc, "faults")
+    assert str(e.value).startswith(where) and "\n" not in str(e.value)
+
+
+def test_unknown_watchdog_key_names_the_file():
+    with pytest.raises(ConfigError, match=r"faults\.watchdogs\.bogus"):
+        config.load("ch5_fig5_4").with_overrides({"faults.watchdogs.bogus": 1})
