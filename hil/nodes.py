@@ -83,6 +83,15 @@ class PlantCore:
         self._apply(t_ns, counts)
         return True
 
+    def set_joint_limits(self, theta_max: Sequence[float] | None) -> None:
+        """Mechanical hard stops at +-theta_max (plant_sim.plant.Plant.set_joint_limits)."""
+        self.plant.set_joint_limits(theta_max)
+
+    @property
+    def stop_events(self) -> list[int]:
+        """Per joint: how often it arrived at a hard stop."""
+        return list(self.plant.stop_events)
+
     def sample(self, t_ns: int) -> tuple[list[int], list[int]]:
         """Integrate to t_ns and read the encoders, without the `next_sync` hold (the caller's drives hold)."""
         self.plant.advance_to(t_ns)

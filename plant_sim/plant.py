@@ -8,6 +8,15 @@ new one, after which the plant is back on the grid.  This keeps the torque disco
 true instant whatever the bus latency is, and keeps the grid independent of message timing, so
 the same run with and without a bus integrates the same steps.
 
+Joint limits (`set_joint_limits(theta_max)`): mechanical hard stops at +-theta_max per joint, modelled as
+an inelastic stop (restitution 0) checked after every integrator (sub-)step: a joint past its stop is
+put back on it and its velocity into the stop is set to zero; its velocity away from the stop is kept.
+Not modelled: the stop's reaction on the other joints (the impulse of a real collision, and the
+constraint force while a joint is pressed on its stop: the other joints keep the free arm's coupling,
+so a joint can be pulled off its stop again), and the crossing instant (a step that crosses the stop
+is not split there): the stop acts at the sub-step resolution. It is a range guard, not a contact model.
+`stop_events[j]` counts the arrivals of joint j at a stop (from inside to the stop).
+
 Times are Python ints (ns) throughout; only the step length handed to the integrator is a float
 (ns * 1e-9 s).  Floats for time would drift off the grid after ~1e7 steps.
 """
@@ -63,6 +72,38 @@ class Plant:
         self.encoders = None if encoders is None else per_joint(encoders, n, "encoders")
         self.actuators = None if actuators is None else per_joint(actuators, n, "actuators")
         self.on_substep = on_substep
+        self.joint_limits: tuple[float, ...] | None = None
+        self.stop_events = [0] * n
+        self._free_step = self._step
+
+    def set_joint_limits(self, theta_max: Sequence[float] | None) -> None:
+        """Hard stops at +-theta_max[j] (rad, > 0) from now on (None: none); see the module docstring."""
+        if theta_max is None:
+            self.joint_limits = None
+            self._step = self._free_step
+            return
+        lim = tuple(float(x) for x in theta_max)
+        if len(lim) != self.model.n or not all(x > 0 and math.isfinite(x) for x in lim):
+            raise ValueError(f"joint limits must be {self.model.n} positive finite angles, got {theta_max!r}")
+        self.joint_limits = lim
+        free, events, n = self._free_step, self.stop_events, self.model.n
+
+        def step(q, dq, u, h):
+            q1, dq1 = free(q, dq, u, h)
+            for j in range(n):
+                hi = lim[j]
+                x = q1[j]
+                if x > hi or x < -hi:
+                    stop = hi if x > 0 else -hi
+                    q1, dq1 = list(q1), list(dq1)  # new lists: the hooks may hold the stepper's
+                    if q[j] != stop:
+                        events[j] += 1
+                    q1[j] = stop
+                    if dq1[j] * stop > 0:
+                        dq1[j] = 0.0  # inelastic: the motion into the stop ends there
+            return q1, dq1
+
+        self._step = step
 
     # --- state (ground truth)
 

@@ -59,6 +59,7 @@ class PlantNode:
         self.layout = common.layout_of(cfg, reuse=True)
         self.truth = GroundTruth(cfg.plant.record_decimation)
         self.core = compose.plant_of(cfg, self.truth)
+        self.core.set_joint_limits(cfg.arm.limits.theta_max)  # mechanical hard stops (as `hil simulate`)
         self.cmd = Collector(self.layout, "command")
         self.command_ids = {f.cob_id: f.length for f in self.layout.command_frames}
         self.cmd_seen: set[int] = set()
@@ -376,7 +377,11 @@ class PlantNode:
         from .firmware_node import _i64
 
         return PlantLog.of(self.truth, sync_rx_mono=_i64(self.sync_rx), apply_mono=_i64(self.apply_wall),
-                           frames_in=self.frames_in, anomalies={**self.anomalies.counts(), **self.faults.anomaly_counts()})  # fmt: skip
+                           frames_in=self.frames_in, anomalies={**self.anomalies.counts(), **self.faults.anomaly_counts(), **self._stops()})  # fmt: skip
+
+    def _stops(self) -> dict[str, int]:
+        """Arrivals at a joint's hard stop, per joint (reported with the plant's bus anomalies)."""
+        return {f"hard_stop_joint{j + 1}": n for j, n in enumerate(self.core.stop_events) if n}
 
 
 def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, ready_fd: int | None,
