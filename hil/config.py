@@ -192,8 +192,8 @@ SCHEMA = F(
                     default={},
                     children={
                         "heartbeat_ms": F("int", default=100, minimum=1, doc="master and drive heartbeat period (0x1017)"),
-                        "heartbeat_timeout_ms": F("int", default=300, minimum=0, doc="consumer time both ways (0x1016); 0 = off"),
-                        "sync_watchdog_periods": F("int", default=20, minimum=0, doc="drive fault after this many periods without SYNC (0x2002); 0 = off"),
+                        "heartbeat_timeout_ms": F("int", default=1000, minimum=0, doc="consumer time both ways (0x1016); 0 = off"),
+                        "sync_watchdog_periods": F("int", default=250, minimum=0, doc="drive fault after this many periods without SYNC (0x2002); 0 = off"),
                         "rpdo_timeout_ms": F("int", default=0, minimum=0, doc="drive fault after this long without RPDO1 (0x1400:5); 0 = off"),
                     },
                 ),

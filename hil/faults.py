@@ -4,8 +4,8 @@
       seed: 1                      # every random draw below comes from this seed
       watchdogs:                   # what the firmware configures in the drives (SDO) and watches itself
         heartbeat_ms: 100          # period of the master's and the drives' heartbeats (0x1017)
-        heartbeat_timeout_ms: 300  # consumer time, both ways (drive 0x1016 / firmware); 0 = off
-        sync_watchdog_periods: 20  # drive: fault after this many periods without SYNC (0x2002); 0 = off
+        heartbeat_timeout_ms: 1000 # consumer time, both ways (drive 0x1016 / firmware); 0 = off
+        sync_watchdog_periods: 250 # drive: fault after this many periods without SYNC (0x2002); 0 = off
         rpdo_timeout_ms: 0         # drive: fault after this long without RPDO1 (0x1400:5); 0 = off
       inject:                      # faults to inject, each an event of the run
         - {kind: drop, id: 0x181, probability: 0.01}          # frames lost on the way to a node
@@ -24,6 +24,11 @@ in bus order), the run clock in real time (best effort). A killed or stalled fir
 its CANopen traffic (SYNC, RPDOs, heartbeat) while the run's clock (the TIME frames) goes on to the
 duration, so the drives' watchdogs run on exact bus time; in real time the process really stops
 (killed: SIGKILL; stalled: it sleeps).
+
+The watchdog defaults are lenient on purpose (a killed firmware is caught in real time within 250 SYNC
+periods or 1 s without its heartbeat): a real-time run on a shared, loaded VM has stalls of a few hundred
+ms that tighter values would turn into faults. On a quiet machine, or in lockstep (bus time: no stalls),
+tighten them; examples/faults/firmware_dies.yaml uses the RPDO timeout of 1 ms.
 
 Pure: no bus, no clock; the nodes ask `FrameFaults.on_receive(t_ns, msg)` for what to deliver.
 """
@@ -48,8 +53,8 @@ NODES = ("firmware", "plant")
 @dataclass(frozen=True)
 class Watchdogs:
     heartbeat_ms: int = 100
-    heartbeat_timeout_ms: int = 300
-    sync_watchdog_periods: int = 20
+    heartbeat_timeout_ms: int = 1000
+    sync_watchdog_periods: int = 250
     rpdo_timeout_ms: int = 0
 
 
@@ -100,8 +105,8 @@ def parse(doc: Any, where: str) -> FaultsSection:
     w = doc.get("watchdogs") or {}
     wd = Watchdogs(
         heartbeat_ms=_int(w.get("heartbeat_ms", 100), f"{where}.watchdogs.heartbeat_ms", 1, 0xFFFF),
-        heartbeat_timeout_ms=_int(w.get("heartbeat_timeout_ms", 300), f"{where}.watchdogs.heartbeat_timeout_ms", 0, 0xFFFF),
-        sync_watchdog_periods=_int(w.get("sync_watchdog_periods", 20), f"{where}.watchdogs.sync_watchdog_periods", 0, 0xFF),
+        heartbeat_timeout_ms=_int(w.get("heartbeat_timeout_ms", 1000), f"{where}.watchdogs.heartbeat_timeout_ms", 0, 0xFFFF),
+        sync_watchdog_periods=_int(w.get("sync_watchdog_periods", 250), f"{where}.watchdogs.sync_watchdog_periods", 0, 0xFF),
         rpdo_timeout_ms=_int(w.get("rpdo_timeout_ms", 0), f"{where}.watchdogs.rpdo_timeout_ms", 0, 0xFFFF),
     )
     if wd.heartbeat_timeout_ms and wd.heartbeat_timeout_ms <= wd.heartbeat_ms:

@@ -342,11 +342,13 @@ class PlantNode:
                 if grid > t:
                     self.core.plant.advance_to(grid)
                     t = grid
-                if self.drives is not None and now >= self.next_on_time:  # heartbeats, watchdogs: T/8 apart
-                    self.next_on_time = now + self.on_time_every
-                    self._on_time(max(now, t))
                 # wake at the next sub-step boundary to keep the integration current
                 msg = recv(max(0.0, (sub - (t % sub)) * 1e-9))
+                if msg is None and self.drives is not None and now >= self.next_on_time:
+                    # heartbeats, watchdogs: T/8 apart, and only with no frame waiting, so a plant that was
+                    # descheduled first reads the SYNCs that arrived (on time) meanwhile, then judges
+                    self.next_on_time = now + self.on_time_every
+                    self._on_time(max(now, self.core.t_ns))
             else:
                 msg = recv(ANNOUNCE_S)
                 if msg is None:
