@@ -261,6 +261,9 @@ class PlantNode:
             self._on_time(t)
             return
         if cid == COB_SYNC:
+            if self.mode == "realtime" and self.start_mono is None:
+                # a master of the user's own (no TIME frame, e.g. python canopen): the first SYNC is t = 0
+                self.start_mono = (int(msg.timestamp * 1e9) - self.rt_offset) if msg.timestamp else time.monotonic_ns()
             t = self._now(msg)
             if t is None or t < tnow:
                 self.anomalies.add("sync_out_of_run", cid, tnow)
