@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import random
 
 import can
@@ -144,3 +145,58 @@ def test_bad_faults_are_one_line_config_errors(doc, where):
 def test_unknown_watchdog_key_names_the_file():
     with pytest.raises(ConfigError, match=r"faults\.watchdogs\.bogus"):
         config.load("ch5_fig5_4").with_overrides({"faults.watchdogs.bogus": 1})
+
+
+def test_duplicated_rpdos_at_the_plant_are_counted_and_harmless(tmp_path):
+    """Every RPDO1_1 arrives twice at the plant: the second of one id in one SYNC period never reaches the
+    drive, so the run equals `hil simulate` of the same config bit for bit, and each one is counted."""
+    from hil.simulate import simulate
+
+    cfg = example("lossy_feedback", duration_s=0.1, **{"bus.channel": "f4",
+                  "faults.inject": [{"kind": "duplicate", "id": 0x201, "probability": 1.0, "to": "plant"}]})  # fmt: skip
+    s = launcher.run(cfg, "lockstep", "local", tmp_path / "out")
+    sim, _ = simulate(cfg, None)
+    assert s["torque_sequence_sha256"] == sim["torque_sequence_sha256"]
+    plant = s["bus"]["ignored_frames"]["plant"]
+    assert plant["injected_duplicate_0x201"] == plant["duplicate_pdo"] == cfg.ticks
+
+
+def test_firmware_counts_encoder_jumps_and_second_answers(tmp_path):
+    """Plausibility at the master: a position step beyond what dtheta_max allows in the elapsed periods, and a
+    second TPDO of one id in one SYNC period, are counted as bus anomalies (CAN has no sender address)."""
+    from hil.runtime import common
+    from hil.runtime.firmware_node import FirmwareNode
+
+    cfg = config.load("ch5_fig5_4")
+    fw_bus = can.Bus(interface="virtual", channel="faults-plaus")
+    plant_bus = can.Bus(interface="virtual", channel="faults-plaus")
+    try:
+        node = FirmwareNode(cfg, fw_bus, "lockstep", tmp_path)
+        lay = common.layout_of(cfg)
+        cpr = cfg.drives.counts_per_rev[0]
+        allowed = 4.0 * cfg.arm.limits.dtheta_max[0] * 1e-3 * cpr / (2 * math.pi)  # counts per 1 ms period
+        for k, pos in enumerate([0, int(0.9 * allowed), int(0.9 * allowed) + int(1.2 * allowed) + 3]):
+            node.t_bus = k * T
+            node._owe()
+            for m in lay.encode_feedback([pos, 0], [0, 0]):
+                plant_bus.send(m)
+            assert node._collect(None, 5.0) is True
+        assert node.anomalies.counts() == {"encoder_jump": 1}
+        node.t_bus = 10 * T  # 7 periods later a step of 5 periods' worth is plausible
+        node._owe()
+        for m in lay.encode_feedback([int(0.9 * allowed) + int(1.2 * allowed) + 3 + int(5 * allowed), 0], [0, 0]):
+            plant_bus.send(m)
+        plant_bus.send(lay.encode_feedback([0, 0], [0, 0])[0])  # a second answer with TPDO1_1's id
+        assert node._collect(None, 5.0) is True
+        node.t_bus = 11 * T
+        node._owe()
+        for m in lay.encode_feedback([int(0.9 * allowed) + int(1.2 * allowed) + 3 + int(5 * allowed), 0], [0, 0]):
+            plant_bus.send(m)
+        assert node._collect(None, 5.0) is True
+        # the spoof came first in this period and was taken (CAN cannot tell who sent it): the jump it makes
+        # is flagged, and the drive's real answer, now a second one with that id, is counted and dropped
+        assert node.fb.pos[0] == 0
+        assert node.anomalies.counts() == {"encoder_jump": 2, "duplicate_pdo": 1}
+    finally:
+        fw_bus.shutdown()
+        plant_bus.shutdown()
