@@ -357,7 +357,7 @@ class PlantNode:
                 if msg is None:
                     if self.bus_time is None and self.start_mono is None:
                         self.heartbeat()  # still waiting for the firmware: keep announcing ourselves
-                    elif self.mode == "lockstep" and time.monotonic() - last_frame > lockstep_timeout:
+                    elif self.mode == "lockstep" and not self.dead and time.monotonic() - last_frame > lockstep_timeout:
                         raise HilError(f"lockstep: no frame from the firmware for {lockstep_timeout:g} s "
                                        f"(at t = {self.core.t_ns * 1e-9:.6f} s): it stopped or died")  # fmt: skip
             if msg is not None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import random
 
@@ -78,6 +79,9 @@ def test_drive_emcy_stops_the_firmware_with_one_line(tmp_path):
         launcher.run(cfg, "lockstep", "local", tmp_path / "out")
     msg = str(e.value)
     assert "\n" not in msg and "drive 1: EMCY 0x8100 (SYNC watchdog)" in msg and "NMT stop" in msg
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())  # the reason is in the summary too
+    # read at the first tick after the 5 ms window: t = 105 ms, exactly
+    assert "drive 1: EMCY 0x8100 (SYNC watchdog) at t = 0.105000 s" in summary["run"]["failure"]
     # the drives stopped the torque on their own, 2 periods + the TIME grid after the last SYNC (99 ms)
     t_zero, _u = zero_torque_instant(tmp_path / "out")
     assert t_zero == 99 * T + 2 * T + T // 4
@@ -200,3 +204,32 @@ def test_firmware_counts_encoder_jumps_and_second_answers(tmp_path):
     finally:
         fw_bus.shutdown()
         plant_bus.shutdown()
+
+
+def test_missing_drive_heartbeat_stops_the_firmware_at_the_exact_bus_time(tmp_path):
+    cfg = example("lossy_feedback", duration_s=0.3, **{"bus.channel": "f5",
+                  "faults.watchdogs.heartbeat_ms": 50, "faults.watchdogs.heartbeat_timeout_ms": 150,
+                  "faults.inject": [{"kind": "drop", "id": 0x702, "probability": 1.0}]})  # fmt: skip
+    with pytest.raises(launcher.ChildFailed) as e:
+        launcher.run(cfg, "lockstep", "local", tmp_path / "out")
+    # drive 2's heartbeats never reach the firmware; its last sign of life was the bring-up (t = 0)
+    assert "drive 2: no heartbeat for more than 150 ms (last at t = 0.000000 s, now 0.151000 s)" in str(e.value)
+
+
+def test_plant_bus_off_ends_the_lockstep_run_with_the_missing_tpdos(tmp_path):
+    cfg = example("lossy_feedback", duration_s=0.3, **{"bus.channel": "f6", "run.lockstep_timeout_s": 2.0,
+                  "faults.inject": [{"kind": "bus_off", "node": "plant", "at_s": 0.05}]})  # fmt: skip
+    with pytest.raises(launcher.ChildFailed) as e:
+        launcher.run(cfg, "lockstep", "local", tmp_path / "out")
+    assert "no complete TPDO set from the drives within 2 s (missing TPDO1_1, TPDO1_2)" in str(e.value)
+
+
+@pytest.mark.realtime
+def test_lossy_feedback_in_real_time_completes(tmp_path):
+    cfg = example("lossy_feedback", duration_s=1.0, **{"bus.channel": "f7"})
+    s = launcher.run(cfg, "realtime", "local", tmp_path / "out")
+    assert not s["run"]["interrupted"] and s["run"]["ticks_executed"] > 0
+    got = s["bus"]["ignored_frames"]["firmware"]
+    assert got.get("injected_drop_0x182", 0) > 0
+    # each lost TPDO costs its tick's sample (feedback timeouts of a loaded machine may add to it)
+    assert s["timing"]["lower"]["missed_feedback"] >= got["injected_drop_0x182"]
