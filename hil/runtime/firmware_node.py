@@ -10,7 +10,15 @@ over the bus. Only where time comes from differs between the two modes:
              the TPDOs until a timeout -> step -> RPDOs at the release instant. Late wake-ups that miss
              whole periods skip them (counted as overruns, never replayed).
 Before the first tick the firmware waits for every drive's heartbeat (an explicit handshake: a
-slow-starting plant must not miss the first SYNC). At the end it sends NMT stop.
+slow-starting plant must not miss the first SYNC); in the cia402 layout it then brings the drives up as
+a CANopen master does (`bring_up`: SDO configuration, NMT start, 402 enable, statusword check). During
+the run it produces its own heartbeat (node 127) and watches the drives': an EMCY with which a drive
+enters FAULT, a drive heartbeat missing for `faults.watchdogs.heartbeat_timeout_ms`, or (lockstep) no
+complete TPDO set within `run.lockstep_timeout_s` stop it with one line naming the drive and why (exit
+status 1; the launcher puts it in the summary's run.failure). At the end it sends NMT stop.
+Injected faults (hil.faults) act here: lost / doubled / corrupted frames on its receive path, and in
+lockstep a killed, stalled or bus-off firmware or a SYNC loss becomes ticks without SYNC while TIME
+frames T/4 apart keep the run's clock going (so the drives' watchdogs act on exact bus time).
 
 Frames that do not belong (foreign ids, wrong lengths, extended ids on a PDO slot, a second answer
 with one TPDO id in one SYNC period, NMT commands this firmware did not send) never crash the node:

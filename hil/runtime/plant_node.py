@@ -12,6 +12,16 @@ Real time: t = CLOCK_MONOTONIC - start, where start comes in the first TIME fram
 its integration current while idle (it wakes at every sub-step boundary) and integrates up to the
 actual arrival time of each frame (its kernel receive timestamp) before acting on it.
 
+Drives (cia402 layout): every joint is an emulated CiA 301 / 402 node (hil.drive.DriveSet): boot-up,
+heartbeats, NMT, SDO server, 402 power state machine, watchdogs and EMCYs; the torque applied is always
+the drives' decision (0 unless OPERATION ENABLED, the RPDO's value on receipt or at the next SYNC, zero
+after a fault reaction). Their time is the bus time (lockstep, from TIME frames: exactly deterministic)
+or the run clock (real time: on_time at most T/8 apart while idle, every frame at its arrival time); 0
+before the run's time origin. A plant started without our firmware (a master of the user's own, which
+sends no TIME frame) takes its real-time origin from the first SYNC. The multi-axis layouts (packed, fd)
+keep the plain PDO exchange below (no NMT / SDO / 402 / watchdogs). Joints have hard stops at
++-theta_max (plant_sim), reported as `hard_stop_jointN` with the anomalies.
+
 Both: phase order per event is read (frame) -> update (integrate, apply/sample) -> write (TPDOs).
 An NMT stop ends the run: integrate to the duration, save the log, exit. Frames that do not belong
 (wrong length, foreign or extended ids, a second RPDO of one kind before the set is complete, RPDOs
