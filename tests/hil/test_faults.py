@@ -233,3 +233,20 @@ def test_lossy_feedback_in_real_time_completes(tmp_path):
     assert got.get("injected_drop_0x182", 0) > 0
     # each lost TPDO costs its tick's sample (feedback timeouts of a loaded machine may add to it)
     assert s["timing"]["lower"]["missed_feedback"] >= got["injected_drop_0x182"]
+
+
+def test_stalled_firmware_skips_exactly_its_ticks_and_the_run_completes(tmp_path):
+    cfg = example("lossy_feedback", duration_s=0.2, **{"bus.channel": "f8",
+                  "faults.inject": [{"kind": "stall", "node": "firmware", "at_s": 0.1, "for_s": 0.02}]})  # fmt: skip
+    s = launcher.run(cfg, "lockstep", "local", tmp_path / "out")
+    assert s["bus"]["ignored_frames"]["firmware"] == {"stall_ticks_skipped": 20}
+    assert s["run"]["ticks_executed"] == cfg.ticks - 20 and s["bus"]["frames_per_id"]["0x080"] == cfg.ticks - 20
+    # 20 ms without SYNC is below the default SYNC watchdog (250 periods): the drives held the torque
+    assert s["bus"]["frames_per_id"].get("0x081", 0) == 0
+
+
+def test_killed_plant_is_reported_by_the_launcher(tmp_path):
+    cfg = example("lossy_feedback", duration_s=0.2, **{"bus.channel": "f9",
+                  "faults.inject": [{"kind": "kill", "node": "plant", "at_s": 0.05}]})  # fmt: skip
+    with pytest.raises(launcher.ChildFailed, match=r"the plant process (died|failed) \(killed by SIGKILL\)"):
+        launcher.run(cfg, "lockstep", "local", tmp_path / "out")
