@@ -12,13 +12,16 @@
         - {kind: drop, id: [0x181, 0x182], at_s: [0.5, 0.7]}  # the first frame at/after each instant
         - {kind: duplicate, id: 0x201, probability: 0.1, to: plant}
         - {kind: corrupt, id: 0x182, probability: 0.1}        # one data bit flipped
+        - {kind: delay, id: 0x181, probability: 0.05, by_s: 0.0015}   # read that much later
         - {kind: kill, node: firmware, at_s: 1.0}             # the node dies (no frame from it again)
         - {kind: sync_loss, at_s: 0.5, for_s: 0.01}           # the firmware sends no SYNC / RPDO
         - {kind: stall, node: firmware, at_s: 0.5, for_s: 0.01}
         - {kind: bus_off, node: plant, at_s: 0.5}             # the node neither sends nor receives
 
 Frame faults act on the receive path of one node (`to`: firmware (default) or plant): the frame is on
-the bus (the trace shows it), that node loses / doubles / reads it corrupted. Time is the run's time:
+the bus (the trace shows it), that node loses / doubles / reads it corrupted / reads it `by_s` later (a
+delayed frame is released before the first frame the node receives at or after its due time; in the
+firmware a delayed TPDO misses its tick, like a lost one, and is discarded as stale when it comes). Time is the run's time:
 the bus time in lockstep (exact and deterministic: draws are made per received frame of a matching id,
 in bus order), the run clock in real time (best effort). A killed or stalled firmware in lockstep stops
 its CANopen traffic (SYNC, RPDOs, heartbeat) while the run's clock (the TIME frames) goes on to the
@@ -44,7 +47,7 @@ import can
 
 from .errors import ConfigError
 
-FRAME_KINDS = ("drop", "duplicate", "corrupt")
+FRAME_KINDS = ("drop", "delay", "duplicate", "corrupt")
 NODE_KINDS = ("kill", "stall", "bus_off")
 KINDS = (*FRAME_KINDS, *NODE_KINDS, "sync_loss")
 NODES = ("firmware", "plant")
@@ -63,6 +66,7 @@ class FaultSpec:
     kind: str
     ids: tuple[int, ...] = ()  # frame faults
     probability: float = 0.0
+    delay_ns: int = 0  # delay
     at_ns: tuple[int, ...] = ()  # frame faults: schedule; node faults / sync_loss: (start,)
     for_ns: int = 0  # stall / sync_loss length
     node: str = "firmware"  # frame faults: the receiving node; node faults: the node
@@ -133,7 +137,7 @@ def _spec(f: Any, where: str) -> FaultSpec:
         raise ConfigError(f"{where}.kind: {kind!r} is not one of {', '.join(KINDS)}")
     allowed = {"kind"}
     if kind in FRAME_KINDS:
-        allowed |= {"id", "probability", "at_s", "to"}
+        allowed |= {"id", "probability", "at_s", "to"} | ({"by_s"} if kind == "delay" else set())
     elif kind == "sync_loss":
         allowed |= {"at_s", "for_s"}
     else:
@@ -157,7 +161,14 @@ def _spec(f: Any, where: str) -> FaultSpec:
         at = f.get("at_s", [])
         at = at if isinstance(at, list) else [at]
         at_ns = tuple(sorted(_ns(x, f"{where}.at_s") for x in at))
-        return FaultSpec(kind, ids, float(p), at_ns, 0, to)
+        delay = 0
+        if kind == "delay":
+            if "by_s" not in f:
+                raise ConfigError(f"{where}.by_s: missing (how much later the frame is read)")
+            delay = _ns(f["by_s"], f"{where}.by_s")
+            if delay == 0:
+                raise ConfigError(f"{where}.by_s: must be above 0")
+        return FaultSpec(kind, ids, float(p), delay, at_ns, 0, to)
     if "at_s" not in f:
         raise ConfigError(f"{where}.at_s: missing (when the {kind} happens)")
     at = (_ns(f["at_s"], f"{where}.at_s"),)
@@ -174,7 +185,7 @@ def _spec(f: Any, where: str) -> FaultSpec:
         raise ConfigError(f"{where}.node: {node!r} is not firmware or plant")
     if kind == "stall" and node == "plant":
         raise ConfigError(f"{where}.node: a stall of the plant is not modelled (stall the firmware, or kill / bus_off the plant)")
-    return FaultSpec(kind, (), 0.0, at, length, node)
+    return FaultSpec(kind, (), 0.0, 0, at, length, node)
 
 
 NONE = FaultsSection(1, Watchdogs(), ())
@@ -198,15 +209,20 @@ class FrameFaults:
                 self.by_id.setdefault(cid, []).append((i, f))
         self.counts: dict[tuple[str, int], int] = {}
         self.events: list[tuple[int, str, int]] = []
+        self.held: list[tuple[int, int, can.Message]] = []  # (due ns, order, frame) of delayed frames
+        self._order = 0
+        self.late = 0  # how many frames at the head of the last on_receive answer were delayed ones
 
     def __bool__(self) -> bool:
         return bool(self.specs)
 
     def on_receive(self, t_ns: int, msg: can.Message) -> Sequence[can.Message]:
         """The frames this node reads for one received frame: [] (dropped), [msg], [msg, msg] or [corrupted]."""
+        late = self._release(t_ns)
+        self.late = len(late)
         rules = self.by_id.get(msg.arbitration_id)
         if not rules or msg.is_extended_id or msg.is_error_frame:
-            return (msg,)
+            return late + [msg] if late else (msg,)
         out = [msg]
         for i, f in rules:
             if f.at_ns:
@@ -225,6 +241,11 @@ class FrameFaults:
             self.events.append((t_ns, f.kind, msg.arbitration_id))
             if f.kind == "drop":
                 out = []
+            elif f.kind == "delay":
+                self.held += [(t_ns + f.delay_ns, self._order + i, m) for i, m in enumerate(out)]
+                self._order += len(out)
+                self.held.sort(key=lambda h: (h[0], h[1]))
+                out = []
             elif f.kind == "duplicate":
                 out = out + [out[-1]]
             else:  # corrupt: flip one data bit (the CRC of a real bus would catch it; we model a bad sender)
@@ -235,6 +256,17 @@ class FrameFaults:
                     data[bit // 8] ^= 1 << (bit % 8)
                 out = out[:-1] + [can.Message(arbitration_id=m.arbitration_id, data=bytes(data), dlc=len(data),
                                               is_extended_id=False, is_fd=m.is_fd, timestamp=m.timestamp)]
+        return late + out
+
+    def _release(self, t_ns: int) -> list[can.Message]:
+        held = self.held
+        if not held or held[0][0] > t_ns:
+            return []
+        n = 0
+        while n < len(held) and held[n][0] <= t_ns:
+            n += 1
+        out = [m for _due, _o, m in held[:n]]
+        del held[:n]
         return out
 
     def anomaly_counts(self) -> dict[str, int]:

@@ -92,6 +92,7 @@ class FirmwareNode:
         self.faults = FrameFaults(cfg.faults, "firmware")
         self.fb_lost = 0  # TPDOs of this SYNC lost (injected): the set cannot complete
         self._inbox: list[can.Message] = []
+        self.delayed: dict[int, int] = {}  # TPDOs held back by an injected delay, per id (stale when they come)
         self.kill = cfg.faults.node_fault("firmware", "kill")
         self.bus_off = cfg.faults.node_fault("firmware", "bus_off")
         self.quiet = [(f.at_ns[0], f.at_ns[0] + f.for_ns, f.kind) for f in cfg.faults.sync_losses()]
@@ -198,12 +199,22 @@ class FirmwareNode:
             msg = self.bus.recv(timeout_s)
             if msg is None:
                 return None
-            got = self.faults.on_receive(self.t_bus, msg)
-            if not got and msg.arbitration_id in self.fb_ids and self.owed.get(msg.arbitration_id, 0) > 0:
+            got = list(self.faults.on_receive(self.t_bus, msg))
+            late, got = got[:self.faults.late], got[self.faults.late:]
+            for m in late:  # a delayed frame released now: a TPDO's SYNC is gone (it missed its tick, as lost)
+                if m.arbitration_id in self.fb_ids and self.delayed.get(m.arbitration_id, 0) > 0:
+                    self.delayed[m.arbitration_id] -= 1
+                    self.stale_feedback += 1
+                else:
+                    inbox.append(m)
+            lost = not got
+            if lost and msg.arbitration_id in self.fb_ids and self.owed.get(msg.arbitration_id, 0) > 0:
                 self.owed[msg.arbitration_id] -= 1
                 self.fb_lost += 1
+                if any(h[2] is msg for h in self.faults.held):  # delayed, not dropped: it comes later
+                    self.delayed[msg.arbitration_id] = self.delayed.get(msg.arbitration_id, 0) + 1
             inbox.extend(got)
-            if not got:
+            if lost and not inbox:
                 return _LOST
         return inbox.pop(0)
 
@@ -219,11 +230,11 @@ class FirmwareNode:
         end = None if timeout_ns is None else time.monotonic_ns() + timeout_ns
         give_up = None if lockstep_timeout_s is None else time.monotonic() + lockstep_timeout_s
         while True:
+            if self.fb_lost and not any(self.owed.values()):
+                return False  # every answer of this SYNC is in or lost (injected): the set cannot complete
             if end is None:
                 msg = recv(POLL_S)
                 if msg is _LOST:
-                    if self.fb_lost and not any(self.owed.values()):
-                        return False  # every answer of this SYNC is in or lost: the set cannot complete
                     continue
                 if msg is None:
                     if self.stop_requested:
@@ -240,8 +251,6 @@ class FirmwareNode:
                 if msg is None:
                     return False
                 if msg is _LOST:
-                    if self.fb_lost and not any(self.owed.values()):
-                        return False
                     continue
             cid = msg.arbitration_id
             length = ids.get(cid)
@@ -265,8 +274,6 @@ class FirmwareNode:
                     return False
                 self._plausible(fb.pos)
                 return True
-            if self.fb_lost and not any(self.owed.values()):
-                return False  # the rest of this SYNC's answers were lost
 
     def _foreign(self, msg: can.Message) -> None:
         cid = msg.arbitration_id

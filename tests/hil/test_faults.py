@@ -250,3 +250,27 @@ def test_killed_plant_is_reported_by_the_launcher(tmp_path):
                   "faults.inject": [{"kind": "kill", "node": "plant", "at_s": 0.05}]})  # fmt: skip
     with pytest.raises(launcher.ChildFailed, match=r"the plant process (died|failed) \(killed by SIGKILL\)"):
         launcher.run(cfg, "lockstep", "local", tmp_path / "out")
+
+
+def test_delayed_tpdos_miss_their_tick_and_are_discarded_as_stale(tmp_path):
+    cfg = example("lossy_feedback", duration_s=0.3, **{"bus.channel": "f10",
+                  "faults.inject": [{"kind": "delay", "id": 0x181, "probability": 0.05, "by_s": 0.0015}]})  # fmt: skip
+    s = launcher.run(cfg, "lockstep", "local", tmp_path / "out")
+    r = random.Random("7/0")  # faults.seed 7, the first (only) fault
+    delayed = sum(r.random() < 0.05 for _ in range(cfg.ticks))
+    fw = s["bus"]["ignored_frames"]["firmware"]
+    assert fw["injected_delay_0x181"] == delayed > 0 and "duplicate_pdo" not in fw
+    lo = s["timing"]["lower"]
+    assert lo["missed_feedback"] == delayed  # each delayed TPDO missed its own tick ...
+    # ... and came 1.5 ms later, two ticks on (released at the first frame at/after its due time): stale
+    assert delayed - 2 <= lo["stale_feedback_discarded"] <= delayed
+
+
+def test_delayed_frame_is_released_before_the_first_frame_at_its_due_time():
+    sec = parse_faults({"inject": [{"kind": "delay", "id": 0x181, "at_s": [0.001], "by_s": 0.0025}]}, "faults")
+    f = FrameFaults(sec, "firmware")
+    a, b, c, d = msg(0x181, b"a"), msg(0x182, b"b"), msg(0x182, b"c"), msg(0x182, b"d")
+    assert [x.data for x in f.on_receive(1 * T, a)] == []  # held until 3.5 ms
+    assert [x.data for x in f.on_receive(3 * T, b)] == [b"b"] and f.late == 0
+    assert [x.data for x in f.on_receive(3 * T + T // 2, c)] == [b"a", b"c"] and f.late == 1
+    assert [x.data for x in f.on_receive(4 * T, d)] == [b"d"] and f.counts == {("delay", 0x181): 1}
