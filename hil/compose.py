@@ -171,11 +171,13 @@ def plant_of(cfg: RunConfig, record: GroundTruth | None = None) -> PlantCore:
     model = model_of(cfg)
     q0, dq0 = initial_state(cfg)
     friction = list(cfg.plant.viscous_friction)
-    return PlantCore(
+    core = PlantCore(
         model, model.phi_from_physical(cfg.arm.real_physical()), integrator=cfg.plant.integrator,
         substep_ns=cfg.plant.substep_ns, q0=q0, dq0=dq0, encoders=encoders_of(cfg), actuators=actuators_of(cfg),
         friction=friction if any(friction) else None, record=record, actuation=cfg.bus.actuation,
     )  # fmt: skip
+    core.set_joint_limits(cfg.arm.limits.theta_max)  # mechanical hard stops, in every runner
+    return core
 
 
 def firmware_of(cfg: RunConfig, design: Design, keep_telemetry: bool = True) -> FirmwareCore:

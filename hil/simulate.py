@@ -23,9 +23,13 @@ from .schemes import Design
 
 
 def run_virtual(cfg: RunConfig, design: Design | None = None) -> tuple[PlantCore, FirmwareCore, Design]:
+    if cfg.faults.inject:
+        from .errors import ConfigError
+
+        raise ConfigError(f"{cfg.path}: faults.inject: injected faults act on bus frames and nodes; run them with "
+                          f"`hil run --mode lockstep` (exact) or --mode realtime (hil simulate has no bus)")  # fmt: skip
     design = design or compose.design_of(cfg)
     plant = compose.plant_of(cfg, GroundTruth(cfg.plant.record_decimation))
-    plant.set_joint_limits(cfg.arm.limits.theta_max)  # the hard stops, as in the plant node
     fw = compose.firmware_of(cfg, design)
     sched = Schedule.of(cfg)
     ticker = VirtualTicker(sched.period_ns, policy=lambda k, nominal: sched.sample_instant(k))

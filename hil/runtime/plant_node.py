@@ -69,7 +69,6 @@ class PlantNode:
         self.layout = common.layout_of(cfg, reuse=True)
         self.truth = GroundTruth(cfg.plant.record_decimation)
         self.core = compose.plant_of(cfg, self.truth)
-        self.core.set_joint_limits(cfg.arm.limits.theta_max)  # mechanical hard stops (as `hil simulate`)
         self.cmd = Collector(self.layout, "command")
         self.command_ids = {f.cob_id: f.length for f in self.layout.command_frames}
         self.cmd_seen: set[int] = set()

@@ -216,7 +216,9 @@ def test_lockstep_bus_run_trace_equals_simulate_and_info_counts_its_frames(sim, 
     bus_trace = read_trace(path)
     r = compare(bus_trace, read_trace(sim_trace))
     assert r["same"], format_compare(r)
-    assert r["timeline"]["other_frames_a"].keys() == {"0x701 HB_1", "0x702 HB_2", "0x000 NMT"}  # start-up, stop
+    # start-up (the master's bring-up: SDO, NMT, heartbeats both ways) and the NMT stop
+    assert r["timeline"]["other_frames_a"].keys() == {"0x701 HB_1", "0x702 HB_2", "0x000 NMT", "0x601 SDORX_1",
+                                                      "0x602 SDORX_2", "0x581 SDOTX_1", "0x582 SDOTX_2", "0x77F HB_127"}
     assert {"config.resolved.yaml", "design.json", "summary.json"} <= set(bus_trace.attachments)
     assert bus_trace.metadata["run"]["mode"] == "lockstep" and bus_trace.complete
     # trace info reports exactly the frames the run sent (the launcher's own listener counted them)
