@@ -159,7 +159,7 @@ def test_duplicated_rpdos_at_the_plant_are_counted_and_harmless(tmp_path):
     cfg = example("lossy_feedback", duration_s=0.1, **{"bus.channel": "f4",
                   "faults.inject": [{"kind": "duplicate", "id": 0x201, "probability": 1.0, "to": "plant"}]})  # fmt: skip
     s = launcher.run(cfg, "lockstep", "local", tmp_path / "out")
-    sim, _ = simulate(cfg, None)
+    sim, _ = simulate(cfg.with_overrides({"faults.inject": None}), None)  # hil simulate has no frames to inject into
     assert s["torque_sequence_sha256"] == sim["torque_sequence_sha256"]
     plant = s["bus"]["ignored_frames"]["plant"]
     assert plant["injected_duplicate_0x201"] == plant["duplicate_pdo"] == cfg.ticks
@@ -274,3 +274,11 @@ def test_delayed_frame_is_released_before_the_first_frame_at_its_due_time():
     assert [x.data for x in f.on_receive(3 * T, b)] == [b"b"] and f.late == 0
     assert [x.data for x in f.on_receive(3 * T + T // 2, c)] == [b"a", b"c"] and f.late == 1
     assert [x.data for x in f.on_receive(4 * T, d)] == [b"d"] and f.counts == {("delay", 0x181): 1}
+
+
+def test_simulate_refuses_injected_faults_with_one_line(capsys):
+    from hil.cli import main
+
+    assert main(["simulate", "examples/faults/lossy_feedback.yaml", "--out", "/nonexistent/never"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "faults.inject" in err and "hil run --mode lockstep" in err
