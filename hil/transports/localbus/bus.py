@@ -32,11 +32,28 @@ waiting send are not signalled on it, so with select-based readers call ``recv(0
 
 The bytes on the socket: `hil.transports.localbus.wire`. A bus object exists only once the hub has
 registered it, so no frame sent after its constructor returned can be missed.
+
+Direct mode (``direct=True``; what vcan does inside the kernel): the node also listens on an abstract
+AF_UNIX address and gets a SOCK_SEQPACKET connection to every other direct node (the hub keeps the
+membership and tells a joining node who is there). `send` writes the frame to each direct peer's
+connection itself (one hop: sender -> receiver, no hub process in between), then to the hub, which
+forwards it only to the nodes the sender does not reach itself (the recorder, non-direct nodes), with
+the total-order ``seq``. A frame a direct receiver got from its sender carries ``seq`` 0: among direct
+nodes each sender's frames arrive in the order sent (also while a node joins: a receiver holds a
+sender's direct frames until the hub has handed it everything that sender sent it through the hub),
+but there is no order across senders (as on SocketCAN, where the bus order is lost between sockets).
+Per-receiver queues stay per receiver: a direct receiver's queue from each sender is its connection's
+socket buffer (sized for ``rx_queue`` frames as far as the kernel allows, SO_SNDBUFFORCE where
+permitted); when it is full that sender drops the frame for that receiver alone and counts it, and the
+count reaches the receiver in the next frame (``rx_dropped`` = the hub's count + every sender's).
+Delivery on close holds: what a sender wrote is read before its connection ends. ``fileno()`` raises
+NotImplementedError in direct mode (frames arrive on several sockets: use ``recv``).
 """
 
 from __future__ import annotations
 
 import collections
+import contextlib
 import errno
 import os
 import select
@@ -68,6 +85,40 @@ _ANC_SIZE = socket.CMSG_SPACE(_TIMESPEC.size)
 _CONNECT_TIMEOUT_S = 60.0
 _QUERY_TIMEOUT_S = 10.0
 _QUERY_MAX = 1 << 20  # bytes of a node list answer
+_DIRECT_BACKLOG = 64
+_DIRECT_BATCH = 64  # packets read from one socket per service pass (fairness)
+_TRUESIZE = 1024  # kernel bytes charged per queued small packet (skb + data), to size a direct queue
+SO_SNDBUFFORCE = getattr(socket, "SO_SNDBUFFORCE", 32)
+
+
+def _direct_socket_setup(sock: socket.socket, rx_queue: int) -> None:
+    """Timestamps on, and a send buffer sized for about rx_queue packets (the receiver's; forced where
+    permitted): what we send it and it has not read is charged to this buffer."""
+    sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    want = max(1, min(rx_queue, DEFAULT_RX_QUEUE)) * _TRUESIZE
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_SNDBUFFORCE, want)
+    except OSError:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, want)  # capped by net.core.wmem_max
+
+
+def _truthy(v: Any) -> bool:
+    return v if isinstance(v, bool) else str(v).strip().lower() in ("1", "true", "yes", "on")
+
+
+class _Peer:
+    """A direct connection to another direct node (made by us, or accepted)."""
+
+    __slots__ = ("sock", "fd", "number", "fd_ok", "target", "dropped", "their_drops")
+
+    def __init__(self, sock: socket.socket, number: int | None, fd_ok: bool) -> None:
+        self.sock = sock
+        self.fd = sock.fileno()
+        self.number = number  # None until its LINK packet (accepted connections)
+        self.fd_ok = fd_ok
+        self.target = False  # we deliver our frames to it over this connection
+        self.dropped = 0  # frames we dropped for it (its queue from us was full)
+        self.their_drops = 0  # frames it dropped for us (the aux of its last frame)
 
 
 def no_hub_message(channel: str, path: os.PathLike | str, detail: str = "") -> str:
@@ -167,6 +218,7 @@ class LocalBus(can.BusABC):
         rx_queue: int = DEFAULT_RX_QUEUE,
         name: str | None = None,
         run_id: str = "",
+        direct: Any = False,
         **kwargs: Any,
     ) -> None:
         ch = check_channel(DEFAULT_LOCAL_CHANNEL if channel is None else channel)
@@ -187,21 +239,51 @@ class LocalBus(can.BusABC):
         self.rx_dropped = 0
         #: number of sends that found the hub's side of the socket full and had to wait for the hub
         self.blocked_sends = 0
+        self._hub_dropped = 0
+        self._peer_drops = 0  # direct mode: the sum of what the direct senders dropped for us
         self._read = 0  # frames read from the socket
         self._credited = 0  # last count reported to the hub
         self._credit_step = max(1, min(_MAX_CREDIT_STEP, rx_queue // _CREDIT_STEPS))
         self._pending: collections.deque[LocalMessage] = collections.deque()
-        self._rlock = threading.Lock()
+        self._rlock = threading.RLock()
+        #: direct mode (see the module docstring); a node that receives nothing is never direct
+        self.direct = _truthy(direct) and rx_queue > 0
         flags = (wire.H_RECV_OWN if self.receive_own_messages else 0) | (wire.H_FD if self.fd else 0)
+        self._listen: socket.socket | None = None
+        self._peers: dict[int, _Peer] = {}  # by fd
+        self._targets: list[_Peer] = []
+        self._released: set[int] = set()  # senders whose LINK the hub handed us: their direct frames flow
+        self._held: dict[int, collections.deque[LocalMessage]] = {}  # direct frames of the others, by sender
+        address = b""
+        if self.direct:
+            flags |= wire.H_DIRECT
+            self._listen = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+            self._listen.bind(b"\0hil-" + os.urandom(8).hex().encode())  # abstract: nothing to clean up
+            self._listen.listen(_DIRECT_BACKLOG)
+            self._listen.setblocking(False)
+            address = self._listen.getsockname()
         try:
-            hello = wire.pack_hello(flags, os.getpid(), rx_queue, self.name, self.run_id)
+            hello = wire.pack_hello(flags, os.getpid(), rx_queue, self.name, self.run_id, address=address)
         except wire.WireError as e:
+            self._close_direct()
             raise TransportError(f"local bus node on '{ch}': {e}") from None
-        sock, self.node_id, _seq = _connect(ch, hello, connect_timeout)
-        sock.setblocking(False)
+        try:
+            sock, self.node_id, _seq = _connect(ch, hello, connect_timeout)
+        except BaseException:
+            self._close_direct()
+            raise
         self._sock = sock
         self._rpoll = select.poll()
         self._rpoll.register(sock.fileno(), select.POLLIN)
+        if self.direct:
+            self._rpoll.register(self._listen.fileno(), select.POLLIN)
+            try:
+                self._join_peers(ch, connect_timeout)
+            except BaseException:
+                self._close_direct()
+                sock.close()
+                raise
+        sock.setblocking(False)
         self._wpoll = select.poll()
         self._wpoll.register(sock.fileno(), select.POLLIN | select.POLLOUT)
         self.channel_info = f"hil local bus '{ch}' ({self.path}), node {self.node_id}"
@@ -227,12 +309,19 @@ class LocalBus(can.BusABC):
             kind, arb, fl, dlc, data, seq, dropped = wire.unpack_frame(pkt)
         except wire.WireError as e:
             raise can.CanOperationError(f"{self.channel_info}: {e} from the hub") from None
+        if kind == wire.LINK and self.direct:
+            self._release(dropped)  # aux: the sender whose hub-forwarded frames to us end here
+            return None
         if kind != wire.FRAME:
             raise can.CanOperationError(f"{self.channel_info}: unexpected packet kind {kind} from the hub")
         self._read += 1
-        self.rx_dropped = dropped
+        self._hub_dropped = dropped
+        self.rx_dropped = dropped + self._peer_drops
         if self._read - self._credited >= self._credit_step:
             self._credit()
+        return self._message(arb, fl, dlc, data, seq, anc)
+
+    def _message(self, arb: int, fl: int, dlc: int, data: bytes, seq: int, anc) -> LocalMessage:
         ts_ns = 0
         for level, kind_, cdata in anc:
             if level == socket.SOL_SOCKET and kind_ == SO_TIMESTAMPNS:
@@ -266,6 +355,9 @@ class LocalBus(can.BusABC):
 
     def _drain(self) -> None:
         """Move every frame waiting in the socket to the local queue (used while a send waits)."""
+        if self.direct:
+            self._service(self._rpoll.poll(0))
+            return
         with self._rlock:
             while True:
                 try:
@@ -284,6 +376,8 @@ class LocalBus(can.BusABC):
                 return None
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self.direct:
+            return self._recv_direct(timeout), False
         msg = self._take()
         if msg is not None or (timeout is not None and timeout <= 0):
             return msg, False
@@ -310,6 +404,8 @@ class LocalBus(can.BusABC):
             | (F_RTR if msg.is_remote_frame else 0)
         )
         pkt = wire.pack_frame(msg.arbitration_id, flags, msg.dlc if msg.dlc <= 64 else n, bytes(data))
+        if self._targets:
+            self._send_direct(pkt, fd)
         try:
             self._sock.send(pkt)
             return
@@ -352,6 +448,8 @@ class LocalBus(can.BusABC):
     # --- misc -----------------------------------------------------------------------------------------
 
     def fileno(self) -> int:
+        if self.direct:
+            raise NotImplementedError("a direct-mode local bus node receives on several sockets: use recv()")
         return self._sock.fileno()
 
     def shutdown(self) -> None:
@@ -365,6 +463,196 @@ class LocalBus(can.BusABC):
         except OSError:
             pass
         self._sock.close()
+        self._close_direct()
+
+    # --- direct mode --------------------------------------------------------------------------------
+
+    @property
+    def direct_peers(self) -> list[int]:
+        """Node numbers this node delivers its frames to itself (direct mode; the hub forwards to the rest)."""
+        return sorted(p.number for p in self._targets)
+
+    @property
+    def direct_drops(self) -> dict[int, int]:
+        """Direct mode: frames this node dropped per receiver (its queue from us was full), by node number."""
+        return {p.number: p.dropped for p in self._peers.values() if p.number is not None and p.dropped}
+
+    def _join_peers(self, channel: str, timeout: float) -> None:
+        """After the ACK: the hub's list of direct peers; connect to each and LINK it (hub socket blocking)."""
+        try:
+            pkt = self._sock.recv(_QUERY_MAX)
+            peers = wire.unpack_peers(pkt)
+        except TimeoutError:
+            raise TransportError(f"the local bus hub on '{channel}' sent no peer list within {timeout:g} s") from None
+        except OSError as e:
+            raise TransportError(f"the local bus hub on '{channel}': {e.strerror}") from None
+        except wire.WireError as e:
+            raise TransportError(f"the local bus hub on '{channel}': {e}") from None
+        for number, address, fd_ok, cap in peers:
+            s = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+            s.setblocking(False)
+            try:
+                s.connect(address)
+                _direct_socket_setup(s, cap)
+                s.send(wire.pack_link(self.node_id, self.fd, self.rx_queue))
+            except OSError:
+                s.close()  # gone, or its backlog is full: the hub keeps forwarding to it
+                continue
+            peer = _Peer(s, number, fd_ok)
+            self._add_peer(peer)
+            self._link(peer)
+
+    def _add_peer(self, peer: _Peer) -> None:
+        self._peers[peer.fd] = peer
+        self._rpoll.register(peer.fd, select.POLLIN)
+
+    def _link(self, peer: _Peer) -> None:
+        """Deliver to peer ourselves from now on: LINK to the hub first (its place in our stream)."""
+        self._send_hub(wire.pack_control(wire.LINK, peer.number))
+        peer.target = True
+        self._targets.append(peer)
+
+    def _send_hub(self, pkt: bytes) -> None:
+        try:
+            self._sock.send(pkt)
+            return
+        except BlockingIOError:
+            pass
+        except OSError as e:
+            self._send_failed(e)
+        self._send_blocked(pkt, None)
+
+    def _send_direct(self, pkt: bytes, is_fd: bool) -> None:
+        gone = None
+        for peer in self._targets:
+            if is_fd and not peer.fd_ok:
+                continue
+            try:
+                peer.sock.send(wire.direct_copy(pkt, peer.dropped))
+            except BlockingIOError:
+                peer.dropped += 1  # its queue from us is full: lost for it alone, and it will know
+            except OSError:
+                gone = (gone or []) + [peer]  # it closed: nothing more to deliver to it
+        for peer in gone or ():
+            peer.target = False
+            self._targets.remove(peer)
+
+    def _release(self, sender: int) -> None:
+        self._released.add(sender)
+        held = self._held.pop(sender, None)
+        if held:
+            self._pending.extend(held)
+
+    def _recv_direct(self, timeout: float | None) -> LocalMessage | None:
+        pending = self._pending
+        if pending:
+            return pending.popleft()
+        poll = self._rpoll.poll
+        for _ in range(4):  # accept -> the peer's LINK -> its frames: what is already there, in one call
+            events = poll(0)
+            if not events:
+                break
+            self._service(events)
+            if pending:
+                return pending.popleft()
+        if timeout is not None and timeout <= 0:
+            return None
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            wait_ms = None if deadline is None else max(0.0, (deadline - time.monotonic()) * 1000.0)
+            try:
+                events = poll(wait_ms)
+            except OSError as e:
+                raise can.CanOperationError(f"{self.channel_info}: poll failed: {e.strerror}", e.errno) from None
+            self._service(events)
+            if pending:
+                return pending.popleft()
+            if deadline is not None and time.monotonic() >= deadline:
+                return None
+
+    def _service(self, events) -> None:
+        """Read what the readable sockets hold (a batch each) into the local queue; accept new peers."""
+        with self._rlock:
+            hub_fd = self._sock.fileno()
+            listen_fd = self._listen.fileno() if self._listen is not None else -1
+            for fd, _ev in events:
+                if fd == hub_fd:
+                    for _ in range(_DIRECT_BATCH):
+                        try:
+                            msg = self._read_one()
+                        except BlockingIOError:
+                            break
+                        if msg is not None:
+                            self._pending.append(msg)
+                elif fd == listen_fd:
+                    self._accept()
+                elif (peer := self._peers.get(fd)) is not None:
+                    self._read_peer(peer)
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                s, _ = self._listen.accept()
+            except BlockingIOError:
+                return
+            except OSError:
+                return
+            s.setblocking(False)
+            self._add_peer(_Peer(s, None, False))  # sized once its LINK says its queue
+
+    def _read_peer(self, peer: _Peer) -> None:
+        recvmsg = peer.sock.recvmsg
+        for _ in range(_DIRECT_BATCH):
+            try:
+                pkt, anc, _flags, _addr = recvmsg(wire.MAX_PACKET, _ANC_SIZE)
+            except BlockingIOError:
+                return
+            except ConnectionResetError:
+                continue  # we closed nothing; it closed with our frames unread: what it sent is still there
+            except OSError:
+                pkt = b""
+            if not pkt:
+                self._drop_peer(peer)
+                return
+            try:
+                kind, arb, fl, dlc, data, _seq, aux = wire.unpack_frame(pkt)
+            except wire.WireError:
+                self._drop_peer(peer)
+                return
+            if kind == wire.LINK:
+                if peer.number is None and len(data) == 4:  # the first packet of an accepted connection
+                    peer.number, peer.fd_ok = aux, bool(fl & wire.F_FD)
+                    _direct_socket_setup(peer.sock, int.from_bytes(data, "little"))
+                    self._link(peer)
+                continue
+            if kind != wire.FRAME or peer.number is None:
+                continue
+            self._peer_drops += aux - peer.their_drops
+            peer.their_drops = aux
+            self.rx_dropped = self._hub_dropped + self._peer_drops
+            msg = self._message(arb, fl, dlc, data, 0, anc)
+            if peer.number in self._released:
+                self._pending.append(msg)
+            else:
+                self._held.setdefault(peer.number, collections.deque()).append(msg)
+
+    def _drop_peer(self, peer: _Peer) -> None:
+        self._peers.pop(peer.fd, None)
+        with contextlib.suppress(KeyError, ValueError):
+            self._rpoll.unregister(peer.fd)
+        if peer.target:
+            peer.target = False
+            self._targets.remove(peer)
+        peer.sock.close()
+
+    def _close_direct(self) -> None:
+        for peer in list(self._peers.values()):
+            peer.sock.close()
+        self._peers.clear()
+        self._targets.clear()
+        if self._listen is not None:
+            self._listen.close()
+            self._listen = None
 
     @staticmethod
     def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:

@@ -18,6 +18,13 @@ Semantics (see also `hil.transports.localbus.bus`; the bytes: `hil.transports.lo
 - own frames go back to the sender only if it asked for them (receive_own_messages), flagged as echo;
   FD frames are not delivered to nodes opened with fd=False (like a CAN_RAW socket without FD frames);
 - a query connection (HELLO flag) gets the list of nodes (`channel_nodes`) and is closed: no frame;
+- direct mode (`LocalBus(direct=True)`, as vcan fans out inside the kernel): the hub keeps the
+  membership; a direct node gets the addresses of the other direct nodes (PEERS) right after its ACK,
+  connects to them and from then on sends each frame to them itself. It says so per peer (a LINK
+  packet, in its place in its stream): the hub forwards its later frames only to the nodes it does not
+  reach itself (the recorder, any non-direct node), still in one total order with seq, and hands the
+  LINK on to the peer, which holds the sender's direct frames until that LINK arrives, so each
+  sender's frames reach every receiver in the order sent even while a node joins;
 - readiness is explicit: ``run_hub(channel, ready_fd)`` writes ``READY <socket path>\\n`` to ready_fd once
   the socket is listening; nothing here sleeps;
 - SIGTERM / SIGINT (or a byte on ``stop_fd``): close every socket, unlink the socket path, return 0.
@@ -65,10 +72,10 @@ def _raise_stop(signum, frame):  # noqa: ARG001
 
 class _Node:
     __slots__ = ("sock", "fd", "number", "own", "fd_ok", "pid", "name", "run_id", "cap", "out", "sent",
-                 "delivered", "credited", "dropped", "closing")
+                 "delivered", "credited", "dropped", "closing", "address", "links")
 
     def __init__(self, sock: socket.socket, number: int, flags: int, pid: int, cap: int, name: str,
-                 run_id: str) -> None:
+                 run_id: str, address: bytes = b"") -> None:
         self.sock = sock
         self.fd = sock.fileno()
         self.number = number
@@ -84,6 +91,8 @@ class _Node:
         self.credited = 0  # frames it said it has read
         self.dropped = 0  # frames dropped for it (queue full)
         self.closing = False  # it closed its end: deliver nothing more, read what it sent
+        self.address = address  # direct mode: where the other direct nodes reach it (else b"")
+        self.links: set[int] = set()  # direct mode: node numbers it delivers its frames to itself
 
     def info(self) -> wire.NodeInfo:
         return wire.NodeInfo(self.number, self.pid, self.name, self.run_id, self.cap, self.sent, self.delivered,
@@ -103,6 +112,7 @@ class Hub:
         self.path = socket_path(channel, create_dir=True)
         self.seq = 0
         self.nodes: dict[int, _Node] = {}  # by fd, in joining order
+        self.by_number: dict[int, _Node] = {}
         self.pending: dict[int, socket.socket] = {}  # connected, HELLO not yet read
         self._count = 0
         self._lock_fd = -1
@@ -146,6 +156,7 @@ class Hub:
             self.log(f"{node.label()} still connected at stop: {self._stats(node)}")
             node.sock.close()
         self.nodes.clear()
+        self.by_number.clear()
         for s in self.pending.values():
             s.close()
         self.pending.clear()
@@ -222,7 +233,7 @@ class Hub:
             s.close()  # a probe or a foreign client
             return
         try:
-            flags, pid, cap, name, run_id = wire.unpack_hello(pkt)
+            flags, pid, cap, name, run_id, address = wire.unpack_hello(pkt)
             status = wire.ST_OK
         except wire.WireError:
             status = wire.ST_VERSION if version != wire.VERSION else wire.ST_MALFORMED
@@ -233,6 +244,9 @@ class Hub:
             s.send(wire.pack_ack(status, 0 if query else self._count, self.seq))
             if query:
                 s.send(wire.pack_nodes(self.node_infos()))
+            elif status == wire.ST_OK and address:
+                s.send(wire.pack_peers([(n.number, n.address, n.fd_ok, n.cap) for n in self.nodes.values()
+                                        if n.address and n.cap > 0 and not n.closing]))
         except OSError:
             status = wire.ST_MALFORMED  # gone already, or a node list too long for its socket
         if status != wire.ST_OK or query:
@@ -241,13 +255,15 @@ class Hub:
             self._poller.unregister(fd)
             s.close()
             return
-        node = _Node(s, self._count, flags, pid, cap, name, run_id)
+        node = _Node(s, self._count, flags, pid, cap, name, run_id, address)
         self.nodes[fd] = node
+        self.by_number[node.number] = node
         self.log(f"{node.label()} joined (rx_queue {cap}), {len(self.nodes)} connected")
 
     def _remove(self, node: _Node, why: str) -> None:
         if self.nodes.pop(node.fd, None) is None:
             return
+        self.by_number.pop(node.number, None)
         with contextlib.suppress(KeyError, ValueError):
             self._poller.unregister(node.fd)
         node.sock.close()
@@ -289,18 +305,25 @@ class Hub:
             if kind == wire.BYE:
                 self._remove(src, "left")
                 return
+            if kind == wire.LINK:
+                src.links.add(aux)
+                peer = self.by_number.get(aux)
+                if peer is not None and not peer.closing:
+                    self._control(peer, wire.pack_control(wire.LINK, src.number))
+                continue
             if kind != wire.FRAME:
                 continue  # a later version's control packet: nothing to forward
             src.sent += 1
             self.seq += 1
             seq = self.seq
             is_fd = flags & wire.F_FD
+            links = src.links
             for node in list(self.nodes.values()):
                 if node is src:
                     if node.own and not node.closing:
                         self._deliver(node, wire.restamp(pkt, seq, node.dropped, echo=True))
                     continue
-                if node.closing or (is_fd and not node.fd_ok) or node.cap == 0:
+                if node.closing or (is_fd and not node.fd_ok) or node.cap == 0 or node.number in links:
                     continue
                 self._deliver(node, wire.restamp(pkt, seq, node.dropped))
 
@@ -310,6 +333,19 @@ class Hub:
             node.dropped += 1
             return
         node.delivered += 1
+        if node.out:
+            node.out.append(pkt)
+            return
+        try:
+            node.sock.send(pkt)
+        except BlockingIOError:
+            node.out.append(pkt)
+            self._poller.modify(node.fd, _INOUT)
+        except OSError:
+            self._closing(node)
+
+    def _control(self, node: _Node, pkt: bytes) -> None:
+        """Queue a control packet for node in its place among its frames: never dropped, not counted."""
         if node.out:
             node.out.append(pkt)
             return

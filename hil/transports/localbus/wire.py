@@ -12,18 +12,31 @@ kind:
     CREDIT  node -> hub, no data: aux = the number of frames this node has read so far (cumulative); the
             hub counts a receiver's queue as (frames accepted for it) - (its last credit)
     BYE     node -> hub, no data: the node closes; every packet it sent before this one is delivered
+    LINK    direct mode (see below). node -> hub: aux = a peer's node number: "from here on I deliver my
+            frames to that peer myself"; hub -> node: aux = the sender's node number, in that sender's
+            place in the hub's order (every frame of it the hub forwarded to this node came before).
+            On a direct connection between two nodes: the first packet, aux = the connecting node's
+            number, flags 0x02 if it takes FD frames, data = u32 its rx_queue
 flags: 0x01 extended id, 0x02 FD, 0x04 BRS, 0x08 ESI, 0x10 error frame, 0x20 remote frame,
        0x40 echo of the receiver's own frame (set by the hub)
 
 Handshake (the first packet of a connection, node -> hub):
     HELLO   b"HILB" | u16 version | u16 flags | u32 pid | u32 rx_queue | u8 len(name) | u8 len(run_id)
-            | name (UTF-8) | run_id (UTF-8)
+            | name (UTF-8) | run_id (UTF-8) [| u8 len(address) | address: direct mode only]
             flags: 0x01 receive own frames, 0x02 FD frames, 0x04 query (no node: the hub answers the
-            list of nodes on the channel and closes)
+            list of nodes on the channel and closes), 0x08 direct (the node listens on `address`, an
+            abstract AF_UNIX SOCK_SEQPACKET address, for frames the other direct nodes send it themselves)
     ACK     b"HILB" | u16 version | u16 status | u32 node number | u64 last seq   (same layout in every
             version, so a node always learns a version mismatch in words); status: 0 ok, 1 other
             version, 2 malformed hello
     NODES   after the ACK of a query: JSON list of `NodeInfo` dicts
+    PEERS   after the ACK of a direct node: JSON list of [node number, address (hex), takes FD, rx_queue] of the
+            other direct nodes, which the new node connects to (one packet, any size)
+
+Direct mode (what vcan does inside the kernel): a direct node sends each frame to every direct peer's
+socket itself, then to the hub, which forwards it only to the nodes the sender does not reach itself
+(its LINKs), with the total-order seq; a direct frame carries seq 0 and aux = the sender's count of
+frames it dropped for this receiver (its connection to it was full).
 """
 
 from __future__ import annotations
@@ -32,7 +45,7 @@ import json
 import struct
 from dataclasses import asdict, dataclass
 
-VERSION = 2
+VERSION = 3
 MAGIC = b"HILB"
 
 HEADER = struct.Struct("<IBBBBQQ")
@@ -42,17 +55,18 @@ MAX_PACKET = HEADER_SIZE + MAX_DATA
 _SEQ_AUX = struct.Struct("<QQ")
 _FLAGS_AT, _KIND_AT, _SEQ_AT = 4, 7, 8  # byte offsets inside HEADER (used only in this module)
 
-FRAME, CREDIT, BYE = 0, 1, 2
+FRAME, CREDIT, BYE, LINK = 0, 1, 2, 3
 F_EXT, F_FD, F_BRS, F_ESI, F_ERR, F_RTR, F_ECHO = 0x01, 0x02, 0x04, 0x08, 0x10, 0x20, 0x40
 
 _HELLO = struct.Struct("<4sHHIIBB")
 _VERSION_PREFIX = struct.Struct("<4sH")
 ACK = struct.Struct("<4sHHIQ")
 ACK_SIZE = ACK.size
-H_RECV_OWN, H_FD, H_QUERY = 0x01, 0x02, 0x04
+H_RECV_OWN, H_FD, H_QUERY, H_DIRECT = 0x01, 0x02, 0x04, 0x08
 ST_OK, ST_VERSION, ST_MALFORMED = 0, 1, 2
 MAX_NAME = 255  # bytes of UTF-8, name and run id each
-MAX_HELLO = _HELLO.size + 2 * MAX_NAME
+MAX_ADDRESS = 100  # bytes of an abstract socket address (sun_path is 108)
+MAX_HELLO = _HELLO.size + 2 * MAX_NAME + 1 + MAX_ADDRESS
 MAX_RX_QUEUE = 2**32 - 1
 
 
@@ -76,9 +90,19 @@ def unpack_frame(pkt: bytes) -> tuple[int, int, int, int, bytes, int, int]:
     return kind, arb, flags, dlc, pkt[HEADER_SIZE:HEADER_SIZE + length], seq, aux
 
 
-def pack_control(kind: int, aux: int = 0) -> bytes:
-    """A CREDIT or BYE packet."""
-    return HEADER.pack(0, 0, 0, 0, kind, 0, aux)
+def pack_control(kind: int, aux: int = 0, flags: int = 0) -> bytes:
+    """A CREDIT, BYE or LINK packet."""
+    return HEADER.pack(0, flags, 0, 0, kind, 0, aux)
+
+
+def pack_link(number: int, fd_ok: bool, rx_queue: int) -> bytes:
+    """The first packet on a direct connection: who connects, whether it takes FD frames, its queue."""
+    return HEADER.pack(0, F_FD if fd_ok else 0, 4, 4, LINK, 0, number) + struct.pack("<I", rx_queue)
+
+
+def direct_copy(pkt: bytes, dropped: int) -> bytes:
+    """The copy of a node -> hub frame packet a direct sender sends a peer: seq 0, its drop count for it."""
+    return pkt[:_SEQ_AT] + _SEQ_AUX.pack(0, dropped) + pkt[HEADER_SIZE:]
 
 
 def peek(pkt: bytes) -> tuple[int, int, int]:
@@ -104,9 +128,15 @@ def _field(text: str, what: str) -> bytes:
     return b
 
 
-def pack_hello(flags: int, pid: int, rx_queue: int, name: str, run_id: str, version: int = VERSION) -> bytes:
+def pack_hello(flags: int, pid: int, rx_queue: int, name: str, run_id: str, version: int = VERSION,
+               address: bytes = b"") -> bytes:
     n, r = _field(name, "node name"), _field(run_id, "run id")
-    return _HELLO.pack(MAGIC, version, flags, pid, rx_queue, len(n), len(r)) + n + r
+    tail = b""
+    if flags & H_DIRECT:
+        if not 0 < len(address) <= MAX_ADDRESS:
+            raise WireError(f"direct address of {len(address)} bytes (1..{MAX_ADDRESS})")
+        tail = bytes([len(address)]) + address
+    return _HELLO.pack(MAGIC, version, flags, pid, rx_queue, len(n), len(r)) + n + r + tail
 
 
 def hello_version(pkt: bytes) -> int | None:
@@ -117,19 +147,39 @@ def hello_version(pkt: bytes) -> int | None:
     return version if magic == MAGIC else None
 
 
-def unpack_hello(pkt: bytes) -> tuple[int, int, int, str, str]:
-    """(flags, pid, rx_queue, name, run_id) of a HELLO of this version; WireError if malformed."""
+def unpack_hello(pkt: bytes) -> tuple[int, int, int, str, str, bytes]:
+    """(flags, pid, rx_queue, name, run_id, direct address or b"") of a HELLO of this version; WireError
+    if malformed."""
     if len(pkt) < _HELLO.size:
         raise WireError("short hello")
     magic, version, flags, pid, rx_queue, ln, lr = _HELLO.unpack_from(pkt)
-    if magic != MAGIC or version != VERSION or len(pkt) != _HELLO.size + ln + lr:
+    end = _HELLO.size + ln + lr
+    if magic != MAGIC or version != VERSION:
+        raise WireError("malformed hello")
+    address = b""
+    if flags & H_DIRECT:
+        if len(pkt) <= end or pkt[end] == 0 or len(pkt) != end + 1 + pkt[end]:
+            raise WireError("malformed hello")
+        address = pkt[end + 1:]
+    elif len(pkt) != end:
         raise WireError("malformed hello")
     try:
         name = pkt[_HELLO.size:_HELLO.size + ln].decode()
-        run_id = pkt[_HELLO.size + ln:].decode()
+        run_id = pkt[_HELLO.size + ln:end].decode()
     except UnicodeDecodeError:
         raise WireError("hello name or run id is not UTF-8") from None
-    return flags, pid, rx_queue, name, run_id
+    return flags, pid, rx_queue, name, run_id, address
+
+
+def pack_peers(peers: list[tuple[int, bytes, bool, int]]) -> bytes:
+    return json.dumps([[n, a.hex(), bool(fd), int(cap)] for n, a, fd, cap in peers]).encode()
+
+
+def unpack_peers(pkt: bytes) -> list[tuple[int, bytes, bool, int]]:
+    try:
+        return [(int(n), bytes.fromhex(a), bool(fd), int(cap)) for n, a, fd, cap in json.loads(pkt)]
+    except (ValueError, TypeError) as e:
+        raise WireError(f"bad peer list from the hub: {e}") from None
 
 
 def pack_ack(status: int, number: int, seq: int) -> bytes:
