@@ -66,6 +66,12 @@ def open_bus(transport: str, channel: str, cfg: RunConfig, fd: bool, *, name: st
         raise HilError(str(e)) from None
 
 
+def direct_option(mode: str, cfg: RunConfig) -> dict[str, bool]:
+    """The control nodes' delivery on the local bus: direct (sender -> receiver, one hop) in real time, the
+    hub's total order in lockstep (where the wall clock does not matter); `bus.options.direct` overrides."""
+    return {} if "direct" in cfg.bus.options else {"direct": mode == "realtime"}
+
+
 def start_node(role: str, cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, make,
                ready_fd: int | None, cpu: int | None, fifo: int | None, on_signal):  # fmt: skip
     """Open the bus, build the node, then (real time) the RT set-up, signals and the ready byte.
@@ -78,7 +84,7 @@ def start_node(role: str, cfg: RunConfig, transport: str, channel: str, mode: st
     import sys
 
     out.mkdir(parents=True, exist_ok=True)
-    bus = open_bus(transport, channel, cfg, fd=cfg.bus.fd, name=role)
+    bus = open_bus(transport, channel, cfg, fd=cfg.bus.fd, name=role, **direct_option(mode, cfg))
     try:
         node = make(bus)
         for w in realtime_setup(mode, cpu, fifo):
@@ -101,3 +107,58 @@ def realtime_setup(mode: str, cpu: int | None, fifo: int | None) -> list[str]:
 
     # cpu_latency_us=0: keep idle CPUs out of deep halt; waking a halted vCPU costs 20-65 us here
     return list(rt.configure(cpu=cpu, fifo_priority=fifo, cpu_latency_us=0).warnings)
+
+
+# --- busy-polling reception inside the window where a frame is due (real time only) --------------------
+# A sleeping receiver's wake-up costs 50-150 us on these VMs (vCPU wake-up, a non-preemptible kernel
+# finishing another task's system call first); a SCHED_FIFO receiver that polls its socket instead sees a
+# frame a few us after it was sent. Polling only inside the window where a frame is due keeps the CPU
+# cost to a fraction of the period (and far from RT throttling); outside it, and without SCHED_FIFO/RR
+# (where spinning collapses under load), receivers block as before.
+FEEDBACK_SPIN_NS = 150_000  # firmware: after its SYNC, poll this long for the TPDOs, then block
+SYNC_SPIN_BEFORE_NS = 40_000  # plant: poll from this long before each SYNC is due ...
+SYNC_SPIN_AFTER_NS = 200_000  # ... until the period's torque is applied, at most this long after it was due
+
+
+def spin_allowed() -> bool:
+    """True under SCHED_FIFO / SCHED_RR on a machine with >= 2 CPUs (where polling neither starves the
+    machine nor collapses under load)."""
+    try:
+        return os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR) and (os.cpu_count() or 1) >= 2
+    except (AttributeError, OSError):
+        return False
+
+
+def recv_window(bus, spin_until_ns: int, deadline_ns: int):
+    """The next frame: polling (recv(0)) until spin_until_ns, then blocking until deadline_ns (CLOCK_MONOTONIC
+    ns); None at the deadline."""
+    import time
+
+    now = time.monotonic_ns()
+    recv = bus.recv
+    while now < spin_until_ns and now < deadline_ns:
+        msg = recv(0)
+        if msg is not None:
+            return msg
+        now = time.monotonic_ns()
+    left = deadline_ns - now
+    return recv(left * 1e-9) if left > 0 else recv(0)
+
+
+def plant_poll_ns(now_rel_ns: int, period_ns: int, start_mono: int, sync_rx, apply_mono) -> int:
+    """Plant, real time: 0 if a frame is due now (poll), else how long until the next window opens.
+
+    The window: from SYNC_SPIN_BEFORE_NS before each period boundary until the period's torque is applied,
+    at most SYNC_SPIN_AFTER_NS past the boundary. sync_rx / apply_mono: the plant's monotonic logs of SYNC
+    arrivals and torque applications (only their last entries are read)."""
+    phase = now_rel_ns % period_ns
+    opens = period_ns - SYNC_SPIN_BEFORE_NS
+    if phase >= opens:
+        return 0
+    if phase <= SYNC_SPIN_AFTER_NS:
+        window_start = start_mono + now_rel_ns - phase - SYNC_SPIN_BEFORE_NS
+        if not sync_rx or sync_rx[-1] < window_start:
+            return 0  # this period's SYNC has not come yet
+        if not apply_mono or apply_mono[-1] < sync_rx[-1]:
+            return 0  # SYNC seen, its torque not applied yet
+    return opens - phase

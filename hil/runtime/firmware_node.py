@@ -73,6 +73,7 @@ class FirmwareNode:
         self.overruns = 0
         self.anomalies = common.Anomalies()
         self.t_bus = 0  # the schedule time of the current tick (anomaly events)
+        self.spin = False  # real time under SCHED_FIFO: poll for the TPDOs right after the SYNC
 
     def wait_for_drives(self, timeout_s: float) -> bool:
         """True once every drive's heartbeat was seen; False if stopped meanwhile (nothing to report)."""
@@ -99,6 +100,7 @@ class FirmwareNode:
         ids = self.fb_ids
         recv = self.bus.recv
         end = None if timeout_ns is None else time.monotonic_ns() + timeout_ns
+        spin_end = 0 if end is None or not self.spin else end - timeout_ns + common.FEEDBACK_SPIN_NS
         give_up = None if lockstep_timeout_s is None else time.monotonic() + lockstep_timeout_s
         while True:
             if end is None:
@@ -111,10 +113,9 @@ class FirmwareNode:
                                        f"(missing {', '.join(fb.missing())}): the plant stopped or died")  # fmt: skip
                     continue
             else:
-                left = end - time.monotonic_ns()
-                if left <= 0:
+                if end - time.monotonic_ns() <= 0:
                     return False
-                msg = recv(left * 1e-9)
+                msg = common.recv_window(self.bus, spin_end, end)  # polls only inside the window
                 if msg is None:
                     return False
             cid = msg.arbitration_id
@@ -197,6 +198,7 @@ class FirmwareNode:
         self.bus.send(lay.encode_time(start))  # real time: the shared CLOCK_MONOTONIC origin
         ticker = RealtimeTicker(s.period_ns, start, spin_ns=spin_ns, policy=lambda k, nominal: start + s.sample_instant(k))
         timeout = int(s.period_ns * timeout_fraction)
+        self.spin = common.spin_allowed()
         while not self.stop_requested:
             k, deadline, woke = ticker.next()
             if k >= self.n_ticks:

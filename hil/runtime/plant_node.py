@@ -165,16 +165,22 @@ class PlantNode:
         lockstep_timeout = self.cfg.run.lockstep_timeout_s
         end = self.cfg.duration_ns
         last_frame = time.monotonic()
+        spin = self.mode == "realtime" and common.spin_allowed()
+        period = self.cfg.lower_period_ns
         while not self.stopped:
             if self.mode == "realtime" and self.start_mono is not None:
-                now = min(time.monotonic_ns() - self.start_mono, end)  # the run ends at its duration
+                now_rel = time.monotonic_ns() - self.start_mono
+                now = min(now_rel, end)  # the run ends at its duration
                 grid = now - now % sub  # idle catch-up stays on the grid: no needless split steps
                 t = self.core.t_ns
                 if grid > t:
                     self.core.plant.advance_to(grid)
                     t = grid
-                # wake at the next sub-step boundary to keep the integration current
-                msg = recv(max(0.0, (sub - (t % sub)) * 1e-9))
+                # wake at the next sub-step boundary to keep the integration current; poll where a frame is due
+                wait = sub - (t % sub)
+                if spin:
+                    wait = min(wait, common.plant_poll_ns(now_rel, period, self.start_mono, self.sync_rx, self.apply_wall))
+                msg = recv(max(0.0, wait * 1e-9))
             else:
                 msg = recv(ANNOUNCE_S)
                 if msg is None:
