@@ -328,11 +328,13 @@ class Supervisor:
                     stack.callback(os.environ.pop, common.RUN_ID_ENV, None)
                     if self.transport == "local":
                         self.hub = stack.enter_context(self._start_hub(fifo))
+                        _away_from(getattr(self.hub, "pid", None), cpus, "bus hub")
                     if not self.private:
                         _check_channel_free(self.transport, self.channel, cfg, self.layout.name == "fd", self.run_id)
                     if cfg.run.trace:
                         self.rec = self._start_recorder(fifo)
                         stack.callback(self._stop_recorder)
+                        _away_from(self.rec.proc.proc.pid if self.rec.proc is not None else None, cpus, "recorder")
                     listen = common.open_bus(self.transport, self.channel, cfg, fd=self.layout.name == "fd",
                                              name="hil run (frame counter)")  # fmt: skip
                     self.counter = stack.enter_context(FrameCounter(listen))
@@ -580,6 +582,21 @@ def _fifo(pid: int, prio: int, what: str) -> None:
         os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(prio))
     except (PermissionError, OSError) as e:
         print(f"hil: warning: {what} stays at normal priority ({e.strerror})", file=sys.stderr)
+
+
+def _away_from(pid: int | None, control_cpus, what: str) -> None:
+    """Keep a helper process (hub, recorder) off the two control CPUs where the machine has others. With
+    only the two (this 2-CPU VM), it stays free to run on either: it runs below the nodes' FIFO priority,
+    so it takes whichever CPU's node is between its frames, and pinning it to one would queue it behind
+    that node's polling window."""
+    if pid is None:
+        return
+    try:
+        rest = set(os.sched_getaffinity(0)) - {c for c in control_cpus if c is not None}
+        if rest and len(rest) < len(os.sched_getaffinity(0)):
+            os.sched_setaffinity(pid, rest)
+    except OSError as e:
+        print(f"hil: warning: {what} keeps its CPU placement ({e.strerror})", file=sys.stderr)
 
 
 def _default_cpus() -> list[int | None]:
