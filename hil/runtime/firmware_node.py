@@ -102,6 +102,7 @@ class FirmwareNode:
         self.jump_counts = [math.ceil(4.0 * v * c / (2 * math.pi) * self.schedule.period_ns * 1e-9) + 2
                             for v, c in zip(lim.dtheta_max, d.counts_per_rev)]  # fmt: skip
         self.last_pos: tuple[int, tuple[int, ...]] | None = None
+        self.spin = False  # real time under SCHED_FIFO: poll for the TPDOs right after the SYNC
 
     def wait_for_drives(self, timeout_s: float) -> bool:
         """True once every drive's heartbeat was seen; False if stopped meanwhile (nothing to report)."""
@@ -234,6 +235,7 @@ class FirmwareNode:
         ids = self.fb_ids
         recv = self._recv if self.faults else self.bus.recv
         end = None if timeout_ns is None else time.monotonic_ns() + timeout_ns
+        spin_end = 0 if end is None or not self.spin else end - timeout_ns + common.FEEDBACK_SPIN_NS
         give_up = None if lockstep_timeout_s is None else time.monotonic() + lockstep_timeout_s
         while True:
             if self.fb_lost and not any(self.owed.values()):
@@ -250,10 +252,9 @@ class FirmwareNode:
                                        f"(missing {', '.join(fb.missing())}): the plant stopped or died")  # fmt: skip
                     continue
             else:
-                left = end - time.monotonic_ns()
-                if left <= 0:
+                if end - time.monotonic_ns() <= 0:
                     return False
-                msg = recv(left * 1e-9)
+                msg = common.recv_window(self.bus, spin_end, end)  # polls only inside the window
                 if msg is None:
                     return False
                 if msg is _LOST:
@@ -389,6 +390,7 @@ class FirmwareNode:
         self.bus.send(lay.encode_time(start))  # real time: the shared CLOCK_MONOTONIC origin
         ticker = RealtimeTicker(s.period_ns, start, spin_ns=spin_ns, policy=lambda k, nominal: start + s.sample_instant(k))
         timeout = int(s.period_ns * timeout_fraction)
+        self.spin = common.spin_allowed()
         while not self.stop_requested:
             k, deadline, woke = ticker.next()
             if k >= self.n_ticks:
