@@ -191,6 +191,9 @@ SCHEMA = F(
                 "feedback_timeout_fraction": F("float", default=0.8, exclusive_minimum=0.0),
                 "handshake_timeout_s": _positive("longest wait for the other node at start-up", default=60.0),
                 "lockstep_timeout_s": _positive("lockstep: longest wait for the other node's frames of one tick", default=10.0),
+                "max_ticks": F("int", default=10_000_000, minimum=1,
+                               doc="refuse a run of more lower-loop ticks than this (duration_s / firmware.period_s)"),
+                "max_log_mb": _positive("refuse a run whose in-memory logs are estimated above this many MB", default=4096.0),
             },
         ),
     },
@@ -310,6 +313,8 @@ class RunSection:
     feedback_timeout_fraction: float
     handshake_timeout_s: float
     lockstep_timeout_s: float
+    max_ticks: int
+    max_log_mb: float
 
 
 @dataclass(frozen=True)
@@ -575,7 +580,15 @@ def from_mapping(doc: Any, path: str = "<config>") -> RunConfig:
     r = raw["run"]
     run = RunSection(r["mode"], r["trace"], r["fifo_priority"], tuple(r["cpus"]) if r["cpus"] is not None else None,
                      round(r["spin_us"] * 1000), r["feedback_timeout_fraction"], r["handshake_timeout_s"],
-                     r["lockstep_timeout_s"])  # fmt: skip
+                     r["lockstep_timeout_s"], r["max_ticks"], r["max_log_mb"])  # fmt: skip
+    _check_physical(model, parameters, arm.limits, where)
+    _check_representable(arm, drives, raw["bus"]["layout"], where)
+    _check_reference_limits(raw["trajectory"], n, arm.limits, duration_ns, where)
+    _check_run_size(n, duration_ns, lower_ns, upper_ratio, substep_ns, pl["record_decimation"], run, where)
+    if bus.channel is not None and bus.transport.lower() in PLAIN_CHANNEL_TRANSPORTS:
+        _check_channel_name(bus.channel, where("bus.channel"))
+    if bus.options:
+        check_bus_options(bus.transport, bus.options, where("bus.options"))
     return RunConfig(
         path=path,
         name=raw["name"] or Path(path).stem,
@@ -612,6 +625,214 @@ def _check_trajectory(t: dict, n: int, model: str, where) -> None:
         for key in ("l1", "l2", "x0", "ax", "y0", "ay"):
             if t.get(key) is None:
                 raise ConfigError(f"{where('trajectory.' + key)}: missing required field for {kind}")
+
+
+# --- checks of the whole config (each one ConfigError line with file, key and value) -----------------------
+
+_KIND_OF_PARAMETER = (("I", "inertia"), ("m", "mass"), ("l", "length"))
+
+
+def _article(word: str) -> str:
+    return ("an " if word[0] in "aeiou" else "a ") + word
+
+
+def _parameter_kind(name: str) -> str:
+    return next((kind for prefix, kind in _KIND_OF_PARAMETER if name.startswith(prefix)), "parameter")
+
+
+def _check_physical(model, parameters: dict[str, Parameter], limits: Limits, where) -> None:
+    """Every physical parameter of the arm models is a mass, an inertia or a length: positive (real,
+    nominal and the whole range). Then M(q) positive definite: sampled over the joint range at the real
+    and nominal parameters, the range's two ends and seeded random points of the parameter box."""
+    import numpy as np
+
+    for key, p in parameters.items():
+        for what, v in (("real", p.real), ("nominal", p.nominal), ("range min", p.lo)):
+            if not v > 0.0:
+                sub = "" if p.lo == p.hi else ("." + what.split()[0])
+                raise ConfigError(f"{where('arm.parameters.' + key + sub)}: {_article(_parameter_kind(key))} must be > 0, "
+                                  f"got {what} {v:g}")  # fmt: skip
+    rng = np.random.default_rng(12345)
+    names = list(parameters)
+    lo = np.array([parameters[k].lo for k in names])
+    hi = np.array([parameters[k].hi for k in names])
+    points = [("real", {k: p.real for k, p in parameters.items()}), ("nominal", {k: p.nominal for k, p in parameters.items()})]
+    if np.any(hi > lo):
+        points += [("range min", dict(zip(names, lo))), ("range max", dict(zip(names, hi)))]
+        points += [("a point of the ranges", dict(zip(names, x))) for x in lo + (hi - lo) * rng.random((16, len(names)))]
+    qmax = np.asarray(limits.theta_max)
+    qs = np.vstack([np.zeros(model.n), qmax, -qmax, qmax * (2.0 * rng.random((61, model.n)) - 1.0)])
+    for label, phys in points:
+        phi = model.phi_from_physical(phys)
+        Ms = np.asarray([model.mass_matrix(phi, list(q)) for q in qs], dtype=float)
+        eig = np.linalg.eigvalsh(Ms).min(axis=1)
+        bad = int(np.argmin(eig))
+        if not eig[bad] > 0.0:
+            q = ", ".join(f"{v:.3g}" for v in qs[bad])
+            raise ConfigError(f"{where('arm.parameters')}: the inertia matrix M(q) of {model.name} is not positive "
+                              f"definite at q = [{q}] rad with the {label} parameters (smallest eigenvalue "
+                              f"{eig[bad]:.3g}): the parameters do not describe a physical arm")  # fmt: skip
+
+
+def _check_representable(arm: ArmSection, drives: DriveSection, layout: str, where) -> None:
+    """The counts a run can produce must fit the bus layout's widest fields (the codec's own width rule,
+    `protocol.layout.pick_widths` + `Layout.build`): refused here, not as an error when the first frame is
+    encoded (after the whole run, in `hil simulate`'s trace)."""
+    from .protocol.layout import CIA_WIDTHS, VEL, CodecError, Layout, pick_widths, signed_bits
+    from .protocol.layout import POS as POS_Q
+    from .protocol.layout import TORQUE as TORQUE_Q
+
+    if max(drives.max_torque_counts) < 1:
+        raise ConfigError(f"{where('actuators.torque_unit')}: {drives.torque_unit:g} of the rated torque per count leaves "
+                          f"no torque step below actuators.max_torque_nm (0 counts)")  # fmt: skip
+    cpr = max(drives.counts_per_rev)
+    # the same maxima as protocol.from_config.max_counts (which needs a RunConfig)
+    pos = max(math.ceil(2.0 * t * c / (2 * math.pi)) + 1 for t, c in zip(arm.limits.theta_max, drives.counts_per_rev))
+    vel = max(math.ceil(4.0 * v * c / (2 * math.pi)) + 1 for v, c in zip(arm.limits.dtheta_max, drives.counts_per_rev))
+    torque = max(drives.max_torque_counts)
+    checks = (
+        (TORQUE_Q, "actuators.torque_unit", f"torque_unit {drives.torque_unit:g} makes actuators.max_torque_nm "
+         f"{torque} counts", torque),
+        (POS_Q, "sensors.encoder_counts_per_rev", f"{cpr} counts/rev over twice arm.limits.theta_max "
+         f"{max(arm.limits.theta_max):g} rad is {pos} counts", pos),
+        (VEL, "sensors.encoder_counts_per_rev", f"{cpr} counts/rev at 4 x arm.limits.dtheta_max "
+         f"{max(arm.limits.dtheta_max):g} rad/s is {vel} counts/s", vel),
+    )  # fmt: skip
+    for quantity, key, text, counts in checks:
+        bits = signed_bits(counts)
+        widest = 64 if layout == "packed" else max(CIA_WIDTHS[quantity])
+        if bits > widest:
+            raise ConfigError(f"{where(key)}: {text}, which needs {bits} bits: more than the {widest}-bit field of "
+                              f"bus.layout {layout} (a coarser resolution fits)")  # fmt: skip
+    try:  # the rule above is the codec's; anything else it refuses is still one line
+        Layout.build(len(arm.limits.theta_max), layout, **pick_widths(pos, vel, torque, layout=layout))
+    except CodecError as e:
+        raise ConfigError(f"{where('bus.layout')}: {layout}: {e}") from None
+
+
+_REFERENCE_SAMPLES = 4001
+
+
+def _check_reference_limits(spec: dict, n: int, limits: Limits, duration_ns: int, where) -> None:
+    """The reference theta_d, dtheta_d, ddtheta_d over the run must stay within arm.limits: the design's
+    worst cases are taken over that box, so a reference outside it is a run no bound speaks about.
+    Sampled on a grid over one period of the (periodic) reference, or the duration if shorter."""
+    from firmware_model import trajectory as trj
+
+    t = {k: v for k, v in spec.items() if v is not None}
+    try:
+        traj = trj.build(t, n)
+        omega = t.get("omega") or 2.0 * math.pi / float(t["period_s"])
+        span = min(duration_ns * 1e-9, 2.0 * math.pi / omega)
+        worst = [[(0.0, 0.0)] * n for _ in range(3)]  # per quantity, per joint: (|value|, t)
+        for i in range(_REFERENCE_SAMPLES):
+            ti = span * i / (_REFERENCE_SAMPLES - 1)
+            for qi, vals in enumerate(traj.eval(ti)):
+                for j, v in enumerate(vals):
+                    if not math.isfinite(v):
+                        raise ValueError(f"the reference is not finite at t = {ti:.6g} s")
+                    if abs(v) > worst[qi][j][0]:
+                        worst[qi][j] = (abs(v), ti)
+    except (ValueError, ZeroDivisionError, ArithmeticError) as e:
+        raise ConfigError(f"{where('trajectory')}: {e}") from None
+    for qi, (key, sym, unit) in enumerate((("theta_max", "theta", "rad"), ("dtheta_max", "dtheta", "rad/s"),
+                                           ("ddtheta_max", "ddtheta", "rad/s^2"))):  # fmt: skip
+        lim = getattr(limits, key)
+        for j in range(n):
+            v, ti = worst[qi][j]
+            if v > lim[j] * (1.0 + 1e-9):
+                raise ConfigError(f"{where('trajectory')}: the reference reaches |{sym}_d{j + 1}| = {v:.6g} {unit} at "
+                                  f"t = {ti:.6g} s, beyond arm.limits.{key} = {lim[j]:.6g}")  # fmt: skip
+
+
+#: rough in-memory cost of the logs (measured with tracemalloc on `hil simulate ch5_fig5_4`: about 1.2 kB per
+#: recorded integrator step of the 2-link arm at the peak, the time series included)
+_BYTES_PER_TRUTH_ROW = 400 + 400
+_BYTES_PER_TICK = 1000
+
+
+def log_bytes_estimate(n: int, ticks: int, truth_rows: int) -> int:
+    return truth_rows * (_BYTES_PER_TRUTH_ROW // 2 + (_BYTES_PER_TRUTH_ROW // 2) * n // 2) + ticks * _BYTES_PER_TICK * n // 2
+
+
+def _check_run_size(n: int, duration_ns: int, lower_ns: int, upper_ratio: int, substep_ns: int, decimation: int,
+                    run: RunSection, where) -> None:  # fmt: skip
+    """Refuse a run that would never end or not fit in memory, before it starts, with the numbers."""
+    ticks = -(-duration_ns // lower_ns)
+    if ticks > run.max_ticks:
+        raise ConfigError(f"{where('duration_s')}: {duration_ns * 1e-9:g} s at firmware.period_s = {lower_ns * 1e-9:g} s "
+                          f"is {ticks:.3g} ticks, more than run.max_ticks = {run.max_ticks:.3g} (raise it if you "
+                          f"mean it)")  # fmt: skip
+    steps = -(-duration_ns // substep_ns) + ticks  # sub-steps, plus the splits at sample / actuation instants
+    rows = steps // decimation + 1
+    mb = log_bytes_estimate(n, ticks, rows) / 1e6
+    if mb > run.max_log_mb:
+        raise ConfigError(f"{where('duration_s')}: {duration_ns * 1e-9:g} s is {ticks:.3g} ticks and {rows:.3g} recorded "
+                          f"integrator steps (plant.substep_s = {substep_ns * 1e-9:g} s, plant.record_decimation = "
+                          f"{decimation}): about {mb:.3g} MB of logs, more than run.max_log_mb = {run.max_log_mb:g} "
+                          f"(raise plant.record_decimation, shorten the run or raise the limit)")  # fmt: skip
+
+
+#: transports whose channel is a plain name (local bus sockets; SocketCAN network devices)
+PLAIN_CHANNEL_TRANSPORTS = ("local", "hil_local", "socketcan", "auto")
+
+
+def _check_channel_name(channel: str, where: str) -> None:
+    from .transports import TransportError, check_channel
+
+    try:
+        check_channel(channel)
+    except TransportError as e:
+        raise ConfigError(f"{where}: {e}") from None
+
+
+#: options every node sets itself: a config must not give them
+_RESERVED_BUS_OPTIONS = ("channel", "interface", "bustype", "fd", "self", "kwargs", "args", "config_context", "context")
+
+
+def bus_option_names(transport: str) -> set[str] | None:
+    """The keyword options `can.Bus` of this transport accepts (from its class signature), None where unknowable
+    (an interface whose module does not import here)."""
+    import importlib
+    import inspect
+
+    import can
+
+    t = transport.lower()
+    if t == "auto":  # local or socketcan, decided when the run starts: what neither takes is certainly unused
+        return (bus_option_names("local") or set()) | (bus_option_names("socketcan") or set())
+    if t in ("local", "hil_local"):
+        from .transports.localbus import LocalBus as cls
+    elif t == "socketcan":
+        from can.interfaces.socketcan import SocketcanBus as cls
+    else:
+        backend = can.interfaces.BACKENDS.get(t)
+        if backend is None:
+            return None
+        try:
+            cls = getattr(importlib.import_module(backend[0]), backend[1])
+        except Exception:  # noqa: BLE001 - a driver missing here: the interface checks its options itself
+            return None
+    names = {"can_filters"}  # BusABC's own
+    for name, p in inspect.signature(cls.__init__).parameters.items():
+        if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY):
+            names.add(name)
+    return names - set(_RESERVED_BUS_OPTIONS)
+
+
+def check_bus_options(transport: str, options: dict[str, Any], where: str) -> None:
+    """Unknown or reserved `bus.options` keys: one line (python-can would silently ignore most of them)."""
+    for key in options:
+        if key in _RESERVED_BUS_OPTIONS:
+            raise ConfigError(f"{where}.{key}: set by the nodes themselves (bus.channel / bus.transport / "
+                              f"bus.layout), not an option")  # fmt: skip
+    known = bus_option_names(transport)
+    if known is None:
+        return
+    for key, value in options.items():
+        if key not in known:
+            raise ConfigError(f"{where}.{key}: not an option of the {transport} transport (value {value!r}; "
+                              f"it accepts: {', '.join(sorted(known)) or 'none'})")  # fmt: skip
 
 
 def dump(cfg: RunConfig) -> str:

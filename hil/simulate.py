@@ -21,17 +21,52 @@ from .schedule import Schedule
 from .schemes import Design
 
 
-def run_virtual(cfg: RunConfig, design: Design | None = None) -> tuple[PlantCore, FirmwareCore, Design]:
+class Progress:
+    """A light progress line on a stream (stderr) at most every `every_s` seconds of wall time:
+    `hil simulate: 41 % (2.46 of 6 s simulated, 4.1 s elapsed, about 5.9 s left)`. `clock` is injectable
+    (tests); the check costs one clock read every `stride` ticks."""
+
+    def __init__(self, stream, every_s: float = 3.0, clock=None, stride: int = 256) -> None:
+        import time
+
+        self.stream = stream
+        self.every_s = every_s
+        self.clock = clock or time.monotonic
+        self.stride = max(1, int(stride))
+        self.t0 = self.clock()
+        self.last = self.t0
+        self.lines = 0
+
+    def __call__(self, done: int, total: int, t_ns: int, duration_ns: int) -> None:
+        if done % self.stride:
+            return
+        now = self.clock()
+        if now - self.last < self.every_s:
+            return
+        self.last = now
+        frac = done / total if total else 1.0
+        elapsed = now - self.t0
+        left = elapsed * (1.0 - frac) / frac if frac > 0 else float("nan")
+        print(f"hil simulate: {100.0 * frac:.0f} % ({t_ns * 1e-9:.6g} of {duration_ns * 1e-9:g} s simulated, "
+              f"{elapsed:.1f} s elapsed, about {left:.1f} s left)", file=self.stream, flush=True)  # fmt: skip
+        self.lines += 1
+
+
+def run_virtual(cfg: RunConfig, design: Design | None = None, progress=None) -> tuple[PlantCore, FirmwareCore, Design]:
+    """progress: None, or called as progress(ticks done, ticks, t_ns, duration_ns) after every tick."""
     design = design or compose.design_of(cfg)
     plant = compose.plant_of(cfg, GroundTruth(cfg.plant.record_decimation))
     fw = compose.firmware_of(cfg, design)
     sched = Schedule.of(cfg)
     ticker = VirtualTicker(sched.period_ns, policy=lambda k, nominal: sched.sample_instant(k))
-    for _ in range(sched.n_ticks):
+    n_ticks = sched.n_ticks
+    for i in range(n_ticks):
         k, t, _woke = ticker.next()
         pos, vel = plant.on_sync(t)
         cmd, _timing = fw.step(k, t, pos, vel)
         plant.on_command(sched.release_instant(k, t), cmd)
+        if progress is not None:
+            progress(i + 1, n_ticks, t, cfg.duration_ns)
     plant.finish(cfg.duration_ns)
     return plant, fw, design
 
@@ -40,8 +75,9 @@ def logs_of(plant: PlantCore, fw: FirmwareCore, n_ticks: int) -> tuple[PlantLog,
     return PlantLog.of(plant.truth), FirmwareLog.of(fw, ticks_planned=n_ticks)
 
 
-def simulate(cfg: RunConfig, out_dir: Path | None, fmt: str = "npz", *, design: Design | None = None) -> tuple[dict[str, Any], list[Path]]:
-    plant, fw, design = run_virtual(cfg, design)
+def simulate(cfg: RunConfig, out_dir: Path | None, fmt: str = "npz", *, design: Design | None = None,
+             progress=None) -> tuple[dict[str, Any], list[Path]]:  # fmt: skip
+    plant, fw, design = run_virtual(cfg, design, progress)
     P, F = logs_of(plant, fw, cfg.ticks)
     ts = timeseries(cfg, P, F)
     summary = finalize(summary_of(cfg, ts, design, F), cfg)

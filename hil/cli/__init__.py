@@ -28,6 +28,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def writable_dir(path, option: str = "--out"):
+    """Create the output directory and check that files can be written there, before any work is done
+    (a run must not end in a traceback, or a lost result, because its output directory is unusable)."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    from ..errors import ConfigError
+
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".hil-write-test-", dir=path)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise ConfigError(f"{option} {path}: cannot write there: {e.strerror or e}") from None
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -36,6 +36,15 @@ def run(role: str, args) -> int:
 
     cfg = cfgmod.load(args.config)
     if args.channel:
+        t = cfg.bus.transport if args.transport == "config" else args.transport
+        if t.lower() in cfgmod.PLAIN_CHANNEL_TRANSPORTS:  # other interfaces name channels their own way
+            from ..errors import ConfigError
+            from ..transports import TransportError, check_channel
+
+            try:
+                check_channel(args.channel)
+            except TransportError as e:
+                raise ConfigError(f"--channel: {e}") from None
         cfg = cfg.with_overrides({"bus.channel": args.channel})
     transport, channel, _ = launcher.resolve_transport(args.transport, cfg)
     mode = args.mode or cfg.run.mode

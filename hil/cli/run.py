@@ -48,7 +48,9 @@ def run(args) -> int:
         overrides["run.mode"] = args.mode
     cfg = cfg.with_overrides(overrides) if overrides else cfg
     mode = cfg.run.mode
-    out = args.out if args.out is not None else Path("runs") / f"{cfg.name}-{mode}"
+    from . import writable_dir
+
+    out = writable_dir(args.out if args.out is not None else Path("runs") / f"{cfg.name}-{mode}")
     design = compose.design_of(cfg, cache=not args.no_cache)
     summary = launcher.run(cfg, mode, args.transport, out, design=design, channel_given=bool(args.channel))
     if args.json:

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from .. import config as cfgmod
-from ..simulate import simulate
+from ..simulate import Progress, simulate
 
 
 def add_parser(sub) -> None:
@@ -18,15 +19,20 @@ def add_parser(sub) -> None:
     p.add_argument("--no-cache", action="store_true", help="compute the design even if an identical one is cached")
     p.add_argument("--json", action="store_true", help="print summary.json instead of the text summary")
     p.add_argument("--check", action="store_true", help="exit status 3 unless the verdict is ok (for scripts)")
+    p.add_argument("--progress", action="store_true",
+                   help="a progress line on stderr every few seconds (default: only when stderr is a terminal)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     from .. import compose
+    from . import writable_dir
 
     cfg = cfgmod.load(args.config)
-    out = args.out if args.out is not None else Path("runs") / cfg.name
-    summary, written = simulate(cfg, out, args.format, design=compose.design_of(cfg, cache=not args.no_cache))
+    out = writable_dir(args.out if args.out is not None else Path("runs") / cfg.name)
+    progress = args.progress or sys.stderr.isatty()
+    summary, written = simulate(cfg, out, args.format, design=compose.design_of(cfg, cache=not args.no_cache),
+                                progress=Progress(sys.stderr) if progress else None)  # fmt: skip
     if args.json:
         print(json.dumps(summary, indent=2))
     else:

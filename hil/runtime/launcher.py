@@ -76,6 +76,10 @@ def resolve_transport(transport: str, cfg: RunConfig) -> tuple[str, str, str]:
         ok, why = vcan_status(c.channel)
         if not ok:  # say so before anything starts
             raise HilError(vcan_missing_message(c.channel, why))
+    if cfg.bus.options:  # now that the transport is known: the options it will not use, one line
+        from ..config import check_bus_options
+
+        check_bus_options(c.transport, cfg.bus.options, f"{cfg.path}: bus.options")
     return c.transport, c.channel, c.reason
 
 
