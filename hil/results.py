@@ -31,6 +31,45 @@ def _i64(x) -> np.ndarray:
     return np.asarray(x, dtype=np.int64)
 
 
+def _str(x) -> np.ndarray:
+    return np.asarray(x, dtype=np.str_)  # unicode, never object: NPZ without pickle
+
+
+def anomaly_events(P: PlantLog, F: FirmwareLog) -> list[dict[str, Any]]:
+    """The nodes' ignored-frame events as `/run/event` messages (`t_ns`: their schedule time), time-ordered;
+    one more per node whose count exceeds what it kept."""
+    out: list[dict[str, Any]] = []
+    for source, log in (("plant", P), ("firmware", F)):
+        for t, kind, cid in zip(log.event_t_ns.tolist(), log.event_kind.tolist(), log.event_cob_id.tolist()):
+            out.append({"t_ns": int(t), "level": "warning", "source": source, "kind": str(kind), "cob_id": int(cid),
+                        "text": f"{source}: {_kind_text(str(kind))}: frame 0x{int(cid):03X} at t = {int(t) * 1e-9:.6f} s"})  # fmt: skip
+        total = sum(log.anomalies.values())
+        if total > len(log.event_t_ns):
+            counts = ", ".join(f"{k} {v}" for k, v in sorted(log.anomalies.items()))
+            out.append({"t_ns": int(log.event_t_ns[-1]) if len(log.event_t_ns) else 0, "level": "warning", "source": source,
+                        "text": f"{source}: {total} frames ignored ({counts}); only the first {len(log.event_t_ns)} are "
+                                f"events"})  # fmt: skip
+    out.sort(key=lambda e: e["t_ns"])
+    return out
+
+
+_KIND_TEXTS = {
+    "wrong_length": "ignored a frame of the wrong length (a CANopen drive answers EMCY 0x8210)",
+    "unknown_id": "ignored a frame of an id it does not use",
+    "extended_id": "ignored an extended-id frame",
+    "duplicate_pdo": "ignored a second PDO of one kind in one period",
+    "incomplete_command": "dropped an incomplete RPDO set at the next SYNC",
+    "foreign_nmt": "saw an NMT command it did not send",
+    "nmt_stop_early": "obeyed an NMT stop before the run's last sample (not the firmware's end-of-run stop)",
+    "drive_stopped": "a drive reported NMT state stopped during the run",
+    "time_backwards": "ignored a TIME frame going backwards (another run's?)",
+}
+
+
+def _kind_text(kind: str) -> str:
+    return _KIND_TEXTS.get(kind, kind.replace("_", " "))
+
+
 @dataclass
 class PlantLog:
     """What the plant saw and did. Ground truth at every recorded integrator step; wall-clock stamps
@@ -44,6 +83,10 @@ class PlantLog:
     apply_mono: np.ndarray = field(default_factory=lambda: _i64([]))
     frames_in: int = 0
     anomalies: dict[str, int] = field(default_factory=dict)  # frames ignored, by kind
+    # the first of them (common.MAX_ANOMALY_EVENTS) with their schedule time and id: the trace's events
+    event_t_ns: np.ndarray = field(default_factory=lambda: _i64([]))
+    event_kind: np.ndarray = field(default_factory=lambda: _str([]))
+    event_cob_id: np.ndarray = field(default_factory=lambda: _i64([]))
 
     @classmethod
     def of(cls, truth: GroundTruth, **kw) -> PlantLog:
@@ -73,6 +116,9 @@ class FirmwareLog:
     missed_feedback: int = 0
     stale_feedback: int = 0
     anomalies: dict[str, int] = field(default_factory=dict)  # frames ignored, by kind
+    event_t_ns: np.ndarray = field(default_factory=lambda: _i64([]))  # as PlantLog's
+    event_kind: np.ndarray = field(default_factory=lambda: _str([]))
+    event_cob_id: np.ndarray = field(default_factory=lambda: _i64([]))
 
     @classmethod
     def of(cls, core: FirmwareCore, **kw) -> FirmwareLog:

@@ -2,7 +2,7 @@
 
     rec = BusRunRecording.start(out_dir, cfg, transport=transport, channel=channel, mode=mode)
     ...                                # spawn plant and firmware, wait, collect ts and summary
-    rec.finish(ts, summary)            # truth / internals / timing / summary + attachments, finalize
+    rec.finish(ts, summary, events=...)  # truth / internals / timing / summary + attachments, events, finalize
     # on any failure path instead:  rec.stop()   (finalizes what was recorded so far)
 
 start() returns once the recorder is listening (explicit handshake), so start it after the local bus
@@ -13,6 +13,8 @@ finish() sends the non-frame channels over the side channel (blocking: it is aft
 `hil.recording.from_run.send_run_channels`; for a real-time run pass `origin_monotonic_ns`, the
 CLOCK_MONOTONIC instant of the run's t = 0 (the firmware's first TIME frame), so the plant's and
 firmware's times land on the recorder's time base, and `timing` rows with measured per-cycle values.
+Events (`/run/event`: level, source, text, and any further fields) are logged at their `t_ns` (run time,
+moved by the same offset) if they carry one, else at the end of the run.
 """
 
 from __future__ import annotations
@@ -72,7 +74,9 @@ class BusRunRecording:
                                   truth_decimation=truth_decimation)  # fmt: skip
                 end = _end_ns(self.cfg, summary) + offset
                 for e in events:
-                    side.send(sc.EVENT, end, dict(e))
+                    e = dict(e)
+                    t = e.pop("t_ns", None)  # an event of the run's time line (a node's ignored frame) ...
+                    side.send(sc.EVENT, end if t is None else max(0, int(t) + offset), e)  # ... else at the end
         finally:
             self.stop()
         return self.path

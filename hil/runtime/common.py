@@ -40,6 +40,14 @@ class Anomalies:
     def counts(self) -> dict[str, int]:
         return dict(self._counts)
 
+    def arrays(self) -> dict:
+        """The kept events as the logs' arrays (`event_t_ns`, `event_kind`, `event_cob_id`)."""
+        import numpy as np
+
+        return {"event_t_ns": np.asarray([e[0] for e in self.events], dtype=np.int64),
+                "event_kind": np.asarray([e[1] for e in self.events], dtype=np.str_),
+                "event_cob_id": np.asarray([e[2] for e in self.events], dtype=np.int64)}  # fmt: skip
+
     def __bool__(self) -> bool:
         return bool(self._counts)
 

@@ -28,7 +28,7 @@ import can
 from .. import compose
 from ..config import RunConfig
 from ..errors import HilError
-from ..protocol.codec import COB_NMT, NMT_STOP
+from ..protocol.codec import COB_NMT, NMT_STOP, NMT_STOPPED
 from ..protocol.layout import Collector
 from ..results import FirmwareLog
 from ..schedule import LockstepFrames, Schedule
@@ -39,6 +39,10 @@ from . import common
 # reaches the plant (and the recorder) before the first SYNC
 START_OFFSET_PERIODS = 20
 POLL_S = 0.2  # longest blocking read while waiting on a flag
+
+
+class DriveStopped(HilError):
+    """A drive stopped (NMT) in the middle of the run."""
 
 
 class FirmwareNode:
@@ -142,6 +146,12 @@ class FirmwareNode:
         elif cid == COB_NMT:
             kind = "foreign_nmt"  # CAN has no sender address: the drives obey it; we can only report it
         elif cid in self.heartbeat_ids:
+            if len(msg.data) >= 1 and msg.data[0] == NMT_STOPPED:
+                # a drive left the operational state while the run needs it (an NMT stop this firmware did
+                # not send, obeyed as on real CANopen): the run cannot go on; say so now, not after a timeout
+                self.anomalies.add("drive_stopped", cid, self.t_bus)
+                raise DriveStopped(f"drive 0x{cid:03X} reported NMT state stopped at t = {self.t_bus * 1e-9:.6f} s "
+                                   f"(an NMT stop this firmware did not send: another node on the bus?)")  # fmt: skip
             return  # the drives' own heartbeats
         else:
             kind = "unknown_id"
@@ -235,7 +245,7 @@ class FirmwareNode:
             self.core, ticks_planned=self.n_ticks, tick_k=_i64(self.tick_k), sync_tx_mono=_i64(self.sync_tx),
             lateness_ns=_i64(self.lateness), computed_k=_i64(self.computed_k), compute_lower_ns=_i64(self.compute_lower),
             compute_upper_ns=_i64(self.compute_upper), overruns=self.overruns, missed_feedback=self.missed_feedback,
-            stale_feedback=self.stale_feedback, anomalies=self.anomalies.counts(),
+            stale_feedback=self.stale_feedback, anomalies=self.anomalies.counts(), **self.anomalies.arrays(),
         )  # fmt: skip
 
 

@@ -454,7 +454,7 @@ class Supervisor:
                                   self.counter.drain().per_id() if self.counter else {}, P, F,
                                   stopped=interrupted is not None or failure is not None, run_extra=extra)  # fmt: skip
         if self.rec is not None:
-            events = []
+            events = results.anomaly_events(P, F) if summary is not None else []
             if failure:
                 events.append({"level": "error", "source": "launcher", "text": failure})
             if interrupted:
@@ -497,6 +497,7 @@ def _run_in_process(cfg, design, mode: str, channel: str, out: Path, layout, loa
 
     from ..recording.from_run import send_run_channels
     from ..recording.recorder import Recorder
+    from ..recording.schemas import EVENT
     from ..recording.side import SideChannel
     from .firmware_node import FirmwareNode
     from .plant_node import PlantNode
@@ -539,6 +540,9 @@ def _run_in_process(cfg, design, mode: str, channel: str, out: Path, layout, loa
         if rec is not None:
             with SideChannel(str(work / "side.sock"), "launcher", blocking=True) as side:
                 send_run_channels(side, cfg, ts, summary, timing=report.timing_rows(cfg, P, F) if mode == "realtime" else None)
+                for e in results.anomaly_events(P, F):
+                    e = dict(e)
+                    side.send(EVENT, max(0, e.pop("t_ns")), e)
     finally:
         if rec is not None:
             rec.request_stop()

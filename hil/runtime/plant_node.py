@@ -41,6 +41,7 @@ from ..protocol.codec import (
 )
 from ..protocol.layout import Collector
 from ..results import PlantLog
+from ..schedule import Schedule
 from . import common
 
 ANNOUNCE_S = 0.2  # heartbeat interval while waiting for the firmware
@@ -58,6 +59,8 @@ class PlantNode:
         self.cmd = Collector(self.layout, "command")
         self.command_ids = {f.cob_id: f.length for f in self.layout.command_frames}
         self.cmd_seen: set[int] = set()
+        sched = Schedule.of(cfg)
+        self.last_sample_ns = sched.sample_instant(sched.n_ticks - 1)
         self.bus_time: int | None = None
         self.start_mono: int | None = None
         self.rt_offset = time.time_ns() - time.monotonic_ns()  # CLOCK_REALTIME - CLOCK_MONOTONIC
@@ -149,8 +152,20 @@ class PlantNode:
                     self.apply_wall.append(time.monotonic_ns())
             return
         if cid == COB_NMT:
-            if len(msg.data) == 2 and msg.data[0] == NMT_STOP and msg.data[1] in (NMT_ALL_NODES, *self.layout.nodes):
+            if len(msg.data) != 2:
+                self.anomalies.add("wrong_length", cid, self.core.t_ns)
+                return
+            if msg.data[1] not in (NMT_ALL_NODES, *self.layout.nodes):
+                return  # addressed to another node
+            if msg.data[0] == NMT_STOP:
+                # obeyed from anyone (CAN has no sender address), as a CANopen drive does; a stop before the
+                # run's last sample is not the firmware's end-of-run stop: an event, and the firmware sees
+                # our heartbeat go to stopped
+                t = self._now(msg)
+                if t is None or t < self.last_sample_ns:
+                    self.anomalies.add("nmt_stop_early", cid, self.core.t_ns)
                 self.stopped = True
+            # start / pre-operational / reset: the drives' bring-up (hil.drive.master) sends them, not counted
             return
         if cid - common.heartbeat_id(0) in self.layout.nodes:
             return  # our own heartbeats echoed by a bus that does that
@@ -202,7 +217,8 @@ class PlantNode:
         from .firmware_node import _i64
 
         return PlantLog.of(self.truth, sync_rx_mono=_i64(self.sync_rx), apply_mono=_i64(self.apply_wall),
-                           frames_in=self.frames_in, anomalies=self.anomalies.counts())  # fmt: skip
+                           frames_in=self.frames_in, anomalies=self.anomalies.counts(),
+                           **self.anomalies.arrays())  # fmt: skip
 
 
 def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, ready_fd: int | None,
