@@ -60,6 +60,8 @@ class FirmwareNode:
         self.fb_ids = {f.cob_id: f.length for f in self.layout.feedback_frames}
         self.heartbeat_ids = {common.heartbeat_id(node) for node in self.layout.nodes}
         self.stop_requested = False
+        self.signalled = False  # stopped by a signal (the launcher), not by a drive
+        self.drive_stopped: str | None = None  # why, if a drive stopped in the middle of the run
         self.n_ticks = self.schedule.n_ticks
         self.sync_tx = array("q")  # monotonic ns at SYNC send, per executed tick
         self.tick_k = array("q")
@@ -121,6 +123,8 @@ class FirmwareNode:
             length = ids.get(cid)
             if length is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
                 self._foreign(msg)
+                if self.drive_stopped is not None:
+                    return False
                 continue
             if len(msg.data) != length:
                 self.anomalies.add("wrong_length", cid, self.t_bus)
@@ -146,12 +150,14 @@ class FirmwareNode:
         elif cid == COB_NMT:
             kind = "foreign_nmt"  # CAN has no sender address: the drives obey it; we can only report it
         elif cid in self.heartbeat_ids:
-            if len(msg.data) >= 1 and msg.data[0] == NMT_STOPPED:
+            if len(msg.data) >= 1 and msg.data[0] == NMT_STOPPED and self.drive_stopped is None:
                 # a drive left the operational state while the run needs it (an NMT stop this firmware did
-                # not send, obeyed as on real CANopen): the run cannot go on; say so now, not after a timeout
+                # not send, obeyed as on real CANopen, or the plant was stopped): the run cannot go on. End the
+                # loop now (not after a timeout); main() saves the log, then fails with this line
                 self.anomalies.add("drive_stopped", cid, self.t_bus)
-                raise DriveStopped(f"drive 0x{cid:03X} reported NMT state stopped at t = {self.t_bus * 1e-9:.6f} s "
-                                   f"(an NMT stop this firmware did not send: another node on the bus?)")  # fmt: skip
+                self.drive_stopped = (f"drive 0x{cid:03X} reported NMT state stopped at t = {self.t_bus * 1e-9:.6f} s "
+                                      f"(an NMT stop this firmware did not send: another node on the bus?)")  # fmt: skip
+                self.stop_requested = True
             return  # the drives' own heartbeats
         else:
             kind = "unknown_id"
@@ -260,6 +266,7 @@ def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, rea
     from .. import results
 
     def stop(node):
+        node.signalled = True
         node.stop_requested = True
 
     node, bus = common.start_node("firmware", cfg, transport, channel, mode, out,
@@ -269,4 +276,6 @@ def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, rea
     finally:
         results.save(out / common.FIRMWARE_LOG, node.log())
         bus.shutdown()
+    if node.drive_stopped and not node.signalled:
+        raise DriveStopped(node.drive_stopped)
     return 0

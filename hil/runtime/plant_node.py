@@ -70,6 +70,7 @@ class PlantNode:
         self.frames_in = 0
         self.anomalies = common.Anomalies()
         self.stopped = False
+        self.announced_stopped = False
         self.interrupted = False  # stopped by a signal, not by an NMT stop
 
     # --- helpers
@@ -165,6 +166,7 @@ class PlantNode:
                 if t is None or t < self.last_sample_ns:
                     self.anomalies.add("nmt_stop_early", cid, self.core.t_ns)
                 self.stopped = True
+                self._announce_stopped()  # at once, as a drive's state change: the firmware must not wait for it
             # start / pre-operational / reset: the drives' bring-up (hil.drive.master) sends them, not counted
             return
         if cid - common.heartbeat_id(0) in self.layout.nodes:
@@ -208,6 +210,12 @@ class PlantNode:
         # interrupted: stay where the run stopped rather than drift open-loop to the duration
         if self.core.t_ns < end and not self.interrupted:
             self.core.finish(end)
+        self._announce_stopped()
+
+    def _announce_stopped(self) -> None:
+        if self.announced_stopped:
+            return
+        self.announced_stopped = True
         try:
             self.heartbeat(NMT_STOPPED)
         except can.CanError:

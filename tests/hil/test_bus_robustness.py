@@ -220,6 +220,13 @@ def test_foreign_nmt_stop_fails_the_run_with_one_line(tmp_path, channel):
     assert any("NMT stop before the run's last sample" in t for t in texts), texts
 
 
+def test_realtime_foreign_nmt_stop_fails_the_run_smoke(tmp_path, channel):
+    # real time used to go on with missed feedback to the end and exit 0
+    cfg = cfg_of(tmp_path, channel, duration=1.0)
+    with pytest.raises(HilError, match="reported NMT state stopped"):
+        run_with(tmp_path, channel, frame(NMT_ID, bytes([0x02, 0x00])), mode="realtime", cfg=cfg)
+
+
 def test_nmt_stop_for_another_node_is_not_obeyed(tmp_path, channel):
     cfg = cfg_of(tmp_path, channel)
     s, _ = run_with(tmp_path, channel, frame(NMT_ID, bytes([0x02, 0x7F])), cfg=cfg)  # node 127: not ours
@@ -277,7 +284,7 @@ def test_joining_a_channel_in_use_is_refused_with_one_line(tmp_path, channel):
 
 @pytest.mark.xfail(reason="the local hub is lossless with back-pressure on this branch: a receiver that never reads "
                           "stalls every sender (another engineer replaces it with per-receiver queues)",
-                   strict=False)  # fmt: skip
+                   raises=HilError, strict=False)  # fmt: skip
 def test_a_listener_that_never_reads_changes_nothing_but_its_own_drops(tmp_path, channel):
     cfg = cfg_of(tmp_path, channel, duration=3.0, lockstep_timeout_s=3.0)
     sim = simulate(cfg, None)[0]
