@@ -584,7 +584,7 @@ def from_mapping(doc: Any, path: str = "<config>") -> RunConfig:
     _check_physical(model, parameters, arm.limits, where)
     _check_representable(arm, drives, raw["bus"]["layout"], where)
     _check_reference_limits(raw["trajectory"], n, arm.limits, duration_ns, where)
-    _check_run_size(n, duration_ns, lower_ns, upper_ratio, substep_ns, pl["record_decimation"], run, where)
+    _check_run_size(n, duration_ns, lower_ns, substep_ns, pl["record_decimation"], run, where)
     if bus.channel is not None and bus.transport.lower() in PLAIN_CHANNEL_TRANSPORTS:
         _check_channel_name(bus.channel, where("bus.channel"))
     if bus.options:
@@ -745,18 +745,21 @@ def _check_reference_limits(spec: dict, n: int, limits: Limits, duration_ns: int
                                   f"t = {ti:.6g} s, beyond arm.limits.{key} = {lim[j]:.6g}")  # fmt: skip
 
 
-#: rough in-memory cost of the logs (measured with tracemalloc on `hil simulate ch5_fig5_4`: about 1.2 kB per
-#: recorded integrator step of the 2-link arm at the peak, the time series included)
-_BYTES_PER_TRUTH_ROW = 400 + 400
-_BYTES_PER_TICK = 1000
+#: rough in-memory cost of the logs: measured with tracemalloc on `hil simulate ch5_fig5_4` (2 joints): about
+#: 550 B per recorded integrator step after the run and 1.2 kB at the peak (the time series built); modelled as
+#: 400 + 200 n B per recorded step and 500 n B per tick (the firmware's samples and internals)
+_TRUTH_ROW_BYTES = (400, 200)
+_TICK_BYTES_PER_JOINT = 500
 
 
 def log_bytes_estimate(n: int, ticks: int, truth_rows: int) -> int:
-    return truth_rows * (_BYTES_PER_TRUTH_ROW // 2 + (_BYTES_PER_TRUTH_ROW // 2) * n // 2) + ticks * _BYTES_PER_TICK * n // 2
+    """Estimated bytes of a run's in-memory logs (n joints, ticks, recorded integrator steps)."""
+    base, per_joint = _TRUTH_ROW_BYTES
+    return truth_rows * (base + per_joint * n) + ticks * _TICK_BYTES_PER_JOINT * n
 
 
-def _check_run_size(n: int, duration_ns: int, lower_ns: int, upper_ratio: int, substep_ns: int, decimation: int,
-                    run: RunSection, where) -> None:  # fmt: skip
+def _check_run_size(n: int, duration_ns: int, lower_ns: int, substep_ns: int, decimation: int, run: RunSection,
+                    where) -> None:  # fmt: skip
     """Refuse a run that would never end or not fit in memory, before it starts, with the numbers."""
     ticks = -(-duration_ns // lower_ns)
     if ticks > run.max_ticks:

@@ -406,11 +406,15 @@ def test_simulate_progress_on_stderr_only(tmp_path, capsys, monkeypatch):
     from hil.simulate import Progress
 
     monkeypatch.setattr(sim, "Progress", functools.partial(Progress, every_s=0.0, stride=100))
-    rc = main(["simulate", "ch5_fig5_4", "--out", str(tmp_path / "o"), "--progress", "--json"])
+    p = write(tmp_path, mutate(load_example("ch5_fig5_4"), "duration_s", 0.5))
+    rc = main(["simulate", str(p), "--out", str(tmp_path / "o"), "--progress", "--json"])
     cap = capsys.readouterr()
     assert rc == 0
     import json
 
-    assert json.loads(cap.out)["samples"] == 6000  # stdout: exactly the JSON document
+    assert json.loads(cap.out)["samples"] == 500  # stdout: exactly the JSON document
     progress = [ln for ln in cap.err.splitlines() if ln.startswith("hil simulate: ")]
-    assert len(progress) == 60 and progress[-1].startswith("hil simulate: 100 % (5.999 of 6 s")
+    assert len(progress) == 5 and progress[-1].startswith("hil simulate: 100 % (0.499 of 0.5 s")
+    # without --progress and with stderr not a terminal (as here): no progress lines
+    assert main(["simulate", str(p), "--out", str(tmp_path / "o2"), "--json"]) == 0
+    assert "hil simulate: " not in capsys.readouterr().err
