@@ -38,7 +38,7 @@ from .. import compose
 from ..config import RunConfig
 from ..errors import HilError
 from ..faults import FrameFaults
-from ..protocol.codec import COB_EMCY_BASE, COB_NMT, NMT_STOP
+from ..protocol.codec import COB_EMCY_BASE, COB_NMT, NMT_STOP, NMT_STOPPED
 from ..protocol.layout import Collector
 from ..results import FirmwareLog
 from ..schedule import LockstepFrames, Schedule
@@ -49,6 +49,10 @@ from . import common
 # reaches the plant (and the recorder) before the first SYNC
 START_OFFSET_PERIODS = 20
 POLL_S = 0.2  # longest blocking read while waiting on a flag
+
+
+class DriveStopped(HilError):
+    """A drive stopped (NMT) in the middle of the run."""
 
 
 class FirmwareNode:
@@ -66,6 +70,8 @@ class FirmwareNode:
         self.fb_ids = {f.cob_id: f.length for f in self.layout.feedback_frames}
         self.heartbeat_ids = {common.heartbeat_id(node) for node in self.layout.nodes}
         self.stop_requested = False
+        self.signalled = False  # stopped by a signal (the launcher), not by a drive
+        self.drive_stopped: str | None = None  # why, if a drive stopped in the middle of the run
         self.n_ticks = self.schedule.n_ticks
         self.sync_tx = array("q")  # monotonic ns at SYNC send, per executed tick
         self.tick_k = array("q")
@@ -263,6 +269,8 @@ class FirmwareNode:
             length = ids.get(cid)
             if length is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
                 self._foreign(msg)
+                if self.drive_stopped is not None:
+                    return False
                 continue
             if len(msg.data) != length:
                 self.anomalies.add("wrong_length", cid, self.t_bus)
@@ -294,6 +302,14 @@ class FirmwareNode:
             node = cid - common.heartbeat_id(0)
             if node in self.drive_hb:
                 self.drive_hb[node] = self.t_bus
+            if len(msg.data) >= 1 and msg.data[0] == NMT_STOPPED and self.drive_stopped is None:
+                # a drive left the operational state while the run needs it (an NMT stop this firmware did
+                # not send, obeyed as on real CANopen, or the plant was stopped): the run cannot go on. End the
+                # loop now (not after a timeout); main() saves the log, then fails with this line
+                self.anomalies.add("drive_stopped", cid, self.t_bus)
+                self.drive_stopped = (f"drive 0x{cid:03X} reported NMT state stopped at t = {self.t_bus * 1e-9:.6f} s "
+                                      f"(an NMT stop this firmware did not send: another node on the bus?)")  # fmt: skip
+                self.stop_requested = True
             return  # the drives' own heartbeats
         elif cid in self.emcy_ids and not msg.is_remote_frame:
             self._emcy(msg)
@@ -460,6 +476,7 @@ class FirmwareNode:
             lateness_ns=_i64(self.lateness), computed_k=_i64(self.computed_k), compute_lower_ns=_i64(self.compute_lower),
             compute_upper_ns=_i64(self.compute_upper), overruns=self.overruns, missed_feedback=self.missed_feedback,
             stale_feedback=self.stale_feedback, anomalies={**self.anomalies.counts(self.bus), **self.faults.anomaly_counts()},
+            **self.anomalies.arrays(),
         )  # fmt: skip
 
 
@@ -477,6 +494,7 @@ def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, rea
     from .. import results
 
     def stop(node):
+        node.signalled = True
         node.stop_requested = True
 
     node, bus = common.start_node("firmware", cfg, transport, channel, mode, out,
@@ -486,4 +504,6 @@ def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, rea
     finally:
         results.save(out / common.FIRMWARE_LOG, node.log())
         bus.shutdown()
+    if node.drive_stopped and not node.signalled:
+        raise DriveStopped(node.drive_stopped)
     return 0

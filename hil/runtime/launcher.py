@@ -76,6 +76,10 @@ def resolve_transport(transport: str, cfg: RunConfig) -> tuple[str, str, str]:
         ok, why = vcan_status(c.channel)
         if not ok:  # say so before anything starts
             raise HilError(vcan_missing_message(c.channel, why))
+    if cfg.bus.options:  # now that the transport is known: the options it will not use, one line
+        from ..config import check_bus_options
+
+        check_bus_options(c.transport, cfg.bus.options, f"{cfg.path}: bus.options")
     return c.transport, c.channel, c.reason
 
 
@@ -482,7 +486,7 @@ class Supervisor:
                                   stopped=interrupted is not None or failure is not None, run_extra=extra,
                                   listener_drops=self._listener_drops())  # fmt: skip
         if self.rec is not None:
-            events = []
+            events = results.anomaly_events(P, F) if summary is not None else []
             if failure:
                 events.append({"level": "error", "source": "launcher", "text": failure})
             if interrupted:
@@ -525,6 +529,7 @@ def _run_in_process(cfg, design, mode: str, channel: str, out: Path, layout, loa
 
     from ..recording.from_run import send_run_channels
     from ..recording.recorder import Recorder
+    from ..recording.schemas import EVENT
     from ..recording.side import SideChannel
     from .firmware_node import FirmwareNode
     from .plant_node import PlantNode
@@ -567,6 +572,9 @@ def _run_in_process(cfg, design, mode: str, channel: str, out: Path, layout, loa
         if rec is not None:
             with SideChannel(str(work / "side.sock"), "launcher", blocking=True) as side:
                 send_run_channels(side, cfg, ts, summary, timing=report.timing_rows(cfg, P, F) if mode == "realtime" else None)
+                for e in results.anomaly_events(P, F):
+                    e = dict(e)
+                    side.send(EVENT, max(0, e.pop("t_ns")), e)
     finally:
         if rec is not None:
             rec.request_stop()

@@ -72,6 +72,8 @@ class PlantNode:
         self.cmd = Collector(self.layout, "command")
         self.command_ids = {f.cob_id: f.length for f in self.layout.command_frames}
         self.cmd_seen: set[int] = set()
+        sched = Schedule.of(cfg)
+        self.last_sample_ns = sched.sample_instant(sched.n_ticks - 1)
         self.bus_time: int | None = None
         self.start_mono: int | None = None
         self.rt_offset = time.time_ns() - time.monotonic_ns()  # CLOCK_REALTIME - CLOCK_MONOTONIC
@@ -81,6 +83,7 @@ class PlantNode:
         self.frames_in = 0
         self.anomalies = common.Anomalies()
         self.stopped = False
+        self.announced_stopped = False
         self.interrupted = False  # stopped by a signal, not by an NMT stop
         # the emulated CiA 402 drives (cia402 layout): NMT, SDO, 402 state machine, watchdogs, EMCY
         self.drives = DriveSet(self.layout, common.drive_values(cfg)) if common.has_drives(cfg) else None
@@ -235,8 +238,21 @@ class PlantNode:
                     self.apply_wall.append(time.monotonic_ns())
             return
         if cid == COB_NMT:
-            if len(msg.data) == 2 and msg.data[0] == NMT_STOP and msg.data[1] in (NMT_ALL_NODES, *self.layout.nodes):
+            if len(msg.data) != 2:
+                self.anomalies.add("wrong_length", cid, self.core.t_ns)
+                return
+            if msg.data[1] not in (NMT_ALL_NODES, *self.layout.nodes):
+                return  # addressed to another node
+            if msg.data[0] == NMT_STOP:
+                # obeyed from anyone (CAN has no sender address), as a CANopen drive does; a stop before the
+                # run's last sample is not the firmware's end-of-run stop: an event, and the firmware sees
+                # our heartbeat go to stopped
+                t = self._now(msg)
+                if t is None or t < self.last_sample_ns:
+                    self.anomalies.add("nmt_stop_early", cid, self.core.t_ns)
                 self.stopped = True
+                self._announce_stopped()  # at once, as a drive's state change: the firmware must not wait for it
+            # start / pre-operational / reset: the drives' bring-up (hil.drive.master) sends them, not counted
             return
         if cid - common.heartbeat_id(0) in self.layout.nodes:
             return  # our own heartbeats echoed by a bus that does that
@@ -385,6 +401,12 @@ class PlantNode:
         # interrupted: stay where the run stopped rather than drift open-loop to the duration
         if self.core.t_ns < end and not self.interrupted:
             self.core.finish(end)
+        self._announce_stopped()
+
+    def _announce_stopped(self) -> None:
+        if self.announced_stopped:
+            return
+        self.announced_stopped = True
         try:
             if self.drives is None:
                 self.heartbeat(NMT_STOPPED)
@@ -397,7 +419,8 @@ class PlantNode:
         from .firmware_node import _i64
 
         return PlantLog.of(self.truth, sync_rx_mono=_i64(self.sync_rx), apply_mono=_i64(self.apply_wall),
-                           frames_in=self.frames_in, anomalies={**self.anomalies.counts(self.bus), **self.faults.anomaly_counts(), **self._stops()})  # fmt: skip
+                           frames_in=self.frames_in, anomalies={**self.anomalies.counts(self.bus), **self.faults.anomaly_counts(), **self._stops()},
+                           **self.anomalies.arrays())  # fmt: skip
 
     def _stops(self) -> dict[str, int]:
         """Arrivals at a joint's hard stop, per joint (reported with the plant's bus anomalies)."""
