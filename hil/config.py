@@ -20,6 +20,7 @@ import yaml
 from .errors import ConfigError
 from .schema import Field, validate
 from .schemes import REGISTRY
+from .timing.spec import TimingSpec, parse_timing
 
 SCHEMES = tuple(REGISTRY)
 ARM_MODELS = ("two_link_planar", "three_dof")
@@ -193,6 +194,8 @@ SCHEMA = F(
                 "lockstep_timeout_s": _positive("lockstep: longest wait for the other node's frames of one tick", default=10.0),
             },
         ),
+        # the seeded timing models (hil.timing.spec documents the keys; parsed by hil.timing.parse_timing)
+        "timing": F("any", default=None, nullable=True, doc="timing models (hil/timing/spec.py); absent: identity"),
     },
 )
 
@@ -328,6 +331,8 @@ class RunConfig:
     bus: BusSection
     run: RunSection
     raw: dict[str, Any] = field(repr=False)  # the validated mapping, defaults filled in: dump() and overrides only
+    timing: TimingSpec = field(default_factory=TimingSpec)  # `timing:` (identity when absent)
+    base_dir: str = "."  # the config file's directory (relative paths in it, e.g. empirical timing files)
 
     # shorthands used on every path
     @property
@@ -367,11 +372,13 @@ class RunConfig:
             node = doc
             parts = key.split(".")
             for part in parts[:-1]:
+                if node is doc and part == "timing" and node.get(part) is None:
+                    node[part] = {}  # `timing.seed` etc. on a config without a timing section
                 if not isinstance(node.get(part), dict):
                     raise ConfigError(f"{self.path}: {key}: no such config section")
                 node = node[part]
             node[parts[-1]] = value
-        return from_mapping(doc, self.path)
+        return from_mapping(doc, self.path, base_dir=self.base_dir)
 
 
 def seconds_to_ns(value: float, where: str) -> int:
@@ -476,10 +483,11 @@ def read_yaml(path: str | Path, shown: str | Path | None = None) -> Any:
 
 
 def load(path: str | Path) -> RunConfig:
-    return from_mapping(read_yaml(resolve_path(path), path), str(path))
+    resolved = resolve_path(path)
+    return from_mapping(read_yaml(resolved, path), str(path), base_dir=resolved.parent)
 
 
-def from_mapping(doc: Any, path: str = "<config>") -> RunConfig:
+def from_mapping(doc: Any, path: str = "<config>", *, base_dir: str | Path | None = None) -> RunConfig:
     if not isinstance(doc, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level")
     raw = validate(doc, SCHEMA, path)
@@ -576,6 +584,8 @@ def from_mapping(doc: Any, path: str = "<config>") -> RunConfig:
     run = RunSection(r["mode"], r["trace"], r["fifo_priority"], tuple(r["cpus"]) if r["cpus"] is not None else None,
                      round(r["spin_us"] * 1000), r["feedback_timeout_fraction"], r["handshake_timeout_s"],
                      r["lockstep_timeout_s"])  # fmt: skip
+    base = Path(base_dir) if base_dir is not None else Path(path).parent
+    timing = parse_timing(raw["timing"], path, base_dir=base)
     return RunConfig(
         path=path,
         name=raw["name"] or Path(path).stem,
@@ -591,6 +601,8 @@ def from_mapping(doc: Any, path: str = "<config>") -> RunConfig:
         bus=bus,
         run=run,
         raw=raw,
+        timing=timing,
+        base_dir=str(base),
     )
 
 

@@ -25,6 +25,7 @@ from .metrics import summarize
 from .nodes import TELEMETRY_KEYS, FirmwareCore, GroundTruth, PlantCore
 
 LOG_FORMAT = 1
+JSON_FIELDS = ("anomalies", "timing_model")  # dict fields stored as one JSON string
 
 
 def _i64(x) -> np.ndarray:
@@ -73,6 +74,10 @@ class FirmwareLog:
     missed_feedback: int = 0
     stale_feedback: int = 0
     anomalies: dict[str, int] = field(default_factory=dict)  # frames ignored, by kind
+    # virtual time with timing models (hil.schedule.Timeline): per-tick modelled instants, and the facts
+    # of the model (summary["timing_model"]); empty without a timing section
+    schedule: dict[str, np.ndarray] = field(default_factory=dict)
+    timing_model: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
     def of(cls, core: FirmwareCore, **kw) -> FirmwareLog:
@@ -107,8 +112,8 @@ def save(path: Path, log: PlantLog | FirmwareLog) -> None:
     for f in dataclasses.fields(log):
         v = getattr(log, f.name)
         if isinstance(v, dict):
-            if f.name == "anomalies":
-                arrays["anomalies"] = np.asarray(json.dumps(v))
+            if f.name in JSON_FIELDS:
+                arrays[f.name] = np.asarray(json.dumps(v, default=_json_default))
             else:
                 for k, a in v.items():
                     arrays[f"{f.name}.{k}"] = a
@@ -128,10 +133,10 @@ def load(path: Path, kind: type) -> Any:
                                f"format {LOG_FORMAT}")  # fmt: skip
             kw: dict[str, Any] = {}
             for f in dataclasses.fields(kind):
-                if f.name == "anomalies":
-                    kw["anomalies"] = json.loads(str(z["anomalies"])) if "anomalies" in z else {}
-                elif f.name == "telemetry":
-                    kw["telemetry"] = {k.split(".", 1)[1]: z[k] for k in z.files if k.startswith("telemetry.")}
+                if f.name in JSON_FIELDS:
+                    kw[f.name] = json.loads(str(z[f.name])) if f.name in z else {}
+                elif f.name in ("telemetry", "schedule"):
+                    kw[f.name] = {k.split(".", 1)[1]: z[k] for k in z.files if k.startswith(f.name + ".")}
                 elif f.name in z:
                     a = z[f.name]
                     kw[f.name] = a.item() if a.ndim == 0 else a
@@ -207,6 +212,8 @@ def summary_of(cfg: RunConfig, ts: dict[str, np.ndarray], design, F: FirmwareLog
             "design": design.table.to_dict(),
         }
     )
+    if F.timing_model:  # the seeded timing models of `timing:` (parameters, seed, counters, wire)
+        s["timing_model"] = {k: v for k, v in F.timing_model.items() if k != "timing"}
     return s
 
 

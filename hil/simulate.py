@@ -17,7 +17,7 @@ from .config import RunConfig
 from .nodes import FirmwareCore, GroundTruth, PlantCore
 from .results import FirmwareLog, PlantLog, finalize, summary_of, timeseries, write_outputs
 from .runtime.clock import VirtualTicker
-from .schedule import Schedule
+from .schedule import Schedule, Timeline
 from .schemes import Design
 
 
@@ -26,25 +26,49 @@ def run_virtual(cfg: RunConfig, design: Design | None = None) -> tuple[PlantCore
     plant = compose.plant_of(cfg, GroundTruth(cfg.plant.record_decimation))
     fw = compose.firmware_of(cfg, design)
     sched = Schedule.of(cfg)
-    ticker = VirtualTicker(sched.period_ns, policy=lambda k, nominal: sched.sample_instant(k))
-    for _ in range(sched.n_ticks):
-        k, t, _woke = ticker.next()
-        pos, vel = plant.on_sync(t)
-        cmd, _timing = fw.step(k, t, pos, vel)
-        plant.on_command(sched.release_instant(k, t), cmd)
+    if sched.is_identity:
+        ticker = VirtualTicker(sched.period_ns, policy=lambda k, nominal: sched.sample_instant(k))
+        for _ in range(sched.n_ticks):
+            k, t, _woke = ticker.next()
+            pos, vel = plant.on_sync(t)
+            cmd, _timing = fw.step(k, t, pos, vel)
+            plant.on_command(sched.release_instant(k, t), cmd)
+    else:
+        timeline = run_timeline(sched, cfg, plant, fw)
+        fw.timeline = timeline  # logs_of() reads it
     plant.finish(cfg.duration_ns)
     return plant, fw, design
 
 
+def run_timeline(sched: Schedule, cfg: RunConfig, plant: PlantCore, fw: FirmwareCore) -> Timeline:
+    """The tick with the timing models (`hil.schedule.Timeline`), by direct calls."""
+    from .protocol.from_config import layout_of
+
+    timeline = Timeline(sched, layout_of(cfg))
+    timeline.run(lambda k, t: plant.on_sync(t), lambda k, t, pos, vel: fw.step(k, t, pos, vel)[0],
+                 lambda k, t, counts: plant.on_command(t, counts))  # fmt: skip
+    return timeline
+
+
 def logs_of(plant: PlantCore, fw: FirmwareCore, n_ticks: int) -> tuple[PlantLog, FirmwareLog]:
-    return PlantLog.of(plant.truth), FirmwareLog.of(fw, ticks_planned=n_ticks)
+    tl = getattr(fw, "timeline", None)
+    if tl is None:
+        return PlantLog.of(plant.truth), FirmwareLog.of(fw, ticks_planned=n_ticks)
+    t = tl.summary()
+    return PlantLog.of(plant.truth), FirmwareLog.of(
+        fw, ticks_planned=n_ticks, overruns=t["lower"]["overruns"], missed_feedback=t["lower"]["missed_feedback"],
+        stale_feedback=t["lower"]["stale_feedback_discarded"], schedule=tl.records.arrays(), timing_model=tl.facts())  # fmt: skip
 
 
 def simulate(cfg: RunConfig, out_dir: Path | None, fmt: str = "npz", *, design: Design | None = None) -> tuple[dict[str, Any], list[Path]]:
     plant, fw, design = run_virtual(cfg, design)
     P, F = logs_of(plant, fw, cfg.ticks)
     ts = timeseries(cfg, P, F)
-    summary = finalize(summary_of(cfg, ts, design, F), cfg)
+    s = summary_of(cfg, ts, design, F)
+    if F.timing_model:  # the modelled timing, under the keys bus runs use (the verdict reads them)
+        s["timing"] = F.timing_model["timing"]
+        s["run"] = {"mode": "simulate", "ticks_executed": cfg.ticks}
+    summary = finalize(s, cfg)
     written = write_outputs(out_dir, cfg, ts, summary, fmt) if out_dir is not None else []
     if out_dir is not None:
         from .recording import record_simulation

@@ -73,6 +73,7 @@ class FirmwareNode:
         self.overruns = 0
         self.anomalies = common.Anomalies()
         self.t_bus = 0  # the schedule time of the current tick (anomaly events)
+        self.timeline = None  # lockstep with timing models: the hil.schedule.Timeline of the run
 
     def wait_for_drives(self, timeout_s: float) -> None:
         want = set(self.heartbeat_ids)
@@ -167,6 +168,9 @@ class FirmwareNode:
         from .clock import VirtualTicker
 
         s = self.schedule
+        if not s.is_identity:
+            self.run_lockstep_timeline(timeout_s)
+            return
         ticker = VirtualTicker(s.period_ns, policy=lambda k, nominal: s.sample_instant(k))
         for _ in range(self.n_ticks):
             if self.stop_requested:
@@ -184,6 +188,52 @@ class FirmwareNode:
             cmd = self._step(k, t)
             _t_release, msgs = self.frames.release(k, cmd)
             self._send(msgs)
+
+    def run_lockstep_timeline(self, timeout_s: float) -> None:
+        """Lockstep with the timing models: `hil.schedule.Timeline` decides every instant (the same
+        discrete-event run as `hil simulate`); the plant acts at the TIME frames it is sent (the drives'
+        sample instants, the RPDO sets' delivery instants). Frames the model loses are not used: TPDOs of
+        a tick whose set the model did not deliver are read and ignored, lost RPDO sets are not sent."""
+        from ..schedule import Timeline
+
+        s, lay = self.schedule, self.layout
+        self.timeline = tl = Timeline(s, lay)
+
+        class _Stop(Exception):
+            pass
+
+        def sample(k: int, t: int):
+            if self.stop_requested:
+                raise _Stop
+            self.t_bus = t
+            self.bus.send(lay.encode_time(t))
+            self.sync_tx.append(time.monotonic_ns())
+            self.tick_k.append(k)
+            self.bus.send(lay.encode_sync(s.sync_counter(k)))
+            self._owe()
+            if not self._collect(None, timeout_s):
+                raise _Stop
+            return list(self.fb.pos), list(self.fb.vel)
+
+        def step(k: int, t: int, pos, vel):
+            cmd, timing = self.core.step(k, t, pos, vel)
+            if timing.upper_ns is not None:
+                self.compute_upper.append(timing.upper_ns)
+            self.compute_lower.append(timing.lower_ns)
+            self.computed_k.append(k)
+            return cmd
+
+        def command(k: int, t: int, counts) -> None:
+            self.t_bus = t
+            self.bus.send(lay.encode_time(t))
+            self._send(lay.encode_command(counts))
+
+        try:
+            tl.run(sample, step, command)
+        except _Stop:
+            pass
+        t = tl.summary()["lower"]
+        self.overruns, self.missed_feedback = t["overruns"], t["missed_feedback"]
 
     def run_realtime(self, spin_ns: int, timeout_fraction: float) -> None:
         from .clock import RealtimeTicker
@@ -236,6 +286,8 @@ class FirmwareNode:
             lateness_ns=_i64(self.lateness), computed_k=_i64(self.computed_k), compute_lower_ns=_i64(self.compute_lower),
             compute_upper_ns=_i64(self.compute_upper), overruns=self.overruns, missed_feedback=self.missed_feedback,
             stale_feedback=self.stale_feedback, anomalies=self.anomalies.counts(),
+            **({} if self.timeline is None else {"schedule": self.timeline.records.arrays(),
+                                                 "timing_model": self.timeline.facts()}),
         )  # fmt: skip
 
 

@@ -519,6 +519,8 @@ class CanBusModel:
         self._forgotten_ns = 0  # transmissions ending at or before this instant have been dropped
         self._counts: dict[int, int] = {}  # transmissions per identifier when there is no LossModel
         self._cache: dict[tuple, tuple[FrameBits, int, int]] = {}  # SYNC counters, heartbeats, repeated PDOs
+        self.last_submitted: can.Message | None = None  # the snapshot queued by the last submit (a caller's tag key)
+        self.lost_log: list[Transmission] = []  # lost transmissions, appended by run_until (a caller may drain it)
 
     # --- input ------------------------------------------------------------------------------------
 
@@ -546,6 +548,7 @@ class CanBusModel:
         self._seq += 1
         q = self._queues.setdefault(node, [])
         bisect.insort(q, p, key=lambda e: (e.t_ns, e.seq))
+        self.last_submitted = snap
         return fb
 
     # --- the bus ------------------------------------------------------------------------------------
@@ -602,6 +605,8 @@ class CanBusModel:
                 index, lost = self._count(p.msg.arbitration_id), False
             end = t + p.total_ns
             self._tx.append(Transmission(t + p.eof_ns, t, node, p.msg, end, p.t_ns, lost, index, p.bits))
+            if lost:
+                self.lost_log.append(self._tx[-1])
             self._starts.append(t)
             self._bus_free = end
         self._horizon = t_ns
@@ -621,6 +626,12 @@ class CanBusModel:
         return n
 
     # --- output -------------------------------------------------------------------------------------
+
+    @property
+    def free_ns(self) -> int:
+        """End of the intermission of the last transmission decided so far (run_until(t) first to know the
+        bus state at t): a frame winning the arbitration at t >= now_ns starts at max(t, free_ns)."""
+        return self._bus_free
 
     @property
     def now_ns(self) -> int:

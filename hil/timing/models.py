@@ -397,6 +397,8 @@ class TimingModel:
             return False
         if any(c != ClockSpec() for c in s.clocks.values()) or s.frame_loss or s.frame_loss_default:
             return False
+        if s.wire is not None:
+            return False
         nominal = {"upper": 0, "lower": self.nominal_delay_ns}
         for loop, d in self.delays.items():
             if isinstance(d, OpCountDelay):

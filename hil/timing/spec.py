@@ -26,6 +26,8 @@
         0x182: {burst: {p_enter: 0.01, p_exit: 0.5}}     # Gilbert-Elliott; loss_good 0, loss_bad 1
         0x183: {indices: [10, 11, 12]}                   # the 0-based frame numbers of that ID
         default: {probability: 0.001}                    # every ID not listed (optional)
+      wire: {queue: fifo}                  # CAN wire timing (hil.timing.canbus) at bus.bitrate /
+                                           # bus.data_bitrate: true, or {queue: fifo | priority}
 
 Every time is given in seconds and converted to integer ns once by `hil.config.seconds_to_ns`;
 a value that is not whole ns is an error. Empirical files: `.npy` (a 1-D array, or 2-D with
@@ -280,6 +282,7 @@ class TimingSpec:
     overrun: dict[str, str] = field(default_factory=lambda: {"upper": "late", "lower": "late"})
     frame_loss: dict[int, FrameLossModel] = field(default_factory=dict)
     frame_loss_default: FrameLossModel | None = None  # for the IDs frame_loss does not list
+    wire: str | None = None  # CAN wire timing: the transmit-queue policy (fifo | priority); None = ideal bus
     source: str = "<timing>"  # the config file, for the errors `TimingModel.build` raises
 
     def where(self, key: str) -> str:
@@ -297,6 +300,7 @@ class TimingSpec:
             "overrun": dict(sorted(self.overrun.items())),
             "frame_loss": {f"0x{k:X}": v.to_dict() for k, v in sorted(self.frame_loss.items())},
             "frame_loss_default": self.frame_loss_default.to_dict() if self.frame_loss_default else None,
+            "wire": None if self.wire is None else {"queue": self.wire},
         }
 
 
@@ -389,7 +393,7 @@ def parse_timing(mapping: Any, where: str, *, base_dir: str | Path | None = None
     if mapping is None:
         return TimingSpec(source=where)
     top = ("seed", "sync_jitter", "sync_periodic", "sync_drift_ppm", "clocks", "computation", "overrun",
-           "frame_loss")
+           "frame_loss", "wire")
     m = P.mapping(mapping, "timing", top)
     seed = P.integer(m["seed"], "timing.seed", minimum=0) if m.get("seed") is not None else 0
     jitter: JitterModel = NoJitter()
@@ -450,9 +454,20 @@ def parse_timing(mapping: Any, where: str, *, base_dir: str | Path | None = None
             if can_id in frame_loss:
                 raise P.err(key, f"CAN ID 0x{can_id:X} is given twice")
             frame_loss[can_id] = _loss(P, v, key)
+    wire = None
+    w = m.get("wire")
+    if w is True:
+        wire = "fifo"
+    elif isinstance(w, dict):
+        wm = P.mapping(w, "timing.wire", ("queue",))
+        wire = wm.get("queue", "fifo")
+        if wire not in ("fifo", "priority"):
+            raise P.err("timing.wire.queue", f"expected fifo or priority, got {wire!r}")
+    elif w is not None and w is not False:
+        raise P.err("timing.wire", f"expected true, false or {{queue: fifo | priority}}, got {_type_name(w)} ({w!r})")
     return TimingSpec(seed=seed, sync_jitter=jitter, sync_periodic=periodic, sync_drift_ppb=drift,
                       clocks=clocks, computation=computation, overrun=overrun, frame_loss=frame_loss,
-                      frame_loss_default=loss_default, source=where)
+                      frame_loss_default=loss_default, wire=wire, source=where)
 
 
 def _policy(P: _P, v: Any, key: str) -> str:
