@@ -195,7 +195,8 @@ SCHEMA = F(
             },
         ),
         # the seeded timing models (hil.timing.spec documents the keys; parsed by hil.timing.parse_timing)
-        "timing": F("any", default=None, nullable=True, doc="timing models (hil/timing/spec.py); absent: identity"),
+        "timing": F("map", default=None, nullable=True, open_keys=True, values=F("any", nullable=True),
+                    doc="timing models (hil/timing/spec.py); absent: identity"),
     },
 )
 

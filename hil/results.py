@@ -183,6 +183,8 @@ def timeseries(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> dict[str, np.ndar
                                   dtype=float).reshape(-1, n)  # fmt: skip
     for key, vals in F.telemetry.items():
         out["fw_" + key] = vals
+    for key, vals in F.schedule.items():  # the modelled instants per tick (timing models on)
+        out["tick_" + key] = vals
     return out
 
 

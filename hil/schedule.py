@@ -190,6 +190,8 @@ class TickRecords:
     applied_ns: list[int] = field(default_factory=list)  # the torque took effect; -1 never
     overrun: list[int] = field(default_factory=list)  # 1: the lower-loop computation overran its period
     action: list[str] = field(default_factory=list)
+    pos: dict[int, list[int]] = field(default_factory=dict)  # tick -> the encoder counts sampled (the TPDOs)
+    vel: dict[int, list[int]] = field(default_factory=dict)
 
     def new(self, k: int, t: int) -> int:
         self.k.append(k)
@@ -203,6 +205,12 @@ class TickRecords:
     def arrays(self) -> dict[str, np.ndarray]:
         out = {name: np.asarray(getattr(self, name), dtype=np.int64) for name in RECORD_FIELDS}
         out["action"] = np.asarray(self.action, dtype=str)
+        n = len(next(iter(self.pos.values()))) if self.pos else 0
+        for name in ("pos", "vel"):
+            a = np.zeros((len(self.k), n), dtype=np.int64)  # ticks not sampled (after the end): zeros
+            for k, v in getattr(self, name).items():
+                a[k] = v
+            out[name] = a
         return out
 
 
@@ -374,7 +382,7 @@ class Timeline:
                 R.applied_ns[j], R.action[j] = t, APPLIED
             held.clear()
             pos, vel = sample(k, t)
-            fb_vals[k] = (list(pos), list(vel))
+            fb_vals[k] = R.pos[k], R.vel[k] = (list(pos), list(vel))
             push(max(t, d), "tpdo", k)  # a drive answers once it has the SYNC
 
         def compute(k: int, t: int) -> None:

@@ -55,10 +55,37 @@ def _lists(ts: dict[str, np.ndarray], pairs) -> list[tuple[str, list]]:
 
 
 def lockstep_timing(cfg, ts: dict[str, np.ndarray]) -> list[dict[str, Any]]:
-    """The lockstep timing model per sample (see the module doc), with "t_ns" = the sample instant."""
+    """The lockstep timing model per sample (see the module doc), with "t_ns" = the sample instant; with
+    timing models (the time series has the `tick_*` arrays of hil.schedule.Timeline) the modelled
+    instants of every tick."""
+    if "tick_k" in ts:
+        return modelled_timing(ts)
     d = cfg.computation_delay_ns
-    return [{"t_ns": t, "k": k, "lateness_ns": 0, "compute_ns": d, "latency_ns": d, "overrun": False}
+    return [{"t_ns": t, "k": k, "lateness_ns": 0, "compute_ns": d, "latency_ns": d, "overrun": 0}
             for k, t in zip(_ticks(cfg, ts), np.asarray(ts["fw_t_ns"], dtype=np.int64).tolist())]
+
+
+MODELLED = ("sync_ns", "sync_wire_ns", "sample_ns", "tpdo_ns", "ready_ns", "rpdo_ns", "applied_ns")
+
+
+def modelled_timing(ts: dict[str, np.ndarray]) -> list[dict[str, Any]]:
+    """/timing rows of a virtual-time run with timing models: per tick the modelled instants (absent where
+    the event did not happen), compute = ready - start, latency = applied - SYNC, overrun 0/1."""
+    cols = {key: np.asarray(ts["tick_" + key], dtype=np.int64).tolist() for key in (*MODELLED, "start_ns", "overrun")}
+    actions = np.asarray(ts["tick_action"]).tolist()
+    rows = []
+    for i, k in enumerate(np.asarray(ts["tick_k"], dtype=np.int64).tolist()):
+        row: dict[str, Any] = {"t_ns": cols["sync_ns"][i], "k": k, "lateness_ns": 0, "overrun": cols["overrun"][i],
+                               "missed_feedback": actions[i] == "missed_feedback", "action": str(actions[i])}
+        for key in MODELLED:
+            if cols[key][i] >= 0:
+                row[key] = cols[key][i]
+        if cols["ready_ns"][i] >= 0:
+            row["compute_ns"] = cols["ready_ns"][i] - cols["start_ns"][i]
+        if cols["applied_ns"][i] >= 0:
+            row["latency_ns"] = cols["applied_ns"][i] - cols["sync_ns"][i]
+        rows.append(row)
+    return rows
 
 
 def channel_events(cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | None, *,
@@ -110,6 +137,9 @@ def channel_events(cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | Non
 
 def frame_events(cfg, ts: dict[str, np.ndarray], layout: Layout) -> Iterator[tuple[int, int, Any]]:
     """(log_time, order, can.Message) of the frames a lockstep run sends, in bus order (`LockstepFrames`)."""
+    if "tick_k" in ts:
+        yield from _modelled_frame_events(cfg, ts, layout)
+        return
     frames = LockstepFrames(Schedule.of(cfg), layout)
     pos = np.asarray(ts["pos_counts"], dtype=np.int64).tolist()
     vel = np.asarray(ts["vel_counts"], dtype=np.int64).tolist()
@@ -118,6 +148,36 @@ def frame_events(cfg, ts: dict[str, np.ndarray], layout: Layout) -> Iterator[tup
     for i, k in enumerate(_ticks(cfg, ts)):
         for phase, t, m in frames.tick(k, pos[i], vel[i], cmd[i]):
             yield t, order[phase], m
+
+
+def _modelled_frame_events(cfg, ts: dict[str, np.ndarray], layout: Layout) -> Iterator[tuple[int, int, Any]]:
+    """With timing models: TIME(sample instant) + SYNC + the TPDOs at each drive sample, TIME(delivery) +
+    the RPDOs where a command set reached the plant (as the lockstep firmware sends them)."""
+    sched = Schedule.of(cfg)
+    k_fw = np.asarray(ts["fw_k"], dtype=np.int64).tolist()
+    row = {k: i for i, k in enumerate(k_fw)}
+    pos = np.asarray(ts["tick_pos"], dtype=np.int64).tolist()
+    vel = np.asarray(ts["tick_vel"], dtype=np.int64).tolist()
+    cmd = np.asarray(ts["torque_counts"], dtype=np.int64).tolist()
+    sample = np.asarray(ts["tick_sample_ns"], dtype=np.int64).tolist()
+    rpdo = np.asarray(ts["tick_rpdo_ns"], dtype=np.int64).tolist()
+    actions = np.asarray(ts["tick_action"]).tolist()
+    events = []
+    for j, k in enumerate(np.asarray(ts["tick_k"], dtype=np.int64).tolist()):
+        t = sample[j]
+        if t > cfg.duration_ns:
+            continue
+        events.append((t, P_SAMPLE_FRAMES, layout.encode_time(t)))
+        events.append((t, P_SAMPLE_FRAMES, layout.encode_sync(sched.sync_counter(k))))
+        events += [(t, P_SAMPLE_FRAMES, m) for m in layout.encode_feedback(pos[j], vel[j])]
+        i = row.get(k)
+        if i is not None:
+            a = rpdo[j]
+            if 0 <= a <= cfg.duration_ns and actions[j] in ("applied", "after_end"):
+                events.append((a, P_COMMAND_FRAMES, layout.encode_time(a)))
+                events += [(a, P_COMMAND_FRAMES, m) for m in layout.encode_command(cmd[i])]
+    events.sort(key=lambda e: (e[0], e[1]))
+    yield from events
 
 
 def _ticks(cfg, ts: dict[str, np.ndarray]) -> list[int]:

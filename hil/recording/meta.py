@@ -78,6 +78,9 @@ def write_run_facts(writer, cfg, *, mode: str, time_base: str, extra: dict[str, 
     writer.metadata("host", host_facts())
     writer.metadata("software", software_facts())
     writer.metadata("run", {"mode": mode, "time_base": time_base, **(extra or {})})
+    timing = getattr(cfg, "timing", None)
+    if timing is not None and timing.to_dict() != type(timing)().to_dict():  # the seeded timing models and seed
+        writer.metadata("timing_model", {"seed": str(timing.seed), "spec": json.dumps(timing.to_dict(), sort_keys=True)})
     writer.attach("config.resolved.yaml", "application/yaml", dump(cfg))
     if design_table is not None:
         writer.attach("design.json", "application/json", json.dumps(design_table, indent=2, default=str))

@@ -184,16 +184,29 @@ INTERNALS_SCHEMA = {
 TIMING_SCHEMA = {
     "type": "object",
     "title": "hil.timing.Cycle",
-    "description": "scheduling telemetry of one cycle of a loop (log_time = the cycle's deadline / sample instant)",
+    "description": "scheduling telemetry of one cycle of a loop (log_time = the cycle's deadline / sample instant); "
+                   "with timing models (config `timing:`) also the modelled instants of the tick, virtual ns",
     "properties": {
         "k": {"type": "integer", "minimum": 0, "description": "cycle index"},
         "lateness_ns": {"type": "integer", "description": "wake-up time minus the cycle's absolute deadline"},
         "compute_ns": {"type": "integer", "minimum": 0, "description": "computation time of the cycle"},
         "latency_ns": {"type": "integer", "description": "sensor sample -> torque applied (actuation)"},
-        "overrun": {"type": "boolean", "description": "the cycle missed its deadline (not replayed)"},
+        "overrun": {"type": "integer", "minimum": 0,
+                    "description": "real time: periods skipped before this cycle (late wake-up, not replayed); "
+                                   "timing models: 1 if this cycle's computation was not done by the next SYNC"},
+        "missed_feedback": {"type": "boolean", "description": "the TPDO set of this cycle was not complete in time"},
         "faults": {"type": "array", "items": {"type": "string"}, "description": "faults injected in this cycle"},
+        "sync_ns": {"type": "integer", "description": "model: the SYNC instant on the firmware's clock (queued)"},
+        "sync_wire_ns": {"type": "integer", "description": "model: SYNC delivered (end of frame on the wire)"},
+        "sample_ns": {"type": "integer", "description": "model: the drives sample (their own clocks)"},
+        "tpdo_ns": {"type": "integer", "description": "model: the last TPDO of the set delivered"},
+        "ready_ns": {"type": "integer", "description": "model: computation done (command ready)"},
+        "rpdo_ns": {"type": "integer", "description": "model: the last RPDO of the set delivered"},
+        "applied_ns": {"type": "integer", "description": "model: the torque took effect"},
+        "action": {"type": "string", "description": "model: applied | dropped | aborted | missed_feedback | "
+                                                     "command_lost | after_end"},
     },
-    "required": ["k", "lateness_ns", "compute_ns", "overrun"],
+    "required": ["k", "lateness_ns", "overrun"],
     "additionalProperties": False,
 }
 

@@ -175,7 +175,7 @@ def _fifo_allowed() -> bool:
 
 def host_fingerprint() -> dict[str, Any]:
     """What a real-time result depends on: kernel, CPUs, whether SCHED_FIFO is permitted."""
-    from ..rt import rt_throttle
+    from ..runtime.rt import rt_throttle
 
     rt_runtime, rt_period = rt_throttle()
     try:

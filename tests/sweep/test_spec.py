@@ -88,7 +88,7 @@ def test_run_key_is_sha256_of_the_resolved_yaml_with_seed_and_mode(tiny):
     (r,) = engine.plan(s, s.points())
     doc = yaml.safe_load(tiny.read_text())
     doc["firmware"]["w"] = 1.1
-    doc["design"]["seed"] = 3
+    doc["timing"] = {"seed": 3}  # the seed key (point.default_seed_key): timing.seed
     cfg = config.from_mapping(doc, str(tiny))
     text = f"{point.KEY_VERSION}\nmode: virtual\nseed: 3\n" + config.dump(cfg)
     assert r.key == hashlib.sha256(text.encode()).hexdigest()
@@ -112,7 +112,7 @@ def test_the_seed_goes_to_the_seed_key(tiny):
         ("vary: {duration_s.x: [0]}", "vary.duration_s.x: duration_s is a value"),
         ("vary: {firmware.w: [0.5T]}", "vary.firmware.w[0]: '0.5T': the T suffix"),
         ("vary: {firmware.computation_delay_s: [0.0001, 0.5T]}", "give all values of an axis in T or all in seconds"),
-        ("vary: {design.seed: [1, 2]}", "vary.design.seed: this is the seed key"),
+        ("vary: {timing.seed: [1, 2]}", "vary.timing.seed: this is the seed key"),
         ("vary: {firmware.w: {grid: [1, 2]}}", "vary.firmware.w.grid: expected [start, stop, num]"),
         ("vary: {firmware.w: {random: gauss, range: [0, 1], count: 2}}", "vary.firmware.w.random: expected one of uniform, loguniform"),
         ("vary: {firmware.w: {linspace: [0, 1, 3]}}", "vary.firmware.w: expected a list of values"),

@@ -90,3 +90,30 @@ def test_lockstep_python_can_virtual_equals_simulate_with_timing_models(tmp_path
 def test_lockstep_socketcan_equals_simulate_with_timing_models(case, tmp_path):
     path, overrides, timing = CASES[case]
     _same(_cfg(path, overrides, timing, "vcan0", 0.03), "socketcan", tmp_path / "out")
+
+
+def test_simulate_trace_equals_lockstep_trace_with_the_modelled_instants(tmp_path):
+    from hil.recording import schemas as sc
+    from hil.recording.reader import read_trace
+    from hil.trace.compare import compare, format_compare
+
+    path, overrides, timing = CASES["wire_loss"]
+    cfg = _cfg(path, overrides, {**timing, "sync_jitter": {"kind": "uniform", "low_s": -1e-4, "high_s": 1e-4}},
+               "tmtrace", 0.03)
+    sim, _ = simulate(cfg, tmp_path / "sim")
+    launcher.run(cfg, "lockstep", "local", tmp_path / "ls")
+    a, b = read_trace(tmp_path / "sim" / "trace.mcap"), read_trace(tmp_path / "ls" / "trace.mcap")
+    r = compare(a, b, include_timing=True)
+    assert r["same"], format_compare(r)
+    rows = [p for _t, p in a.topic(sc.timing_topic("firmware"))]
+    assert len(rows) == cfg.ticks
+    for p in rows:
+        assert isinstance(p["overrun"], int) and isinstance(p["missed_feedback"], bool)
+        assert p["sync_ns"] < p["sync_wire_ns"] <= p["sample_ns"]
+        if p["action"] == "applied":
+            assert p["sample_ns"] < p["tpdo_ns"] < p["ready_ns"] < p["rpdo_ns"] == p["applied_ns"]
+            assert p["latency_ns"] == p["applied_ns"] - p["sync_ns"]
+        assert set(p) <= set(sc.TIMING_SCHEMA["properties"])
+    assert sum(p["missed_feedback"] for p in rows) == sim["timing"]["lower"]["missed_feedback"] > 0
+    meta = a.metadata["timing_model"]
+    assert meta["seed"] == "7" and '"wire": {"queue": "fifo"}' in meta["spec"]

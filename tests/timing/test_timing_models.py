@@ -277,8 +277,11 @@ def test_clock_round_trip(offset, ppb, t):
     # to_global(L) is the first global ns whose local reading is >= L
     g = c.to_global(t)
     assert c.to_local(g) >= t > c.to_local(g - 1)
-    # the affine model local = offset + t (1 + ppb 1e-9), to within the 1 ns of the floor
-    assert -1e-3 <= (offset + t * (1 + ppb * 1e-9)) - c.to_local(t) < 1 + 1e-3
+    # the affine model local = offset + t (1 + ppb 1e-9), to within the 1 ns of the floor (exact rationals:
+    # a float product loses the last ns at t ~ 1e13)
+    from fractions import Fraction
+
+    assert 0 <= (offset + Fraction(t) * (10**9 + ppb) / 10**9) - c.to_local(t) < 1
 
 
 @given(offset=st.integers(-1000, 1000), ppb=st.sampled_from([-400_000, -1, 0, 1, 250_000]), t0=st.integers(-500, 500))
