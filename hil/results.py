@@ -45,6 +45,12 @@ class PlantLog:
     apply_mono: np.ndarray = field(default_factory=lambda: _i64([]))
     frames_in: int = 0
     anomalies: dict[str, int] = field(default_factory=dict)  # frames ignored, by kind
+    # bus runs: plant time (ns since the run's origin) of each sample (SYNC) and torque application, with
+    # their position in the plant's sequence of events (hil twin replays them)
+    sample_t_ns: np.ndarray = field(default_factory=lambda: _i64([]))
+    sample_seq: np.ndarray = field(default_factory=lambda: _i64([]))
+    applied_t_ns: np.ndarray = field(default_factory=lambda: _i64([]))
+    applied_seq: np.ndarray = field(default_factory=lambda: _i64([]))
 
     @classmethod
     def of(cls, truth: GroundTruth, **kw) -> PlantLog:

@@ -12,7 +12,7 @@ import sys
 
 from ..errors import HilError
 
-SUBCOMMANDS = ("simulate", "design", "examples", "run", "node", "bus", "trace", "dbc", "sweep")
+SUBCOMMANDS = ("simulate", "design", "examples", "run", "node", "bus", "trace", "dbc", "sweep", "twin")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -198,11 +198,14 @@ TIMING_SCHEMA = {
         "faults": {"type": "array", "items": {"type": "string"}, "description": "faults injected in this cycle"},
         "sync_ns": {"type": "integer", "description": "model: the SYNC instant on the firmware's clock (queued)"},
         "sync_wire_ns": {"type": "integer", "description": "model: SYNC delivered (end of frame on the wire)"},
-        "sample_ns": {"type": "integer", "description": "model: the drives sample (their own clocks)"},
+        "sample_ns": {"type": "integer", "description": "model: the drives sample (their own clocks); real time: the "
+                                                        "plant time the plant sampled this SYNC at (kernel arrival)"},
+        "sample_seq": {"type": "integer", "description": "real time: the sample's number in the plant's events"},
         "tpdo_ns": {"type": "integer", "description": "model: the last TPDO of the set delivered"},
         "ready_ns": {"type": "integer", "description": "model: computation done (command ready)"},
         "rpdo_ns": {"type": "integer", "description": "model: the last RPDO of the set delivered"},
-        "applied_ns": {"type": "integer", "description": "model: the torque took effect"},
+        "applied_ns": {"type": "integer", "description": "the torque took effect (model; real time: plant time)"},
+        "applied_seq": {"type": "integer", "description": "real time: the application's number in the plant's events"},
         "action": {"type": "string", "description": "model: applied | dropped | aborted | missed_feedback | "
                                                      "command_lost | after_end"},
     },

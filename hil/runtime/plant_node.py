@@ -64,6 +64,13 @@ class PlantNode:
         # timing log (ns): SYNC arrivals, torque applications
         self.sync_rx = array("q")
         self.apply_wall = array("q")
+        # plant time (ns since the run's origin) of every sample and torque application, and the order of
+        # the two kinds of event (hil twin replays them in virtual time)
+        self.sample_t = array("q")
+        self.sample_seq = array("q")
+        self.applied_t = array("q")
+        self.applied_seq = array("q")
+        self.seq = 0
         self.frames_in = 0
         self.anomalies = common.Anomalies()
         self.stopped = False
@@ -88,6 +95,11 @@ class PlantNode:
         if self.mode == "realtime":
             return None if self.start_mono is None else self._arrival(msg)
         return self.bus_time
+
+    def _event(self, times: array, seqs: array, t: int) -> None:
+        times.append(t)
+        seqs.append(self.seq)
+        self.seq += 1
 
     # --- event handler
 
@@ -125,6 +137,8 @@ class PlantNode:
             pos, vel = self.core.on_sync(t)
             if held:
                 self.apply_wall.append(time.monotonic_ns())
+                self._event(self.applied_t, self.applied_seq, t)
+            self._event(self.sample_t, self.sample_seq, t)
             for m in self.layout.encode_feedback(pos, vel):
                 self.bus.send(m)
             return
@@ -147,6 +161,7 @@ class PlantNode:
                 self.cmd_seen.clear()
                 if self.core.on_command(t, counts):
                     self.apply_wall.append(time.monotonic_ns())
+                    self._event(self.applied_t, self.applied_seq, t)
             return
         if cid == COB_NMT:
             if len(msg.data) == 2 and msg.data[0] == NMT_STOP and msg.data[1] in (NMT_ALL_NODES, *self.layout.nodes):
@@ -202,7 +217,9 @@ class PlantNode:
         from .firmware_node import _i64
 
         return PlantLog.of(self.truth, sync_rx_mono=_i64(self.sync_rx), apply_mono=_i64(self.apply_wall),
-                           frames_in=self.frames_in, anomalies=self.anomalies.counts())  # fmt: skip
+                           frames_in=self.frames_in, anomalies=self.anomalies.counts(),
+                           sample_t_ns=_i64(self.sample_t), sample_seq=_i64(self.sample_seq),
+                           applied_t_ns=_i64(self.applied_t), applied_seq=_i64(self.applied_seq))  # fmt: skip
 
 
 def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, ready_fd: int | None,

@@ -38,6 +38,7 @@ def timing_rows(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> list[dict[str, A
     T = cfg.lower_period_ns
     comp = dict(zip(F.computed_k.tolist(), F.compute_lower_ns.tolist()))
     lat = latency_by_tick(P, F)
+    sample, applied = plant_instants_by_tick(P, F)
     rows, prev = [], -1
     for k, late in zip(F.tick_k.tolist(), F.lateness_ns.tolist()):
         row = {"t_ns": k * T, "k": k, "lateness_ns": late, "overrun": k - prev - 1, "missed_feedback": k not in comp}
@@ -45,9 +46,27 @@ def timing_rows(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> list[dict[str, A
             row["compute_ns"] = comp[k]
         if k in lat:
             row["latency_ns"] = lat[k]
+        if k in sample:
+            row["sample_ns"], row["sample_seq"] = sample[k]
+        if k in applied:
+            row["applied_ns"], row["applied_seq"] = applied[k]
         rows.append(row)
         prev = k
     return rows
+
+
+def plant_instants_by_tick(P: PlantLog, F: FirmwareLog) -> tuple[dict[int, tuple[int, int]], dict[int, tuple[int, int]]]:
+    """tick k -> (plant time, event number) of its sample and of its torque application.
+
+    The plant answers every SYNC the firmware sent, in order (the i-th sample is tick tick_k[i]), and
+    applies every complete RPDO set in order (the j-th application is computed tick computed_k[j]);
+    when the counts say a frame was lost on the way, the ticks cannot be matched and nothing is returned."""
+    ticks, computed = F.tick_k.tolist(), F.computed_k.tolist()
+    st, sq, at, aq = (P.sample_t_ns.tolist(), P.sample_seq.tolist(), P.applied_t_ns.tolist(), P.applied_seq.tolist())
+    sample = {k: (t, q) for k, t, q in zip(ticks, st, sq)} if len(st) == len(ticks) else {}
+    ok = len(at) in (len(computed), len(computed) - 1)  # the last command may arrive after the plant stopped
+    applied = {k: (t, q) for k, t, q in zip(computed, at, aq)} if sample and ok else {}
+    return sample, applied
 
 
 def timing(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> dict[str, Any]:
