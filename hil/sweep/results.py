@@ -34,7 +34,14 @@ def metrics(summary: dict[str, Any]) -> dict[str, Any]:
         "switching_gain_mean": summary.get("switching_gain_mean"),
         "overruns": lower.get("overruns"),
         "missed_feedback": lower.get("missed_feedback"),
+        # timing models (virtual time): mean SYNC -> torque applied, and the wire model's bus load
+        "latency_mean_us": _us(((summary.get("timing") or {}).get("sensor_to_actuation_ns") or {}).get("mean")),
+        "bus_load": (summary.get("timing_model") or {}).get("bus_load"),
     }
+
+
+def _us(ns: float | None) -> float | None:
+    return None if ns is None else ns / 1e3
 
 
 def _cell(v: Any) -> str:
@@ -56,7 +63,7 @@ def columns(axes, runs, with_host: bool) -> list[str]:
             cols.append(f"{a.key}/T")
     cols += list(FIXED_COLUMNS)
     cols += [f"tv_per_s_{j + 1}" for j in range(n)] + [f"ripple_{j + 1}" for j in range(n)]
-    cols += ["switching_gain_mean", "overruns", "missed_feedback"]
+    cols += ["switching_gain_mean", "overruns", "missed_feedback", "latency_mean_us", "bus_load"]
     if with_host:
         cols.append("host")
     cols.append("key")
@@ -76,7 +83,7 @@ def row(axes, run, cols: list[str]) -> dict[str, str]:
         d[f"tv_per_s_{j + 1}"] = v
     for j, v in enumerate(m["ripple"]):
         d[f"ripple_{j + 1}"] = v
-    for c in ("switching_gain_mean", "overruns", "missed_feedback"):
+    for c in ("switching_gain_mean", "overruns", "missed_feedback", "latency_mean_us", "bus_load"):
         d[c] = m[c]
     return {c: _cell(d.get(c)) for c in cols}
 
