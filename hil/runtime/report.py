@@ -81,6 +81,9 @@ def timing(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> dict[str, Any]:
         up = lat[(k % ratio) == 0] if lat.size == k.size else lat[:0]
         out["upper"] = {"lateness": percentiles_us(up), "computation": percentiles_us(F.compute_upper_ns),
                         "overruns": int(np.count_nonzero(np.diff(k // ratio) > 1)) if k.size > 1 else 0}  # fmt: skip
+        modelled = ((F.timing_model or {}).get("timing") or {}).get("upper")
+        if modelled:  # lockstep with timing models: the modelled upper-loop overruns, as in `hil simulate`
+            out["upper"]["overruns"] = int(modelled["overruns"])
     else:
         out["lower"]["computation_including_upper_part"] = True
     out["sensor_to_actuation"] = percentiles_us(list(latency_by_tick(P, F).values()))

@@ -38,6 +38,9 @@ CASES = {
                           "computation": {"upper": {"kind": "opcount", "time_per_op_s": 4.0e-7},
                                           "lower": {"kind": "opcount", "time_per_op_s": 1.0e-6, "p": 1}},
                           "clocks": {"plant": {"offset_s": 1.0e-5}}}),
+    "ch6_upper_overrun": (CH6, {"firmware.computation_delay_s": 0.0},
+                          {"overrun": {"upper": "late", "lower": "skip"},
+                           "computation": {"upper": {"kind": "opcount", "time_per_op_s": 8.0e-6}}}),
 }
 
 
@@ -77,6 +80,8 @@ def test_lockstep_local_bus_equals_simulate_with_timing_models(case, tmp_path):
         assert t["missed_feedback"] > 0 and t["commands_lost"] > 0
     if case == "delay_late_next_sync":
         assert t["applied_late"] > 0
+    if case == "ch6_upper_overrun":  # 1095 operations x 8 us > the 8 ms upper period: every upper tick
+        assert sim["timing"]["upper"]["overruns"] == _run["timing"]["upper"]["overruns"] > 0
 
 
 def test_lockstep_python_can_virtual_equals_simulate_with_timing_models(tmp_path):
