@@ -23,6 +23,7 @@ from .faults import parse as parse_faults
 from .protocol.codec import DEFAULT_BITRATE
 from .schema import Field, validate
 from .schemes import REGISTRY
+from .timing.spec import TimingSpec, parse_timing
 
 SCHEMES = tuple(REGISTRY)
 ARM_MODELS = ("two_link_planar", "three_dof")
@@ -218,6 +219,9 @@ SCHEMA = F(
                 "max_log_mb": _positive("refuse a run whose in-memory logs are estimated above this many MB", default=4096.0),
             },
         ),
+        # the seeded timing models (hil.timing.spec documents the keys; parsed by hil.timing.parse_timing)
+        "timing": F("map", default=None, nullable=True, open_keys=True, values=F("any", nullable=True),
+                    doc="timing models (hil/timing/spec.py); absent: identity"),
     },
 )
 
@@ -356,6 +360,8 @@ class RunConfig:
     run: RunSection
     faults: FaultsSection
     raw: dict[str, Any] = field(repr=False)  # the validated mapping, defaults filled in: dump() and overrides only
+    timing: TimingSpec = field(default_factory=TimingSpec)  # `timing:` (identity when absent)
+    base_dir: str = "."  # the config file's directory (relative paths in it, e.g. empirical timing files)
 
     # shorthands used on every path
     @property
@@ -395,11 +401,13 @@ class RunConfig:
             node = doc
             parts = key.split(".")
             for part in parts[:-1]:
+                if node is doc and part == "timing" and node.get(part) is None:
+                    node[part] = {}  # `timing.seed` etc. on a config without a timing section
                 if not isinstance(node.get(part), dict):
                     raise ConfigError(f"{self.path}: {key}: no such config section")
                 node = node[part]
             node[parts[-1]] = value
-        return from_mapping(doc, self.path)
+        return from_mapping(doc, self.path, base_dir=self.base_dir)
 
 
 def seconds_to_ns(value: float, where: str) -> int:
@@ -504,10 +512,11 @@ def read_yaml(path: str | Path, shown: str | Path | None = None) -> Any:
 
 
 def load(path: str | Path) -> RunConfig:
-    return from_mapping(read_yaml(resolve_path(path), path), str(path))
+    resolved = resolve_path(path)
+    return from_mapping(read_yaml(resolved, path), str(path), base_dir=resolved.parent)
 
 
-def from_mapping(doc: Any, path: str = "<config>") -> RunConfig:
+def from_mapping(doc: Any, path: str = "<config>", *, base_dir: str | Path | None = None) -> RunConfig:
     if not isinstance(doc, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level")
     raw = validate(doc, SCHEMA, path)
@@ -613,6 +622,8 @@ def from_mapping(doc: Any, path: str = "<config>") -> RunConfig:
     if bus.options:
         check_bus_options(bus.transport, bus.options, where("bus.options"))
     faults = parse_faults(raw["faults"], where("faults"))
+    base = Path(base_dir) if base_dir is not None else Path(path).parent
+    timing = parse_timing(raw["timing"], path, base_dir=base)
     return RunConfig(
         path=path,
         name=raw["name"] or Path(path).stem,
@@ -629,6 +640,8 @@ def from_mapping(doc: Any, path: str = "<config>") -> RunConfig:
         run=run,
         faults=faults,
         raw=raw,
+        timing=timing,
+        base_dir=str(base),
     )
 
 

@@ -25,6 +25,7 @@ from .metrics import summarize
 from .nodes import TELEMETRY_KEYS, FirmwareCore, GroundTruth, PlantCore
 
 LOG_FORMAT = 1
+JSON_FIELDS = ("anomalies", "timing_model")  # dict fields stored as one JSON string
 
 
 def _i64(x) -> np.ndarray:
@@ -87,6 +88,12 @@ class PlantLog:
     event_t_ns: np.ndarray = field(default_factory=lambda: _i64([]))
     event_kind: np.ndarray = field(default_factory=lambda: _str([]))
     event_cob_id: np.ndarray = field(default_factory=lambda: _i64([]))
+    # bus runs: plant time (ns since the run's origin) of each sample (SYNC) and torque application, with
+    # their position in the plant's sequence of events (hil twin replays them)
+    sample_t_ns: np.ndarray = field(default_factory=lambda: _i64([]))
+    sample_seq: np.ndarray = field(default_factory=lambda: _i64([]))
+    applied_t_ns: np.ndarray = field(default_factory=lambda: _i64([]))
+    applied_seq: np.ndarray = field(default_factory=lambda: _i64([]))
 
     @classmethod
     def of(cls, truth: GroundTruth, **kw) -> PlantLog:
@@ -119,6 +126,10 @@ class FirmwareLog:
     event_t_ns: np.ndarray = field(default_factory=lambda: _i64([]))  # as PlantLog's
     event_kind: np.ndarray = field(default_factory=lambda: _str([]))
     event_cob_id: np.ndarray = field(default_factory=lambda: _i64([]))
+    # virtual time with timing models (hil.schedule.Timeline): per-tick modelled instants, and the facts
+    # of the model (summary["timing_model"]); empty without a timing section
+    schedule: dict[str, np.ndarray] = field(default_factory=dict)
+    timing_model: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
     def of(cls, core: FirmwareCore, **kw) -> FirmwareLog:
@@ -153,8 +164,8 @@ def save(path: Path, log: PlantLog | FirmwareLog) -> None:
     for f in dataclasses.fields(log):
         v = getattr(log, f.name)
         if isinstance(v, dict):
-            if f.name == "anomalies":
-                arrays["anomalies"] = np.asarray(json.dumps(v))
+            if f.name in JSON_FIELDS:
+                arrays[f.name] = np.asarray(json.dumps(v, default=_json_default))
             else:
                 for k, a in v.items():
                     arrays[f"{f.name}.{k}"] = a
@@ -174,10 +185,10 @@ def load(path: Path, kind: type) -> Any:
                                f"format {LOG_FORMAT}")  # fmt: skip
             kw: dict[str, Any] = {}
             for f in dataclasses.fields(kind):
-                if f.name == "anomalies":
-                    kw["anomalies"] = json.loads(str(z["anomalies"])) if "anomalies" in z else {}
-                elif f.name == "telemetry":
-                    kw["telemetry"] = {k.split(".", 1)[1]: z[k] for k in z.files if k.startswith("telemetry.")}
+                if f.name in JSON_FIELDS:
+                    kw[f.name] = json.loads(str(z[f.name])) if f.name in z else {}
+                elif f.name in ("telemetry", "schedule"):
+                    kw[f.name] = {k.split(".", 1)[1]: z[k] for k in z.files if k.startswith(f.name + ".")}
                 elif f.name in z:
                     a = z[f.name]
                     kw[f.name] = a.item() if a.ndim == 0 else a
@@ -224,6 +235,8 @@ def timeseries(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> dict[str, np.ndar
                                   dtype=float).reshape(-1, n)  # fmt: skip
     for key, vals in F.telemetry.items():
         out["fw_" + key] = vals
+    for key, vals in F.schedule.items():  # the modelled instants per tick (timing models on)
+        out["tick_" + key] = vals
     return out
 
 
@@ -253,6 +266,8 @@ def summary_of(cfg: RunConfig, ts: dict[str, np.ndarray], design, F: FirmwareLog
             "design": design.table.to_dict(),
         }
     )
+    if F.timing_model:  # the seeded timing models of `timing:` (parameters, seed, counters, wire)
+        s["timing_model"] = {k: v for k, v in F.timing_model.items() if k != "timing"}
     return s
 
 

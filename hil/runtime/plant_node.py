@@ -80,6 +80,13 @@ class PlantNode:
         # timing log (ns): SYNC arrivals, torque applications
         self.sync_rx = array("q")
         self.apply_wall = array("q")
+        # plant time (ns since the run's origin) of every sample and torque application, and the order of
+        # the two kinds of event (hil twin replays them in virtual time)
+        self.sample_t = array("q")
+        self.sample_seq = array("q")
+        self.applied_t = array("q")
+        self.applied_seq = array("q")
+        self.seq = 0
         self.frames_in = 0
         self.anomalies = common.Anomalies()
         self.stopped = False
@@ -168,6 +175,11 @@ class PlantNode:
             return None if self.start_mono is None else self._arrival(msg)
         return self.bus_time
 
+    def _event(self, times: array, seqs: array, t: int) -> None:
+        times.append(t)
+        seqs.append(self.seq)
+        self.seq += 1
+
     # --- event handler
 
     def on_frame(self, msg: can.Message) -> None:
@@ -214,6 +226,8 @@ class PlantNode:
             pos, vel = self.core.on_sync(t)
             if held:
                 self.apply_wall.append(time.monotonic_ns())
+                self._event(self.applied_t, self.applied_seq, t)
+            self._event(self.sample_t, self.sample_seq, t)
             for m in self.layout.encode_feedback(pos, vel):
                 self.bus.send(m)
             return
@@ -236,6 +250,7 @@ class PlantNode:
                 self.cmd_seen.clear()
                 if self.core.on_command(t, counts):
                     self.apply_wall.append(time.monotonic_ns())
+                    self._event(self.applied_t, self.applied_seq, t)
             return
         if cid == COB_NMT:
             if len(msg.data) != 2:
@@ -420,6 +435,8 @@ class PlantNode:
 
         return PlantLog.of(self.truth, sync_rx_mono=_i64(self.sync_rx), apply_mono=_i64(self.apply_wall),
                            frames_in=self.frames_in, anomalies={**self.anomalies.counts(self.bus), **self.faults.anomaly_counts(), **self._stops()},
+                           sample_t_ns=_i64(self.sample_t), sample_seq=_i64(self.sample_seq),
+                           applied_t_ns=_i64(self.applied_t), applied_seq=_i64(self.applied_seq),
                            **self.anomalies.arrays())  # fmt: skip
 
     def _stops(self) -> dict[str, int]:

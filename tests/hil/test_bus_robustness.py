@@ -21,7 +21,6 @@ import can
 import numpy as np
 import pytest
 import yaml
-from hil.transports.hub import HubProcess
 
 from hil import config, results
 from hil.errors import HilError
@@ -29,7 +28,7 @@ from hil.recording import read_trace
 from hil.recording import schemas as sc
 from hil.runtime import launcher
 from hil.simulate import simulate
-from hil.transports.localbus import LocalBus
+from hil.transports.localbus import HubProcess, LocalBus
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "hil" / "examples"
 REPO = Path(__file__).resolve().parents[2]
