@@ -34,13 +34,20 @@ class GroundTruth:
 
     def __call__(self, t_ns: int, q: list[float], dq: list[float], u: list[float]) -> None:
         self._count += 1
-        if self._count % self.decimation and self.t_ns:
+        if self._count % self.decimation and self._count != 1:  # the first sample, then every decimation-th
             return
         # the plant never mutates these lists after handing them over
         self.t_ns.append(t_ns)
         self.q.append(q)
         self.dq.append(dq)
         self.u.append(u)
+
+    def drain(self) -> tuple[list[int], list[list[float]], list[list[float]], list[list[float]]]:
+        """The samples recorded since the last drain (t_ns, q, dq, u), forgotten here: a sink that streams
+        them (the bus plant's) keeps this object's memory flat. The decimation phase carries on."""
+        out = self.t_ns, self.q, self.dq, self.u
+        self.t_ns, self.q, self.dq, self.u = [], [], [], []
+        return out
 
 
 class PlantCore:

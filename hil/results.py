@@ -1,7 +1,10 @@
 """Results of a run: the typed logs the two nodes produce, the time series and the summary built from them.
 
 `PlantLog` and `FirmwareLog` cross process boundaries as versioned NPZ files (`save` / `load`: arrays
-and scalars only, never pickle); the in-process runner passes them directly. `timeseries()` and
+and scalars only, never pickle); the in-process runner passes them directly. The bus nodes do not keep
+their samples in memory: they append them while the run goes to a `Spool` (a directory of append-only
+column files with a JSON header, no pickle) and at the end write a footer NPZ holding only the scalars
+and the spool's name (`save_spooled`); `load` reads either kind back. `timeseries()` and
 `summary_of()` are the one place that turns logs into `timeseries.npz` / `summary.json`, for
 `hil simulate`, `hil run` and `hil twin` alike.
 """
@@ -24,7 +27,10 @@ from .errors import HilError
 from .metrics import summarize
 from .nodes import TELEMETRY_KEYS, FirmwareCore, GroundTruth, PlantCore
 
-LOG_FORMAT = 1
+LOG_FORMAT = 1  # an NPZ with every field
+SPOOLED_FORMAT = 2  # an NPZ footer with the scalars; the arrays in the spool directory it names
+SPOOL_FORMAT = 1
+SPOOL_HEADER = "header.json"
 
 
 def _i64(x) -> np.ndarray:
@@ -123,21 +129,105 @@ def save(path: Path, log: PlantLog | FirmwareLog) -> None:
 def load(path: Path, kind: type) -> Any:
     try:
         with np.load(path, allow_pickle=False) as z:
-            if int(z["_format"]) != LOG_FORMAT or str(z["_kind"]) != kind.__name__:
-                raise HilError(f"{path}: a {str(z['_kind'])} log of format {int(z['_format'])}, expected {kind.__name__} "
-                               f"format {LOG_FORMAT}")  # fmt: skip
-            kw: dict[str, Any] = {}
-            for f in dataclasses.fields(kind):
-                if f.name == "anomalies":
-                    kw["anomalies"] = json.loads(str(z["anomalies"])) if "anomalies" in z else {}
-                elif f.name == "telemetry":
-                    kw["telemetry"] = {k.split(".", 1)[1]: z[k] for k in z.files if k.startswith("telemetry.")}
-                elif f.name in z:
-                    a = z[f.name]
-                    kw[f.name] = a.item() if a.ndim == 0 else a
-            return kind(**kw)
+            fmt = int(z["_format"])
+            if fmt not in (LOG_FORMAT, SPOOLED_FORMAT) or str(z["_kind"]) != kind.__name__:
+                raise HilError(f"{path}: a {str(z['_kind'])} log of format {fmt}, expected {kind.__name__} "
+                               f"format {LOG_FORMAT} or {SPOOLED_FORMAT}")  # fmt: skip
+            arrays: dict[str, np.ndarray] = {k: z[k] for k in z.files}
+        if fmt == SPOOLED_FORMAT:
+            spooled = read_spool(path.parent / str(arrays.pop("_spool")), kind.__name__)
+            arrays.update({k: v for k, v in spooled.items() if k not in arrays})
+        kw: dict[str, Any] = {}
+        for f in dataclasses.fields(kind):
+            if f.name == "anomalies":
+                kw["anomalies"] = json.loads(str(arrays["anomalies"])) if "anomalies" in arrays else {}
+            elif f.name == "telemetry":  # a key missing from some samples is no column (as FirmwareLog.of)
+                rows = len(arrays["k"]) if "k" in arrays else None
+                kw["telemetry"] = {k.split(".", 1)[1]: v for k, v in arrays.items()
+                                   if k.startswith("telemetry.") and (rows is None or len(v) == rows)}  # fmt: skip
+            elif f.name in arrays:
+                a = arrays[f.name]
+                kw[f.name] = a.item() if a.ndim == 0 else a
+        return kind(**kw)
     except (OSError, ValueError, KeyError) as e:
         raise HilError(f"{path}: unreadable node log: {e}") from None
+
+
+class Spool:
+    """The array fields of one node log, appended while the run goes, so a node's memory stays flat:
+
+        DIR/header.json   {"format": 1, "kind": "PlantLog", "fields": {name: {"dtype": "<i8", "width": 0}}}
+        DIR/<name>.bin    the rows of one field, raw little-endian, appended (width 0: scalars per row)
+
+    Plain data only (no pickle). A field may be declared late (`append` declares it); a reader takes whole
+    rows only, so a file cut by a killed writer loses at most its last partial row. `append` is one
+    os.write per field (page cache: tens of microseconds for a chunk), never a flush to disk."""
+
+    def __init__(self, directory: str | Path, kind: str) -> None:
+        self.dir = Path(directory)
+        self.kind = kind
+        if self.dir.exists():
+            for p in self.dir.iterdir():  # a stale spool of an earlier run in the same output directory
+                p.unlink()
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.fields: dict[str, dict[str, Any]] = {}
+        self._fds: dict[str, int] = {}
+        self.rows: dict[str, int] = {}
+        self._write_header()
+
+    def _write_header(self) -> None:
+        tmp = self.dir / f".{SPOOL_HEADER}.tmp"
+        tmp.write_text(json.dumps({"format": SPOOL_FORMAT, "kind": self.kind, "fields": self.fields}))
+        os.replace(tmp, self.dir / SPOOL_HEADER)
+
+    def append(self, name: str, values, dtype) -> None:
+        a = np.ascontiguousarray(values, dtype=np.dtype(dtype).newbyteorder("<"))
+        fd = self._fds.get(name)
+        if fd is None:
+            self.fields[name] = {"dtype": a.dtype.str, "width": int(a.shape[1]) if a.ndim == 2 else 0}
+            self._write_header()
+            fd = self._fds[name] = os.open(self.dir / f"{name}.bin", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+            self.rows[name] = 0
+        if a.size:
+            os.write(fd, a.tobytes())
+        self.rows[name] += a.shape[0] if a.ndim else 1
+
+    def close(self) -> None:
+        for fd in self._fds.values():
+            os.close(fd)
+        self._fds.clear()
+
+
+def read_spool(directory: str | Path, kind: str | None = None) -> dict[str, np.ndarray]:
+    """The fields of a spool (whole rows only). Fields that were not appended on every chunk of their
+    group are the caller's business (the logs declare every field at the first chunk)."""
+    d = Path(directory)
+    head = json.loads((d / SPOOL_HEADER).read_text())
+    if head.get("format") != SPOOL_FORMAT or (kind is not None and head.get("kind") != kind):
+        raise ValueError(f"{d}: a {head.get('kind')} spool of format {head.get('format')}, expected {kind} format {SPOOL_FORMAT}")
+    out = {}
+    for name, spec in head["fields"].items():
+        dt = np.dtype(spec["dtype"])
+        w = int(spec["width"])
+        raw = np.fromfile(d / f"{name}.bin", dtype=np.uint8)
+        row = dt.itemsize * max(w, 1)
+        a = raw[: raw.size - raw.size % row].view(dt)
+        out[name] = (a.reshape(-1, w) if w else a).astype(dt.newbyteorder("="))
+    return out
+
+
+def save_spooled(path: Path, kind: type, spool: Spool, scalars: dict[str, Any]) -> None:
+    """The footer of a spooled log: format, kind, the spool's name (relative to path) and the scalar fields
+    (counts, anomalies). Atomic, like `save`."""
+    spool.close()
+    arrays: dict[str, Any] = {"_format": np.asarray(SPOOLED_FORMAT), "_kind": np.asarray(kind.__name__),
+                              "_spool": np.asarray(os.path.relpath(spool.dir, path.parent))}  # fmt: skip
+    for k, v in scalars.items():
+        arrays[k] = np.asarray(json.dumps(v)) if k == "anomalies" else np.asarray(v)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("wb") as fh:
+        np.savez(fh, **arrays)
+    os.replace(tmp, path)
 
 
 # --- time series and summary ------------------------------------------------------------------------------
@@ -147,26 +237,41 @@ def plant_log_of(plant: PlantCore) -> PlantLog:
     return PlantLog.of(plant.truth)
 
 
-def timeseries(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> dict[str, np.ndarray]:
-    from .compose import actuators_of, scheme_of, trajectory_of
+class TruthSeries:
+    """The reference and error columns of ground-truth samples (row by row, so any split of the samples into
+    chunks gives the same numbers: the live trace of a bus run equals `timeseries`)."""
 
-    traj = trajectory_of(cfg)
+    def __init__(self, cfg: RunConfig) -> None:
+        from .compose import scheme_of, trajectory_of
+
+        self.traj = trajectory_of(cfg)
+        self.n = cfg.n
+        self.lam = cfg.firmware.get("lam", 1.0)
+        self.error_norm = scheme_of(cfg).error_norm
+
+    def __call__(self, t: np.ndarray, q: np.ndarray, dq: np.ndarray) -> dict[str, np.ndarray]:
+        ref = [self.traj.eval(x * 1e-9) for x in t.tolist()]
+        qd = np.asarray([r[0] for r in ref], dtype=float).reshape(-1, self.n)
+        dqd = np.asarray([r[1] for r in ref], dtype=float).reshape(-1, self.n)
+        return {"q_d": qd, "dq_d": dqd, "error_norm": self.error_norm(q - qd, dq - dqd, self.lam),
+                "error_velocity_norm": np.linalg.norm(dq - dqd, axis=1)}  # fmt: skip
+
+
+def timeseries(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> dict[str, np.ndarray]:
+    from .compose import actuators_of
+
     t = P.t_ns
-    ref = [traj.eval(x * 1e-9) for x in t.tolist()]
     n = cfg.n
-    qd = np.asarray([r[0] for r in ref], dtype=float).reshape(-1, n)
-    dqd = np.asarray([r[1] for r in ref], dtype=float).reshape(-1, n)
-    lam = cfg.firmware.get("lam", 1.0)
-    err = scheme_of(cfg).error_norm(P.q - qd, P.dq - dqd, lam)
+    ref = TruthSeries(cfg)(t, P.q, P.dq)
     out = {
         "t_ns": t,
         "q": P.q,
         "dq": P.dq,
-        "q_d": qd,
-        "dq_d": dqd,
+        "q_d": ref["q_d"],
+        "dq_d": ref["dq_d"],
         "u_applied": P.u,
-        "error_norm": err,
-        "error_velocity_norm": np.linalg.norm(P.dq - dqd, axis=1),
+        "error_norm": ref["error_norm"],
+        "error_velocity_norm": ref["error_velocity_norm"],
         "fw_k": F.k,
         "fw_t_ns": F.t_ns,
         "pos_counts": F.pos,

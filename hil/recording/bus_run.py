@@ -63,13 +63,15 @@ class BusRunRecording:
 
     def finish(self, ts: dict[str, Any], summary: dict[str, Any], *, timing: Iterable[dict[str, Any]] | None = None,
                origin_monotonic_ns: int | None = None, truth_decimation: int = 1,
-               events: Iterable[dict[str, Any]] = ()) -> Path:  # fmt: skip
-        """Send the run's channels, attachments and events, then finalize the trace; returns its path."""
+               events: Iterable[dict[str, Any]] = (), live: bool = False) -> Path:  # fmt: skip
+        """Send the run's channels, attachments and events, then finalize the trace; returns its path.
+        `live`: the nodes streamed /plant/truth, /firmware/internals and /timing/firmware while the run
+        went (`hil.recording.live`): only the summary, attachments and events are sent here."""
         offset = 0 if origin_monotonic_ns is None else int(origin_monotonic_ns) - self.t0_ns
         try:
             with SideChannel(self.side_path, "launcher", blocking=True) as side:
                 send_run_channels(side, self.cfg, ts, summary, timing=timing, time_offset_ns=offset,
-                                  truth_decimation=truth_decimation)  # fmt: skip
+                                  truth_decimation=truth_decimation, topics={sc.SUMMARY} if live else None)  # fmt: skip
                 end = _end_ns(self.cfg, summary) + offset
                 for e in events:
                     side.send(sc.EVENT, end, dict(e))

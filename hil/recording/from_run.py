@@ -128,15 +128,19 @@ def _ticks(cfg, ts: dict[str, np.ndarray]) -> list[int]:
 
 def send_run_channels(sink, cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | None, *,
                       timing: Iterable[dict[str, Any]] | None = None, timing_loop: str = "firmware",
-                      truth_decimation: int = 1, time_offset_ns: int = 0, attachments: bool = True) -> int:  # fmt: skip
+                      truth_decimation: int = 1, time_offset_ns: int = 0, attachments: bool = True,
+                      topics: set[str] | None = None) -> int:  # fmt: skip
     """Emit the non-frame channels to `sink.send(topic, t, payload)` (SideChannel) or `sink.write(...)`
     (TraceWriter), every log_time shifted by `time_offset_ns` (real-time runs: the run's time origin
     relative to the recorder's t0); with `attachments`, also summary.json and design.json (from
-    summary["design"]) through `sink.attach`. Returns the number of messages."""
+    summary["design"]) through `sink.attach`. `topics`: only these (None: all; a bus run whose nodes
+    streamed their channels live sends only the summary). Returns the number of messages."""
     put = sink.send if hasattr(sink, "send") else sink.write
     n = 0
     for t, _order, topic, payload in channel_events(cfg, ts, summary, timing=timing, timing_loop=timing_loop,
                                                     truth_decimation=truth_decimation):
+        if topics is not None and topic not in topics:
+            continue
         put(topic, t + time_offset_ns, payload)
         n += 1
     if attachments and summary is not None and hasattr(sink, "attach"):

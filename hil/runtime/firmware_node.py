@@ -73,6 +73,10 @@ class FirmwareNode:
         self.overruns = 0
         self.anomalies = common.Anomalies()
         self.t_bus = 0  # the schedule time of the current tick (anomaly events)
+        # live: internals and timing to the recorder, the log's arrays to a spool as the run goes (flat memory)
+        from ..recording.live import FIRMWARE_SPOOL, FirmwareStream, side_of
+
+        self.stream = FirmwareStream(cfg, self, out / FIRMWARE_SPOOL, side_of("firmware"))
 
     def wait_for_drives(self, timeout_s: float) -> bool:
         """True once every drive's heartbeat was seen; False if stopped meanwhile (nothing to report)."""
@@ -188,6 +192,7 @@ class FirmwareNode:
             cmd = self._step(k, t)
             _t_release, msgs = self.frames.release(k, cmd)
             self._send(msgs)
+            self.stream.maybe_flush(t)
 
     def run_realtime(self, spin_ns: int, timeout_fraction: float) -> None:
         from .clock import RealtimeTicker
@@ -215,6 +220,7 @@ class FirmwareNode:
             cmd = self._step(k, t)
             ticker.clock.advance_to(start + s.release_instant(k, t))  # the modelled computation delay, if any
             self._send(lay.encode_command(cmd))
+            self.stream.maybe_flush(t)
 
     def run(self) -> None:
         """Handshake, the run in this node's mode, then NMT stop."""
@@ -235,13 +241,24 @@ class FirmwareNode:
         except can.CanError:
             pass  # the bus is gone (hub stopped): nothing to stop
 
+    def scalars(self) -> dict:
+        return {"ticks_planned": self.n_ticks, "overruns": self.overruns, "missed_feedback": self.missed_feedback,
+                "stale_feedback": self.stale_feedback, "anomalies": self.anomalies.counts(self.bus)}  # fmt: skip
+
     def log(self) -> FirmwareLog:
-        return FirmwareLog.of(
-            self.core, ticks_planned=self.n_ticks, tick_k=_i64(self.tick_k), sync_tx_mono=_i64(self.sync_tx),
-            lateness_ns=_i64(self.lateness), computed_k=_i64(self.computed_k), compute_lower_ns=_i64(self.compute_lower),
-            compute_upper_ns=_i64(self.compute_upper), overruns=self.overruns, missed_feedback=self.missed_feedback,
-            stale_feedback=self.stale_feedback, anomalies=self.anomalies.counts(self.bus),
-        )  # fmt: skip
+        """The whole log (read back from the spool after a final flush)."""
+        self.stream.close()
+        a = self.stream.arrays()
+        tel = {k.split(".", 1)[1]: a.pop(k) for k in list(a) if k.startswith("telemetry.")}
+        tel = {k: v for k, v in tel.items() if len(v) == len(a["k"])}  # as FirmwareLog.of: present in every sample
+        return FirmwareLog(**a, telemetry=tel, **self.scalars())
+
+    def save_log(self, path: Path) -> None:
+        """Final flush, then the log's footer (the arrays stay in the spool)."""
+        from .. import results
+
+        self.stream.close()
+        results.save_spooled(path, FirmwareLog, self.stream.spool, self.scalars())
 
 
 def _i64(a):
@@ -252,8 +269,6 @@ def _i64(a):
 
 def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, ready_fd: int | None,
          cpu: int | None = None, fifo: int | None = None, design: Design | None = None) -> int:  # fmt: skip
-    from .. import results
-
     def stop(node):
         node.stop_requested = True
 
@@ -262,6 +277,6 @@ def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, rea
     try:
         node.run()
     finally:
-        results.save(out / common.FIRMWARE_LOG, node.log())
+        node.save_log(out / common.FIRMWARE_LOG)
         bus.shutdown()
     return 0

@@ -340,7 +340,7 @@ class Supervisor:
                     stack.enter_context(nodes)
                     for role, cpu in (("plant", cpus[0]), ("firmware", cpus[1])):
                         child = Child(role, self._node_cmd(role, cfg_file, design_file, cpu, fifo),
-                                        _node_env())  # fmt: skip
+                                        _node_env(self.rec.side_path if self.rec is not None else None))  # fmt: skip
                         self.nodes.append(child)
                         nodes.enter_context(child)
                         child.start(cfg.run.handshake_timeout_s)
@@ -487,9 +487,8 @@ class Supervisor:
                 events.append({"level": "warning", "source": "launcher", "text": str(interrupted)})
             if self.rec.proc is not None and self.rec.proc.proc.poll() is None:
                 try:
-                    if summary is not None:
-                        timing = report.timing_rows(cfg, P, F) if self.mode == "realtime" else None
-                        self.rec.finish(ts, summary, timing=timing, events=events)
+                    if summary is not None:  # truth, internals and timing came live from the nodes
+                        self.rec.finish(ts, summary, events=events, live=True)
                     else:
                         self.rec.finish_events(events)
                 except (OSError, HilError) as e:
@@ -509,9 +508,16 @@ def _how(rc: int | None) -> str:
     return f"killed by {signal.Signals(-rc).name}" if rc < 0 else f"exit status {rc}"
 
 
-def _node_env() -> dict[str, str]:
+def _node_env(side_path: str | None = None) -> dict[str, str]:
+    """side_path: the recorder's side-channel socket, where the nodes stream their channels live."""
+    from ..recording.live import SIDE_ENV
+
     # one BLAS thread: the nodes do tiny linear algebra, and extra spinning threads only steal the CPU
-    return {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    env.pop(SIDE_ENV, None)
+    if side_path is not None:
+        env[SIDE_ENV] = side_path
+    return env
 
 
 def _run_in_process(cfg, design, mode: str, channel: str, out: Path, layout, load) -> dict[str, Any]:

@@ -68,6 +68,11 @@ class PlantNode:
         self.anomalies = common.Anomalies()
         self.stopped = False
         self.interrupted = False  # stopped by a signal, not by an NMT stop
+        # live: truth to the recorder and the log's arrays to a spool as the run goes (flat memory)
+        from ..recording.live import PLANT_SPOOL, PlantStream, side_of
+
+        self.stream = PlantStream(cfg, self.truth, out / PLANT_SPOOL, side_of("plant"), sync_rx=self.sync_rx,
+                                  apply_wall=self.apply_wall)  # fmt: skip
 
     # --- helpers
 
@@ -186,6 +191,8 @@ class PlantNode:
             if msg is not None:
                 last_frame = time.monotonic()
                 self.on_frame(msg)
+                if msg.arbitration_id in self.command_ids:  # after actuation: the SYNC is a period away
+                    self.stream.maybe_flush(self.core.t_ns)
         self.finish()
 
     def finish(self) -> None:
@@ -198,17 +205,24 @@ class PlantNode:
         except can.CanError:
             pass  # the bus is gone: the log still gets saved
 
-    def log(self) -> PlantLog:
-        from .firmware_node import _i64
+    def scalars(self) -> dict:
+        return {"frames_in": self.frames_in, "anomalies": self.anomalies.counts(self.bus)}
 
-        return PlantLog.of(self.truth, sync_rx_mono=_i64(self.sync_rx), apply_mono=_i64(self.apply_wall),
-                           frames_in=self.frames_in, anomalies=self.anomalies.counts(self.bus))  # fmt: skip
+    def log(self) -> PlantLog:
+        """The whole log (read back from the spool after a final flush)."""
+        self.stream.close()
+        return PlantLog(**self.stream.arrays(), **self.scalars())
+
+    def save_log(self, path: Path) -> None:
+        """Final flush, then the log's footer (the arrays stay in the spool)."""
+        from .. import results
+
+        self.stream.close()
+        results.save_spooled(path, PlantLog, self.stream.spool, self.scalars())
 
 
 def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, ready_fd: int | None,
          cpu: int | None = None, fifo: int | None = None) -> int:  # fmt: skip
-    from .. import results
-
     def stop(node):
         node.interrupted = True
         node.stopped = True
@@ -218,6 +232,6 @@ def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, rea
     try:
         node.run()
     finally:
-        results.save(out / common.PLANT_LOG, node.log())
+        node.save_log(out / common.PLANT_LOG)
         bus.shutdown()
     return 0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import itertools
+import json
 import os
 import signal
 import socket
@@ -219,6 +220,11 @@ def test_lockstep_bus_run_trace_equals_simulate_and_info_counts_its_frames(sim, 
     assert r["timeline"]["other_frames_a"].keys() == {"0x701 HB_1", "0x702 HB_2", "0x000 NMT"}  # start-up, stop
     assert {"config.resolved.yaml", "design.json", "summary.json"} <= set(bus_trace.attachments)
     assert bus_trace.metadata["run"]["mode"] == "lockstep" and bus_trace.complete
+    # the channels came live from the nodes (hil.recording.live); the launcher sent only the summary
+    side = {k: json.loads(v) for k, v in bus_trace.metadata["side_channel"].items()}
+    assert side == {"plant": {"sent": len(sim.ts["t_ns"]), "dropped": 0},
+                    "firmware": {"sent": 2 * len(sim.ts["fw_t_ns"]), "dropped": 0},
+                    "launcher": {"sent": 1, "dropped": 0}}  # fmt: skip
     # trace info reports exactly the frames the run sent (the launcher's own listener counted them)
     counted = summary["bus"]["frames_per_id"]
     per_id = {i["id"]: i["count"] for i in info(bus_trace)["frames"]["per_id"]}

@@ -1,0 +1,207 @@
+"""Live streaming of a bus node's samples: to the recorder (trace channels) and to the node's log spool.
+
+    stream = PlantStream(cfg, truth, out / "plant.log.d", side_path, sync_rx=..., apply_wall=...)
+    ...                                     # the loop: after each actuation / at the end of each tick
+    stream.maybe_flush(t_ns)                # cheap unless FLUSH_NS of run time passed since the last flush
+    ...
+    log = stream.close_log(PlantLog, **scalars)   # final flush, the side channel closed, the log read back
+
+Each flush takes what the node recorded since the last one (the GroundTruth sink, the FirmwareCore's
+logs, the node's timing arrays), appends it to the node's `hil.results.Spool` (so the node's memory does
+not grow with the run) and sends it to the recorder over the node's `SideChannel` (non-blocking: what
+the recorder cannot take is dropped and counted, never waited for). The payloads are those of
+`hil.recording.from_run.channel_events` (the same computation, row by row), so a lockstep bus run's
+trace equals `hil simulate`'s; a node killed with SIGKILL leaves a trace with its channels up to its
+last flush (at most FLUSH_NS of run time old, plus what the side channel's backlog still held).
+
+Channels: the plant streams /plant/truth (every GroundTruth sample: plant.record_decimation thins it,
+default 1, as in `hil simulate`'s trace); the firmware streams /firmware/internals and
+/timing/firmware (lockstep: the lockstep model of `from_run.lockstep_timing`; real time: the measured
+per-cycle lateness, overrun count, missed feedback and compute time; the per-tick sensor-to-actuation
+latency needs the plant's stamps and is in the summary's `timing` section only).
+
+The recorder's socket comes from the environment (`SIDE_ENV`, set by `hil run` for its nodes); without it
+the node only spools (a node started by hand, an untraced run).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from array import array
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..nodes import TELEMETRY_KEYS
+from ..results import Spool, TruthSeries, read_spool
+from . import schemas as sc
+from .from_run import _INTERNALS, _TRUTH
+from .side import SideChannel, SideChannelError
+from .writer import _finite
+
+SIDE_ENV = "HIL_SIDE_SOCKET"
+PLANT_SPOOL = "plant.log.d"  # next to the footers plant.log.npz / firmware.log.npz (hil.runtime.common)
+FIRMWARE_SPOOL = "firmware.log.d"
+FLUSH_NS = 5_000_000  # run time between flushes: a few ticks, so one flush is a few hundred microseconds of work
+
+_TRUTH_COLS = {key: name for name, key in _TRUTH}  # ts key -> trace field
+_INTERNAL_COLS = {key[3:]: name for name, key in _INTERNALS}  # telemetry key -> trace field
+
+
+def side_of(name: str, path: str | None = None) -> SideChannel | None:
+    """The node's side channel to the recorder (`path`, else $HIL_SIDE_SOCKET), or None without a recorder."""
+    path = path if path is not None else os.environ.get(SIDE_ENV)
+    if not path:
+        return None
+    try:
+        return SideChannel(path, name)
+    except SideChannelError:
+        return None  # the recorder is gone (it died): the supervisor reports that; the node keeps spooling
+
+
+def _take(a: array) -> np.ndarray:
+    out = np.frombuffer(a, dtype=np.int64).copy() if len(a) else np.zeros(0, np.int64)
+    del a[:]
+    return out
+
+
+class _Stream:
+    def __init__(self, spool_dir: Path, kind: str, side: SideChannel | None, flush_ns: int) -> None:
+        self.spool = Spool(spool_dir, kind)
+        self.side = side
+        self.flush_ns = int(flush_ns)
+        self.next_ns = 0
+        self.closed = False
+
+    def maybe_flush(self, t_ns: int) -> None:
+        if t_ns >= self.next_ns:
+            self.flush()
+            self.next_ns = t_ns + self.flush_ns
+
+    def flush(self) -> None:
+        raise NotImplementedError
+
+    def close(self) -> tuple[int, int]:
+        """Final flush; closes the side channel (its backlog may wait now: this is after the loop)."""
+        if self.closed:
+            return 0, 0
+        self.flush()
+        self.closed = True
+        return self.side.close() if self.side is not None else (0, 0)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return read_spool(self.spool.dir, self.spool.kind)
+
+
+class PlantStream(_Stream):
+    """/plant/truth, and the plant log's arrays (truth, SYNC arrival and actuation stamps)."""
+
+    def __init__(self, cfg, truth, spool_dir: Path, side: SideChannel | None, *, sync_rx: array, apply_wall: array,
+                 flush_ns: int = FLUSH_NS) -> None:  # fmt: skip
+        super().__init__(spool_dir, "PlantLog", side, flush_ns)
+        self.truth = truth
+        self.n = cfg.n
+        self.ref = TruthSeries(cfg)
+        self.sync_rx, self.apply_wall = sync_rx, apply_wall
+
+    def flush(self) -> None:
+        t, q, dq, u = self.truth.drain()
+        n, sp = self.n, self.spool
+        t = np.asarray(t, dtype=np.int64)
+        q = np.asarray(q, dtype=float).reshape(-1, n)
+        dq = np.asarray(dq, dtype=float).reshape(-1, n)
+        u = np.asarray(u, dtype=float).reshape(-1, n)
+        sp.append("t_ns", t, np.int64)
+        sp.append("q", q, float)
+        sp.append("dq", dq, float)
+        sp.append("u", u, float)
+        sp.append("sync_rx_mono", _take(self.sync_rx), np.int64)
+        sp.append("apply_mono", _take(self.apply_wall), np.int64)
+        side = self.side
+        if side is None or not t.size:
+            return
+        cols = {"q": q, "dq": dq, "u_applied": u, **self.ref(t, q, dq)}
+        names = [_TRUTH_COLS[k] for k in cols]
+        rows = zip(*(v.tolist() for v in cols.values()))
+        send, topic = side.send, sc.TRUTH
+        for ti, row in zip(t.tolist(), rows):
+            send(topic, ti, dict(zip(names, row)))
+        side.flush()
+
+
+class FirmwareStream(_Stream):
+    """/firmware/internals and /timing/firmware, and the firmware log's arrays."""
+
+    def __init__(self, cfg, node, spool_dir: Path, side: SideChannel | None, *, flush_ns: int = FLUSH_NS) -> None:
+        super().__init__(spool_dir, "FirmwareLog", side, flush_ns)
+        self.node = node
+        self.core = node.core
+        self.n = len(node.core.actuators)
+        bound = dataclasses.asdict(node.design.bound)
+        self.eb, self.vb = _finite(bound.get("error_bound")), _finite(bound.get("velocity_bound"))
+        self.lockstep = node.mode == "lockstep"
+        self.d = cfg.computation_delay_ns
+        self.T = cfg.lower_period_ns
+        self.prev_k = -1
+
+    def flush(self) -> None:
+        core, node, sp, n = self.core, self.node, self.spool, self.n
+        ks, ts, tel = core.log_k, core.log_t, core.log_telemetry
+        pos, vel, cmd = core.log_pos, core.log_vel, core.log_cmd
+        core.log_k, core.log_t, core.log_telemetry = [], [], []
+        core.log_pos, core.log_vel, core.log_cmd = [], [], []
+        cmd_a = np.asarray(cmd, dtype=np.int64).reshape(-1, n)
+        sp.append("k", ks, np.int64)
+        sp.append("t_ns", ts, np.int64)
+        sp.append("pos", np.asarray(pos, dtype=np.int64).reshape(-1, n), np.int64)
+        sp.append("vel", np.asarray(vel, dtype=np.int64).reshape(-1, n), np.int64)
+        sp.append("cmd", cmd_a, np.int64)
+        telemetry: dict[str, list] = {}
+        for key in TELEMETRY_KEYS:  # as FirmwareLog.of: a key present in every sample
+            vals = [d.get(key) for d in tel]
+            if vals and all(v is not None for v in vals):
+                a = np.asarray(vals, dtype=float)
+                sp.append(f"telemetry.{key}", a, float)
+                telemetry[key] = a.tolist()
+        tick_k = _take(node.tick_k)
+        lateness = _take(node.lateness)
+        computed = _take(node.computed_k)
+        compute = _take(node.compute_lower)
+        sp.append("tick_k", tick_k, np.int64)
+        sp.append("sync_tx_mono", _take(node.sync_tx), np.int64)
+        sp.append("lateness_ns", lateness, np.int64)
+        sp.append("computed_k", computed, np.int64)
+        sp.append("compute_lower_ns", compute, np.int64)
+        sp.append("compute_upper_ns", _take(node.compute_upper), np.int64)
+        side = self.side
+        if side is None:
+            return
+        send = side.send
+        cmds = cmd_a.tolist()
+        cols = [(_INTERNAL_COLS[k], v) for k, v in telemetry.items()]
+        eb, vb = self.eb, self.vb
+        for i, (k, t) in enumerate(zip(ks, ts)):
+            p: dict[str, Any] = {"k": k}
+            for name, v in cols:
+                p[name] = v[i]
+            p["torque_counts"] = cmds[i]
+            p["error_bound"], p["velocity_bound"] = eb, vb
+            send(sc.INTERNALS, t, p)
+        topic = sc.timing_topic("firmware")
+        if self.lockstep:  # the lockstep model (from_run.lockstep_timing)
+            d = self.d
+            for k, t in zip(ks, ts):
+                send(topic, t, {"k": k, "lateness_ns": 0, "compute_ns": d, "latency_ns": d, "overrun": False})
+        else:  # measured, per executed tick (report.timing_rows without the plant's latency)
+            comp = dict(zip(computed.tolist(), compute.tolist()))
+            prev, T = self.prev_k, self.T
+            for k, late in zip(tick_k.tolist(), lateness.tolist()):
+                row = {"k": k, "lateness_ns": late, "overrun": k - prev - 1, "missed_feedback": k not in comp}
+                if k in comp:
+                    row["compute_ns"] = comp[k]
+                send(topic, k * T, row)
+                prev = k
+            self.prev_k = prev
+        side.flush()
