@@ -1,0 +1,221 @@
+"""Live streaming (hil.recording.live): the nodes' log spools, the row-wise truth columns, and a node
+SIGKILLed mid-run leaving a trace with truth and internals up to its last flush."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from array import array
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hil import results
+from hil.nodes import GroundTruth
+from hil.recording import read_trace
+from hil.recording import schemas as sc
+from hil.recording.live import FIRMWARE_SPOOL, PLANT_SPOOL
+
+GOLDEN = Path(__file__).resolve().parents[1] / "trace" / "data" / "golden.yaml"
+ROOT = Path(__file__).resolve().parents[2]
+
+
+# --- the spool ---------------------------------------------------------------------------------------
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.integers(0, 7), min_size=0, max_size=8), st.integers(1, 3), st.integers(0, 2**31))
+def test_spool_reads_back_the_concatenation_of_its_chunks(tmp_path_factory, sizes, width, seed):
+    rng = np.random.default_rng(seed)
+    d = tmp_path_factory.mktemp("spool") / "x.d"
+    sp = results.Spool(d, "PlantLog")
+    ints, floats = [], []
+    for n in sizes:
+        a = rng.integers(-(2**62), 2**62, size=n, dtype=np.int64)
+        f = rng.standard_normal((n, width))
+        sp.append("t_ns", a, np.int64)
+        sp.append("q", f, float)
+        ints.append(a)
+        floats.append(f)
+    sp.close()
+    if not sizes:
+        assert results.read_spool(d) == {}
+        return
+    got = results.read_spool(d, "PlantLog")
+    assert np.array_equal(got["t_ns"], np.concatenate(ints)) and got["t_ns"].dtype == np.int64
+    assert np.array_equal(got["q"], np.concatenate(floats).reshape(-1, width))
+
+
+def test_spool_cut_mid_row_keeps_whole_rows_and_refuses_another_kind(tmp_path):
+    sp = results.Spool(tmp_path / "s", "FirmwareLog")
+    sp.append("pos", np.arange(12, dtype=np.int64).reshape(4, 3), np.int64)
+    sp.close()
+    f = tmp_path / "s" / "pos.bin"
+    f.write_bytes(f.read_bytes()[:-5])  # a writer killed inside the last row
+    assert results.read_spool(tmp_path / "s")["pos"].tolist() == [[0, 1, 2], [3, 4, 5], [6, 7, 8]]
+    with pytest.raises(ValueError, match="FirmwareLog spool"):
+        results.read_spool(tmp_path / "s", "PlantLog")
+    # a new spool in the same place starts empty
+    results.Spool(tmp_path / "s", "FirmwareLog").close()
+    assert results.read_spool(tmp_path / "s") == {}
+
+
+def test_spooled_log_footer_loads_like_a_whole_log(tmp_path):
+    sp = results.Spool(tmp_path / "plant.log.d", "PlantLog")
+    t = np.arange(5, dtype=np.int64) * 100
+    q = np.linspace(0, 1, 10).reshape(5, 2)
+    for lo, hi in ((0, 2), (2, 2), (2, 5)):
+        sp.append("t_ns", t[lo:hi], np.int64)
+        for name in ("q", "dq", "u"):
+            sp.append(name, q[lo:hi], float)
+        sp.append("sync_rx_mono", t[lo:hi] + 1, np.int64)
+    results.save_spooled(tmp_path / "plant.log.npz", results.PlantLog, sp, {"frames_in": 7, "anomalies": {"unknown_id": 2}})
+    P = results.load(tmp_path / "plant.log.npz", results.PlantLog)
+    assert np.array_equal(P.t_ns, t) and np.array_equal(P.q, q) and np.array_equal(P.sync_rx_mono, t + 1)
+    assert P.apply_mono.size == 0 and P.frames_in == 7 and P.anomalies == {"unknown_id": 2}
+    with pytest.raises(results.HilError, match="expected FirmwareLog"):
+        results.load(tmp_path / "plant.log.npz", results.FirmwareLog)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(1, 5), st.lists(st.integers(1, 9), min_size=1, max_size=12))
+def test_ground_truth_drained_in_chunks_keeps_the_decimation_of_one_pass(decimation, chunks):
+    whole, drained = GroundTruth(decimation), GroundTruth(decimation)
+    got: list[int] = []
+    i = 0
+    for n in chunks:
+        for _ in range(n):
+            whole(i, [i], [i], [i])
+            drained(i, [i], [i], [i])
+            i += 1
+        got += drained.drain()[0]
+    assert got == whole.t_ns and drained.t_ns == []
+
+
+def test_truth_columns_are_row_wise(tmp_path):
+    """Any split into chunks gives the whole run's reference and error columns, bit for bit (what makes
+    the live trace of a lockstep run equal `hil simulate`'s)."""
+    from hil import config
+
+    cfg = config.load(GOLDEN)
+    ref = results.TruthSeries(cfg)
+    rng = np.random.default_rng(5)
+    t = np.sort(rng.integers(0, 20_000_000, 200)).astype(np.int64)
+    q, dq = rng.standard_normal((200, 2)), rng.standard_normal((200, 2))
+    whole = ref(t, q, dq)
+    cuts = [0, 1, 37, 38, 150, 200]
+    parts = [ref(t[a:b], q[a:b], dq[a:b]) for a, b in zip(cuts, cuts[1:])]
+    for key, v in whole.items():
+        assert np.array_equal(np.concatenate([p[key] for p in parts]), v), key
+    # and an independent evaluation: the reference of the cosine trajectory, the Ch.5 state error norm
+    w = 2 * np.pi / 6.0
+    qd = np.array([0.0, -1.0]) + np.array([-0.5, -0.5]) * np.cos(w * t[:, None] * 1e-9)
+    assert np.allclose(whole["q_d"], qd, rtol=0, atol=1e-12)
+    e, de = q - whole["q_d"], dq - whole["dq_d"]
+    assert np.allclose(whole["error_norm"], np.sqrt((e**2).sum(1) + (de**2).sum(1)), rtol=1e-12)
+
+
+def test_plant_stream_without_recorder_spools_and_clears(tmp_path):
+    from hil import config
+    from hil.recording.live import PlantStream
+
+    cfg = config.load(GOLDEN)
+    truth = GroundTruth(1)
+    rx, ap = array("q"), array("q")
+    s = PlantStream(cfg, truth, tmp_path / "p.d", None, sync_rx=rx, apply_wall=ap)
+    for i in range(10):
+        truth(i * 100, [0.1 * i, 0.2], [0.0, 0.0], [1.0, 2.0])
+        rx.append(i)
+        if i % 3 == 0:
+            s.maybe_flush(i * 100)  # the first flush is at once, then every FLUSH_NS of run time
+    assert len(truth.t_ns) == 9 and len(rx) == 9  # one flush so far, at t = 0
+    s.close()
+    assert truth.t_ns == [] and len(rx) == 0
+    a = s.arrays()
+    assert a["t_ns"].tolist() == [i * 100 for i in range(10)] and a["sync_rx_mono"].tolist() == list(range(10))
+    assert a["q"][:, 0].tolist() == [0.1 * i for i in range(10)] and a["u"].tolist() == [[1.0, 2.0]] * 10
+
+
+# --- a node killed mid-run -----------------------------------------------------------------------------
+
+
+def _rows(spool: Path, field: str) -> int:
+    try:
+        return results.read_spool(spool)[field].shape[0]
+    except (OSError, ValueError, KeyError):
+        return 0  # not started yet
+
+
+def _child(ppid: int, role: str) -> int | None:
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{d}/stat").read_text()
+            argv = Path(f"/proc/{d}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == ppid and argv[1:4] == [b"-m", b"hil", role.encode()]:
+            return int(d)
+    return None
+
+
+@pytest.mark.parametrize("victim", ["plant", "firmware"])
+def test_a_node_killed_mid_run_leaves_a_trace_with_truth_and_internals(victim, tmp_path):
+    doc = yaml.safe_load(GOLDEN.read_text())
+    doc["duration_s"] = 3.0  # long enough to be killed in the middle (lockstep: 3000 ticks)
+    cfg = tmp_path / "long.yaml"
+    cfg.write_text(yaml.safe_dump(doc))
+    out = tmp_path / "run"
+    err = (tmp_path / "stderr").open("wb")
+    proc = subprocess.Popen([sys.executable, "-m", "hil", "run", str(cfg), "--mode", "lockstep", "--transport", "local",
+                             "--out", str(out)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err)  # fmt: skip
+    spool, field = (out / PLANT_SPOOL, "t_ns") if victim == "plant" else (out / FIRMWARE_SPOOL, "k")
+    try:
+        # wait for the victim to have spooled a good part of the run (about a sixth), then a little more
+        deadline = time.monotonic() + 300
+        while _rows(spool, field) < 500 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        seen = _rows(spool, field)
+        while _rows(spool, field) <= seen and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        pid = _child(proc.pid, victim)
+        assert pid is not None and proc.poll() is None, (tmp_path / "stderr").read_text()
+        os.kill(pid, signal.SIGKILL)
+        proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        err.close()
+    stderr = (tmp_path / "stderr").read_text()
+    assert proc.returncode == 1 and f"the {victim} process failed (killed by SIGKILL)" in stderr, stderr
+
+    tr = read_trace(out / "trace.mcap")
+    assert tr.complete  # the recorder outlived the node and finalized the trace
+    truth, internals = tr.topic(sc.TRUTH), tr.topic(sc.INTERNALS)
+    timing = tr.topic(sc.timing_topic("firmware"))
+    P, F = results.read_spool(out / PLANT_SPOOL), results.read_spool(out / FIRMWARE_SPOOL)
+    # what the victim spooled before the kill reached the trace, up to its last flush (the survivor
+    # was stopped by the launcher and flushed everything): the trace is a prefix of the spools
+    n_victim = len(truth) if victim == "plant" else len(internals)
+    assert seen <= n_victim <= _rows(spool, field) < 3000
+    assert 0 < len(truth) <= P["t_ns"].size and 0 < len(internals) == len(timing) <= F["k"].size
+    if victim == "plant":
+        assert len(internals) == F["k"].size  # the firmware was stopped, not killed
+    else:
+        assert len(truth) == P["t_ns"].size
+    assert [t for t, _ in truth] == P["t_ns"][: len(truth)].tolist()
+    assert [p["theta"] for _, p in truth] == P["q"][: len(truth)].tolist()
+    assert [p["k"] for _, p in internals] == F["k"][: len(internals)].tolist()
+    assert [p["torque_counts"] for _, p in internals] == F["cmd"][: len(internals)].tolist()
+    assert [t for t, _ in internals] == F["t_ns"][: len(internals)].tolist()
+    events = [p["text"] for _, p in tr.topic(sc.EVENT)]
+    assert any(f"the {victim} process failed (killed by SIGKILL)" in e for e in events), events
