@@ -249,10 +249,16 @@ class TruthSeries:
         self.lam = cfg.firmware.get("lam", 1.0)
         self.error_norm = scheme_of(cfg).error_norm
 
+    BLOCK = 1 << 16  # rows evaluated at once: a long run's reference never exists as Python lists in full
+
     def __call__(self, t: np.ndarray, q: np.ndarray, dq: np.ndarray) -> dict[str, np.ndarray]:
-        ref = [self.traj.eval(x * 1e-9) for x in t.tolist()]
-        qd = np.asarray([r[0] for r in ref], dtype=float).reshape(-1, self.n)
-        dqd = np.asarray([r[1] for r in ref], dtype=float).reshape(-1, self.n)
+        qd = np.empty((len(t), self.n), dtype=float)
+        dqd = np.empty((len(t), self.n), dtype=float)
+        ev = self.traj.eval
+        for lo in range(0, len(t), self.BLOCK):
+            ref = [ev(x * 1e-9) for x in t[lo : lo + self.BLOCK].tolist()]
+            qd[lo : lo + len(ref)] = np.asarray([r[0] for r in ref], dtype=float).reshape(-1, self.n)
+            dqd[lo : lo + len(ref)] = np.asarray([r[1] for r in ref], dtype=float).reshape(-1, self.n)
         return {"q_d": qd, "dq_d": dqd, "error_norm": self.error_norm(q - qd, dq - dqd, self.lam),
                 "error_velocity_norm": np.linalg.norm(dq - dqd, axis=1)}  # fmt: skip
 

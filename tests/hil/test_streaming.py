@@ -112,8 +112,11 @@ def test_truth_columns_are_row_wise(tmp_path):
     whole = ref(t, q, dq)
     cuts = [0, 1, 37, 38, 150, 200]
     parts = [ref(t[a:b], q[a:b], dq[a:b]) for a, b in zip(cuts, cuts[1:])]
+    blocked = results.TruthSeries(cfg)
+    blocked.BLOCK = 7  # the reference evaluated in blocks (long runs) is the same too
     for key, v in whole.items():
         assert np.array_equal(np.concatenate([p[key] for p in parts]), v), key
+        assert np.array_equal(blocked(t, q, dq)[key], v), key
     # and an independent evaluation: the reference of the cosine trajectory, the Ch.5 state error norm
     w = 2 * np.pi / 6.0
     qd = np.array([0.0, -1.0]) + np.array([-0.5, -0.5]) * np.cos(w * t[:, None] * 1e-9)

@@ -1,0 +1,174 @@
+"""Memory of a long real-time run: the RSS of every process of `hil run`, sampled from /proc (not a test).
+
+    python -m tools.bench.bench_rss                          # ch5_fig5_4, 600 s real time, local bus
+    python -m tools.bench.bench_rss --duration 120 --every 5 --json
+    python -m tools.bench.bench_rss --config examples/ch6_case_ii.yaml --duration 60
+    python -m tools.bench.bench_rss --duration 120 --root /tmp/base   # a baseline: another checkout's `hil`
+
+Runs `hil run CONFIG --mode realtime --transport local` (the config's duration replaced by --duration,
+everything else as shipped) and samples VmRSS of the launcher and of each of its children (bus hub,
+recorder, plant, firmware) every --every seconds from /proc/PID/status. Sampling starts once both nodes exist;
+per process it reports the first sample, the RSS at "start" (the first sample --warmup seconds later:
+start-up, the design and the first trace chunks are behind it), at "end" (the last sample while the firmware
+ran), the growth end - start (also per minute), the peak and the last sample (the launcher's last one is
+its end-of-run summary: it reads the whole logs back, which takes memory in proportion to the run). With live streaming (hil.recording.live) the nodes keep no per-sample history in memory, so their
+growth should be about zero; before, the nodes' in-memory logs grew with the run (about 0.5 KB per
+ground-truth sample). It also prints the run's verdict, the trace size and the side-channel drops.
+
+--json prints one JSON document on stdout; the table and progress go to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[2]
+ROLES = {b"plant": "plant", b"firmware": "firmware", b"recorder": "recorder", b"hil.transports.localbus": "bus hub"}
+
+
+def _rss_kb(pid: int) -> int | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+def _children(ppid: int) -> dict[int, str]:
+    """pid -> role of the launcher's direct children."""
+    out = {}
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{d}/stat").read_text()
+            argv = Path(f"/proc/{d}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) != ppid:
+            continue
+        role = next((r for a in argv[1:4] for k, r in ROLES.items() if a == k), None)
+        if role:
+            out[int(d)] = role
+    return out
+
+
+def _config_path(name: str) -> Path:
+    p = Path(name)
+    if p.exists():
+        return p
+    shipped = ROOT / "hil" / "examples" / (name if name.endswith(".yaml") else name + ".yaml")
+    if shipped.exists():
+        return shipped
+    raise SystemExit(f"bench_rss: no config {name!r} (a path or a shipped example name)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", default="ch5_fig5_4", help="a config path or a shipped example (default ch5_fig5_4)")
+    ap.add_argument("--duration", type=float, default=600.0, help="run length, seconds of real time (default 600)")
+    ap.add_argument("--every", type=float, default=5.0, help="sampling interval, seconds (default 5)")
+    ap.add_argument("--warmup", type=float, default=10.0, help="start = the first sample this long after both nodes "
+                    "appeared (their start-up, the recorder's first chunks; default 10 s)")
+    ap.add_argument("--out", help="the run's output directory (default: a temporary one, removed)")
+    ap.add_argument("--root", default=str(ROOT), help="the checkout whose `hil` runs (default this one; e.g. an "
+                    "exported older commit, for a baseline)")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+
+    doc = yaml.safe_load(_config_path(args.config).read_text())
+    doc["duration_s"] = float(args.duration)
+    tmp = tempfile.TemporaryDirectory(prefix="bench-rss-")
+    cfg = Path(tmp.name) / "bench_rss.yaml"
+    cfg.write_text(yaml.safe_dump(doc))
+    out = Path(args.out) if args.out else Path(tmp.name) / "run"
+    cmd = [sys.executable, "-m", "hil", "run", str(cfg), "--mode", "realtime", "--transport", "local", "--out", str(out),
+           "--json"]  # fmt: skip
+    print(f"bench_rss: {' '.join(cmd[1:])}", file=sys.stderr, flush=True)
+    t0 = time.monotonic()
+    summary_file = (Path(tmp.name) / "summary.out").open("w+b")  # a file, not a pipe: --json may exceed a pipe buffer
+    proc = subprocess.Popen(cmd, stdout=summary_file, stderr=subprocess.DEVNULL, cwd=args.root)
+    samples: dict[str, list[tuple[float, int]]] = {}
+    ticking_at = nodes_seen_at = None
+    try:
+        while proc.poll() is None:
+            now = time.monotonic() - t0
+            pids = {proc.pid: "launcher", **_children(proc.pid)}
+            if ticking_at is None and {"plant", "firmware"} <= set(pids.values()):
+                ticking_at = now
+            if ticking_at is not None:
+                if "firmware" in pids.values():
+                    nodes_seen_at = now
+                for pid, role in pids.items():
+                    kb = _rss_kb(pid)
+                    if kb is not None:
+                        samples.setdefault(role, []).append((now, kb))
+                line = ", ".join(f"{r} {s[-1][1] / 1024:.1f}" for r, s in samples.items())
+                print(f"  t={now:6.1f} s  RSS MiB: {line}", file=sys.stderr, flush=True)
+            try:
+                proc.wait(timeout=args.every)
+            except subprocess.TimeoutExpired:
+                pass
+        summary_file.seek(0)
+        stdout = summary_file.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    wall = time.monotonic() - t0
+    try:
+        summary = json.loads(stdout)
+    except json.JSONDecodeError:
+        summary = {}
+    procs = {}
+    for role, s in samples.items():
+        first = s[0][1]
+        warm = [x for x in s if x[0] >= ticking_at + args.warmup] or s[-1:]
+        during = [x for x in s if x[0] <= nodes_seen_at] or s[-1:]  # while the firmware ran
+        (ta, a), (tb, b) = warm[0], during[-1]
+        minutes = (tb - ta) / 60.0
+        procs[role] = {"samples": len(s), "first_mib": first / 1024, "start_mib": a / 1024, "end_mib": b / 1024, "peak_mib": max(v for _, v in s) / 1024,
+                       "last_mib": s[-1][1] / 1024,
+                       "growth_mib": (b - a) / 1024, "growth_mib_per_min": (b - a) / 1024 / minutes if minutes > 0 else None,
+                       "sampled_s": [round(ta, 1), round(tb, 1)]}  # fmt: skip
+    trace = out / "trace.mcap"
+    res = {"config": args.config, "root": args.root, "duration_s": args.duration, "every_s": args.every, "wall_s": wall,
+           "exit_status": proc.returncode, "verdict": summary.get("verdict"),
+           "ticks_executed": (summary.get("run") or {}).get("ticks_executed"),
+           "trace_mib": trace.stat().st_size / 2**20 if trace.exists() else None, "processes": procs,
+           "machine": {"cpus": os.cpu_count(), "kernel": os.uname().release, "load_avg": os.getloadavg()}}  # fmt: skip
+    try:
+        from hil.recording import read_trace
+
+        meta = read_trace(trace, topics=set()).metadata
+        res["side_channel"] = {k: json.loads(v) for k, v in meta.get("side_channel", {}).items()}
+    except Exception as e:  # noqa: BLE001 - the report stays useful without it
+        res["side_channel"] = f"unreadable: {e}"
+    print(f"{'process':10s} {'start MiB':>10s} {'end MiB':>10s} {'growth MiB':>11s} {'MiB/min':>8s} {'peak MiB':>10s} "
+          f"{'last MiB':>9s}", file=sys.stderr)  # fmt: skip
+    for role, p in procs.items():
+        g = p["growth_mib_per_min"]
+        print(f"{role:10s} {p['start_mib']:10.1f} {p['end_mib']:10.1f} {p['growth_mib']:11.2f} "
+              f"{'-' if g is None else f'{g:8.3f}':>8s} {p['peak_mib']:10.1f} {p['last_mib']:9.1f}", file=sys.stderr)  # fmt: skip
+    print(f"verdict {res['verdict']}, exit {proc.returncode}, wall {wall:.1f} s, trace {res['trace_mib']} MiB, "
+          f"side channel {res['side_channel']}", file=sys.stderr)  # fmt: skip
+    if args.json:
+        print(json.dumps(res, indent=2, default=str))
+    summary_file.close()
+    tmp.cleanup()
+    return 0 if proc.returncode == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
