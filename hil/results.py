@@ -173,6 +173,7 @@ class Spool:
         self.fields: dict[str, dict[str, Any]] = {}
         self._fds: dict[str, int] = {}
         self.rows: dict[str, int] = {}
+        self.closed = False
         self._write_header()
 
     def _write_header(self) -> None:
@@ -181,6 +182,8 @@ class Spool:
         os.replace(tmp, self.dir / SPOOL_HEADER)
 
     def append(self, name: str, values, dtype) -> None:
+        if self.closed:
+            raise ValueError(f"{self.dir}: the spool is closed")
         a = np.ascontiguousarray(values, dtype=np.dtype(dtype).newbyteorder("<"))
         fd = self._fds.get(name)
         if fd is None:
@@ -196,6 +199,7 @@ class Spool:
         for fd in self._fds.values():
             os.close(fd)
         self._fds.clear()
+        self.closed = True
 
 
 def read_spool(directory: str | Path, kind: str | None = None) -> dict[str, np.ndarray]:

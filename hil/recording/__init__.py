@@ -6,6 +6,8 @@
     BusRunRecording.start(out_dir, cfg, ...)       the recorder process around a `hil run` (see `bus_run`)
     hil recorder ...                               the recorder process itself (see `recorder`)
     SideChannel(path)                              non-blocking telemetry client for the nodes
+    live.PlantStream / live.FirmwareStream         the nodes' channels streamed while a bus run goes, and
+                                                   their log arrays spooled (flat memory; see `live`)
 
 Channel list and payloads: `hil.recording.schemas`.
 """

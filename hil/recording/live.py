@@ -4,7 +4,7 @@
     ...                                     # the loop: after each actuation / at the end of each tick
     stream.maybe_flush(t_ns)                # cheap unless FLUSH_NS of run time passed since the last flush
     ...
-    log = stream.close_log(PlantLog, **scalars)   # final flush, the side channel closed, the log read back
+    stream.save(out / "plant.log.npz", PlantLog, scalars)   # final flush, the log's footer, side channel closed
 
 Each flush takes what the node recorded since the last one (the GroundTruth sink, the FirmwareCore's
 logs, the node's timing arrays), appends it to the node's `hil.results.Spool` (so the node's memory does
@@ -14,8 +14,9 @@ the recorder cannot take is dropped and counted, never waited for). The payloads
 trace equals `hil simulate`'s; a node killed with SIGKILL leaves a trace with its channels up to its
 last flush (at most FLUSH_NS of run time old, plus what the side channel's backlog still held).
 
-Channels: the plant streams /plant/truth (every GroundTruth sample: plant.record_decimation thins it,
-default 1, as in `hil simulate`'s trace); the firmware streams /firmware/internals and
+Channels: the plant streams /plant/truth (the GroundTruth samples, which plant.record_decimation thins,
+thinned again by `truth_decimation_for`: lockstep none, as in `hil simulate`'s trace; real time one per
+lower-loop period by default; the trace's metadata ``plant_stream`` says the total); the firmware streams /firmware/internals and
 /timing/firmware (lockstep: the lockstep model of `from_run.lockstep_timing`; real time: the measured
 per-cycle lateness, overrun count, missed feedback and compute time; the per-tick sensor-to-actuation
 latency needs the plant's stamps and is in the summary's `timing` section only).
@@ -34,20 +35,42 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import HilError
 from ..nodes import TELEMETRY_KEYS
-from ..results import Spool, TruthSeries, read_spool
+from ..results import Spool, TruthSeries, read_spool, save_spooled
 from . import schemas as sc
 from .from_run import _INTERNALS, _TRUTH
 from .side import SideChannel, SideChannelError
 from .writer import _finite
 
 SIDE_ENV = "HIL_SIDE_SOCKET"
+TRUTH_DECIMATION_ENV = "HIL_TRACE_TRUTH_DECIMATION"  # override of `truth_decimation_for` (until a config key exists)
 PLANT_SPOOL = "plant.log.d"  # next to the footers plant.log.npz / firmware.log.npz (hil.runtime.common)
 FIRMWARE_SPOOL = "firmware.log.d"
 FLUSH_NS = 5_000_000  # run time between flushes: a few ticks, so one flush is a few hundred microseconds of work
 
 _TRUTH_COLS = {key: name for name, key in _TRUTH}  # ts key -> trace field
 _INTERNAL_COLS = {key[3:]: name for name, key in _INTERNALS}  # telemetry key -> trace field
+
+
+def truth_decimation_for(cfg, mode: str) -> int:
+    """Every how many GroundTruth samples /plant/truth streams live (the spool, hence the summary, keeps all):
+    lockstep 1 (the trace equals `hil simulate`'s); real time one sample per lower-loop period (the
+    sub-steps per period; at 0.1 ms sub-steps and 1 ms ticks, 10), because a recorder writing every
+    sub-step live (10-12k messages/s, ~80 us each on a loaded 2-CPU VM) cannot keep up with the frames as
+    well. $HIL_TRACE_TRUTH_DECIMATION (an integer >= 1) overrides both."""
+    env = os.environ.get(TRUTH_DECIMATION_ENV)
+    if env:
+        try:
+            d = int(env)
+        except ValueError:
+            d = 0
+        if d < 1:
+            raise HilError(f"${TRUTH_DECIMATION_ENV}: an integer >= 1, got {env!r}")
+        return d
+    if mode == "lockstep":
+        return 1
+    return max(1, cfg.lower_period_ns // (cfg.plant.substep_ns * cfg.plant.record_decimation))
 
 
 def side_of(name: str, path: str | None = None) -> SideChannel | None:
@@ -84,12 +107,21 @@ class _Stream:
         raise NotImplementedError
 
     def close(self) -> tuple[int, int]:
-        """Final flush; closes the side channel (its backlog may wait now: this is after the loop)."""
+        """Final flush (unless the spool was closed: its log is saved), then the side channel is closed (its
+        backlog may wait now: this is after the loop). Returns the side channel's (sent, dropped)."""
         if self.closed:
             return 0, 0
-        self.flush()
+        if not self.spool.closed:
+            self.flush()
         self.closed = True
         return self.side.close() if self.side is not None else (0, 0)
+
+    def save(self, path: Path, kind: type, scalars: dict[str, Any]) -> None:
+        """The node's end: a final flush, the log's footer (so a node killed while the side channel's
+        backlog drains still leaves its log), then the side channel closed."""
+        self.flush()
+        save_spooled(path, kind, self.spool, scalars)
+        self.close()
 
     def arrays(self) -> dict[str, np.ndarray]:
         return read_spool(self.spool.dir, self.spool.kind)
@@ -99,8 +131,18 @@ class PlantStream(_Stream):
     """/plant/truth, and the plant log's arrays (truth, SYNC arrival and actuation stamps)."""
 
     def __init__(self, cfg, truth, spool_dir: Path, side: SideChannel | None, *, sync_rx: array, apply_wall: array,
-                 flush_ns: int = FLUSH_NS) -> None:  # fmt: skip
+                 applied_t: list | None = None, truth_decimation: int = 1, flush_ns: int = FLUSH_NS) -> None:  # fmt: skip
+        """applied_t: PlantCore.applied_t (no log field: only emptied at each flush, it grows by one int per
+        command). truth_decimation: every how many samples go to the trace (`truth_decimation_for`)."""
         super().__init__(spool_dir, "PlantLog", side, flush_ns)
+        if truth_decimation < 1:
+            raise ValueError(f"truth_decimation must be >= 1, got {truth_decimation}")
+        self.decimation = int(truth_decimation)
+        self._seen = 0  # samples so far: the decimation phase carries across flushes (0, d, 2d, ...)
+        if side is not None:  # before the loop: may wait briefly
+            side.metadata("plant_stream", {"truth_decimation": str(cfg.plant.record_decimation * self.decimation),
+                                           "flush_ns": str(self.flush_ns)})  # fmt: skip
+        self.applied_t = applied_t
         self.truth = truth
         self.n = cfg.n
         self.ref = TruthSeries(cfg)
@@ -119,9 +161,17 @@ class PlantStream(_Stream):
         sp.append("u", u, float)
         sp.append("sync_rx_mono", _take(self.sync_rx), np.int64)
         sp.append("apply_mono", _take(self.apply_wall), np.int64)
+        if self.applied_t is not None:
+            self.applied_t.clear()
         side = self.side
-        if side is None or not t.size:
+        m = t.size
+        first = (-self._seen) % self.decimation  # the first index of this chunk on the decimation grid
+        self._seen += m
+        if side is None or first >= m:
             return
+        if self.decimation > 1:
+            sel = slice(first, None, self.decimation)
+            t, q, dq, u = t[sel], q[sel], dq[sel], u[sel]
         cols = {"q": q, "dq": dq, "u_applied": u, **self.ref(t, q, dq)}
         names = [_TRUTH_COLS[k] for k in cols]
         rows = zip(*(v.tolist() for v in cols.values()))

@@ -255,10 +255,7 @@ class FirmwareNode:
 
     def save_log(self, path: Path) -> None:
         """Final flush, then the log's footer (the arrays stay in the spool)."""
-        from .. import results
-
-        self.stream.close()
-        results.save_spooled(path, FirmwareLog, self.stream.spool, self.scalars())
+        self.stream.save(path, FirmwareLog, self.scalars())
 
 
 def _i64(a):

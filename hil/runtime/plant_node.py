@@ -69,10 +69,11 @@ class PlantNode:
         self.stopped = False
         self.interrupted = False  # stopped by a signal, not by an NMT stop
         # live: truth to the recorder and the log's arrays to a spool as the run goes (flat memory)
-        from ..recording.live import PLANT_SPOOL, PlantStream, side_of
+        from ..recording.live import PLANT_SPOOL, PlantStream, side_of, truth_decimation_for
 
         self.stream = PlantStream(cfg, self.truth, out / PLANT_SPOOL, side_of("plant"), sync_rx=self.sync_rx,
-                                  apply_wall=self.apply_wall)  # fmt: skip
+                                  apply_wall=self.apply_wall, applied_t=self.core.applied_t,
+                                  truth_decimation=truth_decimation_for(cfg, mode))  # fmt: skip
 
     # --- helpers
 
@@ -215,10 +216,7 @@ class PlantNode:
 
     def save_log(self, path: Path) -> None:
         """Final flush, then the log's footer (the arrays stay in the spool)."""
-        from .. import results
-
-        self.stream.close()
-        results.save_spooled(path, PlantLog, self.stream.spool, self.scalars())
+        self.stream.save(path, PlantLog, self.scalars())
 
 
 def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, ready_fd: int | None,

@@ -146,6 +146,71 @@ def test_plant_stream_without_recorder_spools_and_clears(tmp_path):
     assert a["q"][:, 0].tolist() == [0.1 * i for i in range(10)] and a["u"].tolist() == [[1.0, 2.0]] * 10
 
 
+class _Sink:
+    """Collects what a stream sends (the SideChannel interface)."""
+
+    def __init__(self) -> None:
+        self.msgs: list[tuple[str, int, dict]] = []
+        self.meta: dict[str, dict] = {}
+        self.closed = False
+
+    def send(self, topic, t, payload):
+        self.msgs.append((topic, t, dict(payload)))
+
+    def flush(self):
+        pass
+
+    def metadata(self, name, values):
+        self.meta[name] = values
+        return True
+
+    def close(self):
+        self.closed = True
+        return len(self.msgs), 0
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(1, 4), st.lists(st.integers(0, 9), min_size=1, max_size=10))
+def test_plant_stream_decimates_the_live_truth_on_one_grid_across_flushes(tmp_path_factory, d, chunks):
+    from hil import config
+    from hil.recording.live import PlantStream
+
+    cfg = config.load(GOLDEN)
+    truth, sink = GroundTruth(1), _Sink()
+    s = PlantStream(cfg, truth, tmp_path_factory.mktemp("p") / "p.d", sink, sync_rx=array("q"), apply_wall=array("q"),
+                    truth_decimation=d)  # fmt: skip
+    i = 0
+    for n in chunks:
+        for _ in range(n):
+            truth(i * 1000, [0.001 * i, -1.0], [0.0, 0.01 * i], [1.0, -1.0])
+            i += 1
+        s.flush()
+    s.close()
+    assert sink.closed and sink.meta["plant_stream"]["truth_decimation"] == str(cfg.plant.record_decimation * d)
+    a = s.arrays()
+    assert a["t_ns"].tolist() == [j * 1000 for j in range(i)]  # the spool keeps every sample
+    want = results.TruthSeries(cfg)(a["t_ns"][::d], a["q"][::d], a["dq"][::d])
+    assert [t for _, t, _ in sink.msgs] == a["t_ns"][::d].tolist() and {m[0] for m in sink.msgs} <= {sc.TRUTH}
+    assert [p["theta"] for *_, p in sink.msgs] == a["q"][::d].tolist()
+    assert [p["error_norm"] for *_, p in sink.msgs] == want["error_norm"].tolist()
+
+
+def test_truth_decimation_defaults_and_override(monkeypatch):
+    from hil import config
+    from hil.recording.live import TRUTH_DECIMATION_ENV, truth_decimation_for
+
+    cfg = config.load(GOLDEN)  # 1 ms ticks, 0.1 ms sub-steps, record_decimation 10
+    monkeypatch.delenv(TRUTH_DECIMATION_ENV, raising=False)
+    assert truth_decimation_for(cfg, "lockstep") == 1 and truth_decimation_for(cfg, "realtime") == 1
+    cfg = cfg.with_overrides({"plant.record_decimation": 1})
+    assert truth_decimation_for(cfg, "realtime") == 10
+    monkeypatch.setenv(TRUTH_DECIMATION_ENV, "3")
+    assert truth_decimation_for(cfg, "lockstep") == truth_decimation_for(cfg, "realtime") == 3
+    monkeypatch.setenv(TRUTH_DECIMATION_ENV, "0")
+    with pytest.raises(results.HilError, match=TRUTH_DECIMATION_ENV):
+        truth_decimation_for(cfg, "realtime")
+
+
 # --- a node killed mid-run -----------------------------------------------------------------------------
 
 

@@ -108,13 +108,15 @@ def main(argv: list[str] | None = None) -> int:
             if ticking_at is None and {"plant", "firmware"} <= set(pids.values()):
                 ticking_at = now
             if ticking_at is not None:
-                if "firmware" in pids.values():
-                    nodes_seen_at = now
+                live = {}
                 for pid, role in pids.items():
-                    kb = _rss_kb(pid)
+                    kb = _rss_kb(pid)  # None: gone (or a zombie, not reaped yet)
                     if kb is not None:
                         samples.setdefault(role, []).append((now, kb))
-                line = ", ".join(f"{r} {s[-1][1] / 1024:.1f}" for r, s in samples.items())
+                        live[role] = kb
+                if "firmware" in live:
+                    nodes_seen_at = now
+                line = ", ".join(f"{r} {kb / 1024:.1f}" for r, kb in live.items())
                 print(f"  t={now:6.1f} s  RSS MiB: {line}", file=sys.stderr, flush=True)
             try:
                 proc.wait(timeout=args.every)
