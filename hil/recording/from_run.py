@@ -63,10 +63,20 @@ def lockstep_timing(cfg, ts: dict[str, np.ndarray]) -> list[dict[str, Any]]:
 
 def channel_events(cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | None, *,
                    timing: Iterable[dict[str, Any]] | None = None, timing_loop: str = "firmware",
-                   truth_decimation: int = 1) -> Iterator[tuple[int, int, str, dict[str, Any]]]:  # fmt: skip
+                   truth_decimation: int = 1,
+                   topics: set[str] | None = None) -> Iterator[tuple[int, int, str, dict[str, Any]]]:  # fmt: skip
     """(log_time, order, topic, payload) of /plant/truth, /firmware/internals, /timing/<loop>, /run/summary,
     sorted by (log_time, order). `timing`: per-cycle dicts with "t_ns" (the cycle's log_time) plus the
-    hil.timing.Cycle fields; None = the lockstep model."""
+    hil.timing.Cycle fields; None = the lockstep model. `topics`: only these (None: all); the others are
+    not even built (a long run's truth as Python lists takes gigabytes)."""
+    if topics is not None and topics <= {sc.SUMMARY}:  # a bus run whose nodes streamed the rest live
+        if sc.SUMMARY in topics and summary is not None:
+            yield _end_ns(cfg, summary), P_SUMMARY, sc.SUMMARY, {k: v for k, v in _finite(summary).items() if k != "design"}
+        return
+    if topics is not None:
+        yield from (e for e in channel_events(cfg, ts, summary, timing=timing, timing_loop=timing_loop,
+                                              truth_decimation=truth_decimation) if e[2] in topics)  # fmt: skip
+        return
     if truth_decimation < 1:
         raise ValueError(f"truth_decimation must be >= 1, got {truth_decimation}")
     summary = _finite(summary) if summary is not None else None
@@ -138,9 +148,7 @@ def send_run_channels(sink, cfg, ts: dict[str, np.ndarray], summary: dict[str, A
     put = sink.send if hasattr(sink, "send") else sink.write
     n = 0
     for t, _order, topic, payload in channel_events(cfg, ts, summary, timing=timing, timing_loop=timing_loop,
-                                                    truth_decimation=truth_decimation):
-        if topics is not None and topic not in topics:
-            continue
+                                                    truth_decimation=truth_decimation, topics=topics):  # fmt: skip
         put(topic, t + time_offset_ns, payload)
         n += 1
     if attachments and summary is not None and hasattr(sink, "attach"):

@@ -132,3 +132,12 @@ def test_layout_and_scaling_of_a_config(sim):
     sc_ = scaling_for_config(sim.cfg)
     assert sc_.counts_per_rev == (16777216.0, 16777216.0)
     assert math.isclose(sc_.torque_unit_nm[0], 1e-5)
+
+
+def test_channel_events_of_some_topics_are_those_of_all_filtered(sim):
+    """A bus run whose nodes streamed live sends only the summary (topics={SUMMARY}), without building the rest."""
+    every = list(channel_events(sim.cfg, sim.ts, sim.summary))
+    for topics in ({sc.SUMMARY}, {sc.TRUTH}, {sc.INTERNALS, sc.SUMMARY}, set()):
+        assert list(channel_events(sim.cfg, sim.ts, sim.summary, topics=topics)) == [e for e in every if e[2] in topics]
+    # nothing but the summary is touched: time series without any column still give it
+    assert [e[2] for e in channel_events(sim.cfg, {}, sim.summary, topics={sc.SUMMARY})] == [sc.SUMMARY]
