@@ -3,6 +3,7 @@
     stream = PlantStream(cfg, truth, out / "plant.log.d", side_path, sync_rx=..., apply_wall=...)
     ...                                     # the loop: after each actuation / at the end of each tick
     stream.maybe_flush(t_ns)                # cheap unless FLUSH_NS of run time passed since the last flush
+                                            # (the plant: stream.after_frame(t_ns, actuated))
     ...
     stream.save(out / "plant.log.npz", PlantLog, scalars)   # final flush, the log's footer, side channel closed
 
@@ -47,6 +48,7 @@ SIDE_ENV = "HIL_SIDE_SOCKET"
 TRUTH_DECIMATION_ENV = "HIL_TRACE_TRUTH_DECIMATION"  # override of `truth_decimation_for` (until a config key exists)
 PLANT_SPOOL = "plant.log.d"  # next to the footers plant.log.npz / firmware.log.npz (hil.runtime.common)
 FIRMWARE_SPOOL = "firmware.log.d"
+STALL_FLUSHES = 20  # the plant flushes without an actuation after this many flush intervals
 FLUSH_NS = 5_000_000  # run time between flushes: a few ticks, so one flush is a few hundred microseconds of work
 
 _TRUTH_COLS = {key: name for name, key in _TRUTH}  # ts key -> trace field
@@ -147,6 +149,14 @@ class PlantStream(_Stream):
         self.n = cfg.n
         self.ref = TruthSeries(cfg)
         self.sync_rx, self.apply_wall = sync_rx, apply_wall
+
+    def after_frame(self, t_ns: int, actuated: bool) -> None:
+        """The plant's call after each frame: flush after an actuation (the next SYNC is a period away) once
+        FLUSH_NS passed; after any frame once STALL_FLUSHES intervals passed without one (no commands
+        coming: the memory stays bounded all the same)."""
+        if t_ns >= self.next_ns and (actuated or t_ns >= self.next_ns + STALL_FLUSHES * self.flush_ns):
+            self.flush()
+            self.next_ns = t_ns + self.flush_ns
 
     def flush(self) -> None:
         t, q, dq, u = self.truth.drain()

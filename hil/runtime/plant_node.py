@@ -192,8 +192,7 @@ class PlantNode:
             if msg is not None:
                 last_frame = time.monotonic()
                 self.on_frame(msg)
-                if msg.arbitration_id in self.command_ids:  # after actuation: the SYNC is a period away
-                    self.stream.maybe_flush(self.core.t_ns)
+                self.stream.after_frame(self.core.t_ns, msg.arbitration_id in self.command_ids)
         self.finish()
 
     def finish(self) -> None:

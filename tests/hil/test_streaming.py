@@ -146,6 +146,28 @@ def test_plant_stream_without_recorder_spools_and_clears(tmp_path):
     assert a["q"][:, 0].tolist() == [0.1 * i for i in range(10)] and a["u"].tolist() == [[1.0, 2.0]] * 10
 
 
+def test_plant_flushes_after_actuation_or_when_commands_stall(tmp_path):
+    from hil import config
+    from hil.recording.live import FLUSH_NS, STALL_FLUSHES, PlantStream
+
+    cfg = config.load(GOLDEN)
+    truth = GroundTruth(1)
+    s = PlantStream(cfg, truth, tmp_path / "p.d", None, sync_rx=array("q"), apply_wall=array("q"))
+    s.next_ns = FLUSH_NS
+    truth(0, [0.0, 0.0], [0.0, 0.0], [0.0, 0.0])
+    s.after_frame(FLUSH_NS, actuated=False)  # due, but a SYNC: it waits for the actuation
+    assert len(truth.t_ns) == 1
+    s.after_frame(FLUSH_NS, actuated=True)
+    assert truth.t_ns == [] and s.next_ns == 2 * FLUSH_NS
+    truth(1, [0.0, 0.0], [0.0, 0.0], [0.0, 0.0])
+    s.after_frame(2 * FLUSH_NS + STALL_FLUSHES * FLUSH_NS - 1, actuated=False)
+    assert len(truth.t_ns) == 1
+    s.after_frame(2 * FLUSH_NS + STALL_FLUSHES * FLUSH_NS, actuated=False)  # no command for that long: flush anyway
+    assert truth.t_ns == []
+    s.close()
+    assert s.arrays()["t_ns"].tolist() == [0, 1]
+
+
 class _Sink:
     """Collects what a stream sends (the SideChannel interface)."""
 
