@@ -110,6 +110,10 @@ class FirmwareNode:
         self.last_pos: tuple[int, tuple[int, ...]] | None = None
         self.spin = False  # real time under SCHED_FIFO: poll for the TPDOs right after the SYNC
         self.timeline = None  # lockstep with timing models: the hil.schedule.Timeline of the run
+        # live: internals and timing to the recorder, the log's arrays to a spool as the run goes (flat memory)
+        from ..recording.live import FIRMWARE_SPOOL, FirmwareStream, side_of
+
+        self.stream = FirmwareStream(cfg, self, out / FIRMWARE_SPOOL, side_of("firmware"))
 
     def wait_for_drives(self, timeout_s: float) -> bool:
         """True once every drive's heartbeat was seen; False if stopped meanwhile (nothing to report)."""
@@ -401,6 +405,7 @@ class FirmwareNode:
             cmd = self._step(k, t)
             _t_release, msgs = self.frames.release(k, cmd)
             self._send(msgs)
+            self.stream.maybe_flush(t)
 
     def run_lockstep_timeline(self, timeout_s: float) -> None:
         """Lockstep with the timing models: `hil.schedule.Timeline` decides every instant (the same
@@ -479,6 +484,7 @@ class FirmwareNode:
             cmd = self._step(k, t)
             ticker.clock.advance_to(start + s.release_instant(k, t))  # the modelled computation delay, if any
             self._send(lay.encode_command(cmd))
+            self.stream.maybe_flush(t)
 
     def _realtime_fault(self, t: int, kind: str) -> None:
         """Real time, best effort: kill = SIGKILL now; stall = sleep its length; SYNC loss = no SYNC this tick."""
@@ -520,16 +526,28 @@ class FirmwareNode:
         except can.CanError:
             pass  # the bus is gone (hub stopped): nothing to stop
 
+    def scalars(self) -> dict:
+        """The log's fields that are not spooled: counts, anomalies (with injected faults) and their events,
+        and the modelled schedule of a lockstep run with timing models."""
+        out = {"ticks_planned": self.n_ticks, "overruns": self.overruns, "missed_feedback": self.missed_feedback,
+               "stale_feedback": self.stale_feedback,
+               "anomalies": {**self.anomalies.counts(self.bus), **self.faults.anomaly_counts()},
+               **self.anomalies.arrays()}  # fmt: skip
+        if self.timeline is not None:
+            out.update(schedule=self.timeline.records.arrays(), timing_model=self.timeline.facts())
+        return out
+
     def log(self) -> FirmwareLog:
-        return FirmwareLog.of(
-            self.core, ticks_planned=self.n_ticks, tick_k=_i64(self.tick_k), sync_tx_mono=_i64(self.sync_tx),
-            lateness_ns=_i64(self.lateness), computed_k=_i64(self.computed_k), compute_lower_ns=_i64(self.compute_lower),
-            compute_upper_ns=_i64(self.compute_upper), overruns=self.overruns, missed_feedback=self.missed_feedback,
-            stale_feedback=self.stale_feedback, anomalies={**self.anomalies.counts(self.bus), **self.faults.anomaly_counts()},
-            **self.anomalies.arrays(),
-            **({} if self.timeline is None else {"schedule": self.timeline.records.arrays(),
-                                                 "timing_model": self.timeline.facts()}),
-        )  # fmt: skip
+        """The whole log (read back from the spool after a final flush)."""
+        self.stream.close()
+        a = self.stream.arrays()
+        tel = {k.split(".", 1)[1]: a.pop(k) for k in list(a) if k.startswith("telemetry.")}
+        tel = {k: v for k, v in tel.items() if len(v) == len(a["k"])}  # as FirmwareLog.of: present in every sample
+        return FirmwareLog(**a, telemetry=tel, **self.scalars())
+
+    def save_log(self, path: Path) -> None:
+        """Final flush, then the log's footer (the arrays stay in the spool)."""
+        self.stream.save(path, FirmwareLog, self.scalars())
 
 
 _LOST = object()  # _recv: a frame this node lost (injected)
@@ -543,8 +561,6 @@ def _i64(a):
 
 def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, ready_fd: int | None,
          cpu: int | None = None, fifo: int | None = None, design: Design | None = None) -> int:  # fmt: skip
-    from .. import results
-
     def stop(node):
         node.signalled = True
         node.stop_requested = True
@@ -554,7 +570,7 @@ def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, rea
     try:
         node.run()
     finally:
-        results.save(out / common.FIRMWARE_LOG, node.log())
+        node.save_log(out / common.FIRMWARE_LOG)
         bus.shutdown()
     if node.drive_stopped and not node.signalled:
         raise DriveStopped(node.drive_stopped)

@@ -107,6 +107,12 @@ class PlantNode:
         self.bus_off_at = (f.at_ns[0] if (f := cfg.faults.node_fault("plant", "bus_off")) else None)
         self.kill_at = (f.at_ns[0] if (f := cfg.faults.node_fault("plant", "kill")) else None)
         self.dead = False  # bus off: neither sends nor receives
+        # live: truth to the recorder and the log's arrays to a spool as the run goes (flat memory)
+        from ..recording.live import PLANT_SPOOL, PlantStream, side_of, truth_decimation_for
+
+        self.stream = PlantStream(cfg, self.truth, out / PLANT_SPOOL, side_of("plant"), sync_rx=self.sync_rx,
+                                  apply_wall=self.apply_wall, applied_t=self.core.applied_t,
+                                  truth_decimation=truth_decimation_for(cfg, mode))  # fmt: skip
 
     # --- helpers
 
@@ -409,6 +415,7 @@ class PlantNode:
             if msg is not None:
                 last_frame = time.monotonic()
                 self.on_frame(msg)
+                self.stream.after_frame(self.core.t_ns, msg.arbitration_id in self.command_ids)
         self.finish()
 
     def finish(self) -> None:
@@ -430,24 +437,33 @@ class PlantNode:
         except can.CanError:
             pass  # the bus is gone: the log still gets saved
 
-    def log(self) -> PlantLog:
+    def scalars(self) -> dict:
+        """The log's fields that are not spooled: counts, anomalies (injected faults, hard stops) and their
+        events, and the plant instants of every sample and actuation (hil twin replays them)."""
         from .firmware_node import _i64
 
-        return PlantLog.of(self.truth, sync_rx_mono=_i64(self.sync_rx), apply_mono=_i64(self.apply_wall),
-                           frames_in=self.frames_in, anomalies={**self.anomalies.counts(self.bus), **self.faults.anomaly_counts(), **self._stops()},
-                           sample_t_ns=_i64(self.sample_t), sample_seq=_i64(self.sample_seq),
-                           applied_t_ns=_i64(self.applied_t), applied_seq=_i64(self.applied_seq),
-                           **self.anomalies.arrays())  # fmt: skip
+        return {"frames_in": self.frames_in,
+                "anomalies": {**self.anomalies.counts(self.bus), **self.faults.anomaly_counts(), **self._stops()},
+                "sample_t_ns": _i64(self.sample_t), "sample_seq": _i64(self.sample_seq),
+                "applied_t_ns": _i64(self.applied_t), "applied_seq": _i64(self.applied_seq),
+                **self.anomalies.arrays()}  # fmt: skip
 
     def _stops(self) -> dict[str, int]:
         """Arrivals at a joint's hard stop, per joint (reported with the plant's bus anomalies)."""
         return {f"hard_stop_joint{j + 1}": n for j, n in enumerate(self.core.stop_events) if n}
 
+    def log(self) -> PlantLog:
+        """The whole log (read back from the spool after a final flush)."""
+        self.stream.close()
+        return PlantLog(**self.stream.arrays(), **self.scalars())
+
+    def save_log(self, path: Path) -> None:
+        """Final flush, then the log's footer (the arrays stay in the spool)."""
+        self.stream.save(path, PlantLog, self.scalars())
+
 
 def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, ready_fd: int | None,
          cpu: int | None = None, fifo: int | None = None) -> int:  # fmt: skip
-    from .. import results
-
     def stop(node):
         node.interrupted = True
         node.stopped = True
@@ -457,6 +473,6 @@ def main(cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, rea
     try:
         node.run()
     finally:
-        results.save(out / common.PLANT_LOG, node.log())
+        node.save_log(out / common.PLANT_LOG)
         bus.shutdown()
     return 0

@@ -1,0 +1,267 @@
+"""Live streaming of a bus node's samples: to the recorder (trace channels) and to the node's log spool.
+
+    stream = PlantStream(cfg, truth, out / "plant.log.d", side_path, sync_rx=..., apply_wall=...)
+    ...                                     # the loop: after each actuation / at the end of each tick
+    stream.maybe_flush(t_ns)                # cheap unless FLUSH_NS of run time passed since the last flush
+                                            # (the plant: stream.after_frame(t_ns, actuated))
+    ...
+    stream.save(out / "plant.log.npz", PlantLog, scalars)   # final flush, the log's footer, side channel closed
+
+Each flush takes what the node recorded since the last one (the GroundTruth sink, the FirmwareCore's
+logs, the node's timing arrays), appends it to the node's `hil.results.Spool` (so the node's memory does
+not grow with the run) and sends it to the recorder over the node's `SideChannel` (non-blocking: what
+the recorder cannot take is dropped and counted, never waited for). The payloads are those of
+`hil.recording.from_run.channel_events` (the same computation, row by row), so a lockstep bus run's
+trace equals `hil simulate`'s; a node killed with SIGKILL leaves a trace with its channels up to its
+last flush (at most FLUSH_NS of run time old, plus what the side channel's backlog still held).
+
+Channels: the plant streams /plant/truth (the GroundTruth samples, which plant.record_decimation thins,
+thinned again by `truth_decimation_for`: lockstep none, as in `hil simulate`'s trace; real time one per
+lower-loop period by default; the trace's metadata ``plant_stream`` says the total); the firmware streams /firmware/internals and
+/timing/firmware (lockstep: the lockstep model of `from_run.lockstep_timing`; real time: the measured
+per-cycle lateness, overrun count, missed feedback and compute time; the per-tick sensor-to-actuation
+latency needs the plant's stamps and is in the summary's `timing` section only).
+
+The recorder's socket comes from the environment (`SIDE_ENV`, set by `hil run` for its nodes); without it
+the node only spools (a node started by hand, an untraced run).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from array import array
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import HilError
+from ..nodes import TELEMETRY_KEYS
+from ..results import Spool, TruthSeries, read_spool, save_spooled
+from . import schemas as sc
+from .from_run import _INTERNALS, _TRUTH
+from .side import SideChannel, SideChannelError
+from .writer import _finite
+
+SIDE_ENV = "HIL_SIDE_SOCKET"
+TRUTH_DECIMATION_ENV = "HIL_TRACE_TRUTH_DECIMATION"  # override of `truth_decimation_for` (until a config key exists)
+PLANT_SPOOL = "plant.log.d"  # next to the footers plant.log.npz / firmware.log.npz (hil.runtime.common)
+FIRMWARE_SPOOL = "firmware.log.d"
+STALL_FLUSHES = 20  # the plant flushes without an actuation after this many flush intervals
+FLUSH_NS = 5_000_000  # run time between flushes: a few ticks, so one flush is a few hundred microseconds of work
+
+_TRUTH_COLS = {key: name for name, key in _TRUTH}  # ts key -> trace field
+_INTERNAL_COLS = {key[3:]: name for name, key in _INTERNALS}  # telemetry key -> trace field
+
+
+def truth_decimation_for(cfg, mode: str) -> int:
+    """Every how many GroundTruth samples /plant/truth streams live (the spool, hence the summary, keeps all):
+    lockstep 1 (the trace equals `hil simulate`'s); real time one sample per lower-loop period (the
+    sub-steps per period; at 0.1 ms sub-steps and 1 ms ticks, 10), because a recorder writing every
+    sub-step live (10-12k messages/s, ~80 us each on a loaded 2-CPU VM) cannot keep up with the frames as
+    well. $HIL_TRACE_TRUTH_DECIMATION (an integer >= 1) overrides both."""
+    env = os.environ.get(TRUTH_DECIMATION_ENV)
+    if env:
+        try:
+            d = int(env)
+        except ValueError:
+            d = 0
+        if d < 1:
+            raise HilError(f"${TRUTH_DECIMATION_ENV}: an integer >= 1, got {env!r}")
+        return d
+    if mode == "lockstep":
+        return 1
+    return max(1, cfg.lower_period_ns // (cfg.plant.substep_ns * cfg.plant.record_decimation))
+
+
+def side_of(name: str, path: str | None = None) -> SideChannel | None:
+    """The node's side channel to the recorder (`path`, else $HIL_SIDE_SOCKET), or None without a recorder."""
+    path = path if path is not None else os.environ.get(SIDE_ENV)
+    if not path:
+        return None
+    try:
+        return SideChannel(path, name)
+    except SideChannelError:
+        return None  # the recorder is gone (it died): the supervisor reports that; the node keeps spooling
+
+
+def _take(a: array) -> np.ndarray:
+    out = np.frombuffer(a, dtype=np.int64).copy() if len(a) else np.zeros(0, np.int64)
+    del a[:]
+    return out
+
+
+class _Stream:
+    def __init__(self, spool_dir: Path, kind: str, side: SideChannel | None, flush_ns: int) -> None:
+        self.spool = Spool(spool_dir, kind)
+        self.side = side
+        self.flush_ns = int(flush_ns)
+        self.next_ns = 0
+        self.closed = False
+
+    def maybe_flush(self, t_ns: int) -> None:
+        if t_ns >= self.next_ns:
+            self.flush()
+            self.next_ns = t_ns + self.flush_ns
+
+    def flush(self) -> None:
+        raise NotImplementedError
+
+    def close(self) -> tuple[int, int]:
+        """Final flush (unless the spool was closed: its log is saved), then the side channel is closed (its
+        backlog may wait now: this is after the loop). Returns the side channel's (sent, dropped)."""
+        if self.closed:
+            return 0, 0
+        if not self.spool.closed:
+            self.flush()
+        self.closed = True
+        return self.side.close() if self.side is not None else (0, 0)
+
+    def save(self, path: Path, kind: type, scalars: dict[str, Any]) -> None:
+        """The node's end: a final flush, the log's footer (so a node killed while the side channel's
+        backlog drains still leaves its log), then the side channel closed."""
+        self.flush()
+        save_spooled(path, kind, self.spool, scalars)
+        self.close()
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return read_spool(self.spool.dir, self.spool.kind)
+
+
+class PlantStream(_Stream):
+    """/plant/truth, and the plant log's arrays (truth, SYNC arrival and actuation stamps)."""
+
+    def __init__(self, cfg, truth, spool_dir: Path, side: SideChannel | None, *, sync_rx: array, apply_wall: array,
+                 applied_t: list | None = None, truth_decimation: int = 1, flush_ns: int = FLUSH_NS) -> None:  # fmt: skip
+        """applied_t: PlantCore.applied_t (no log field: only emptied at each flush, it grows by one int per
+        command). truth_decimation: every how many samples go to the trace (`truth_decimation_for`)."""
+        super().__init__(spool_dir, "PlantLog", side, flush_ns)
+        if truth_decimation < 1:
+            raise ValueError(f"truth_decimation must be >= 1, got {truth_decimation}")
+        self.decimation = int(truth_decimation)
+        self._seen = 0  # samples so far: the decimation phase carries across flushes (0, d, 2d, ...)
+        if side is not None:  # before the loop: may wait briefly
+            side.metadata("plant_stream", {"truth_decimation": str(cfg.plant.record_decimation * self.decimation),
+                                           "flush_ns": str(self.flush_ns)})  # fmt: skip
+        self.applied_t = applied_t
+        self.truth = truth
+        self.n = cfg.n
+        self.ref = TruthSeries(cfg)
+        self.sync_rx, self.apply_wall = sync_rx, apply_wall
+
+    def after_frame(self, t_ns: int, actuated: bool) -> None:
+        """The plant's call after each frame: flush after an actuation (the next SYNC is a period away) once
+        FLUSH_NS passed; after any frame once STALL_FLUSHES intervals passed without one (no commands
+        coming: the memory stays bounded all the same)."""
+        if t_ns >= self.next_ns and (actuated or t_ns >= self.next_ns + STALL_FLUSHES * self.flush_ns):
+            self.flush()
+            self.next_ns = t_ns + self.flush_ns
+
+    def flush(self) -> None:
+        t, q, dq, u = self.truth.drain()
+        n, sp = self.n, self.spool
+        t = np.asarray(t, dtype=np.int64)
+        q = np.asarray(q, dtype=float).reshape(-1, n)
+        dq = np.asarray(dq, dtype=float).reshape(-1, n)
+        u = np.asarray(u, dtype=float).reshape(-1, n)
+        sp.append("t_ns", t, np.int64)
+        sp.append("q", q, float)
+        sp.append("dq", dq, float)
+        sp.append("u", u, float)
+        sp.append("sync_rx_mono", _take(self.sync_rx), np.int64)
+        sp.append("apply_mono", _take(self.apply_wall), np.int64)
+        if self.applied_t is not None:
+            self.applied_t.clear()
+        side = self.side
+        m = t.size
+        first = (-self._seen) % self.decimation  # the first index of this chunk on the decimation grid
+        self._seen += m
+        if side is None or first >= m:
+            return
+        if self.decimation > 1:
+            sel = slice(first, None, self.decimation)
+            t, q, dq, u = t[sel], q[sel], dq[sel], u[sel]
+        cols = {"q": q, "dq": dq, "u_applied": u, **self.ref(t, q, dq)}
+        names = [_TRUTH_COLS[k] for k in cols]
+        rows = zip(*(v.tolist() for v in cols.values()))
+        send, topic = side.send, sc.TRUTH
+        for ti, row in zip(t.tolist(), rows):
+            send(topic, ti, dict(zip(names, row)))
+        side.flush()
+
+
+class FirmwareStream(_Stream):
+    """/firmware/internals and /timing/firmware, and the firmware log's arrays."""
+
+    def __init__(self, cfg, node, spool_dir: Path, side: SideChannel | None, *, flush_ns: int = FLUSH_NS) -> None:
+        super().__init__(spool_dir, "FirmwareLog", side, flush_ns)
+        self.node = node
+        self.core = node.core
+        self.n = len(node.core.actuators)
+        bound = dataclasses.asdict(node.design.bound)
+        self.eb, self.vb = _finite(bound.get("error_bound")), _finite(bound.get("velocity_bound"))
+        self.lockstep = node.mode == "lockstep"
+        self.d = cfg.computation_delay_ns
+        self.T = cfg.lower_period_ns
+        self.prev_k = -1
+
+    def flush(self) -> None:
+        core, node, sp, n = self.core, self.node, self.spool, self.n
+        ks, ts, tel = core.log_k, core.log_t, core.log_telemetry
+        pos, vel, cmd = core.log_pos, core.log_vel, core.log_cmd
+        core.log_k, core.log_t, core.log_telemetry = [], [], []
+        core.log_pos, core.log_vel, core.log_cmd = [], [], []
+        cmd_a = np.asarray(cmd, dtype=np.int64).reshape(-1, n)
+        sp.append("k", ks, np.int64)
+        sp.append("t_ns", ts, np.int64)
+        sp.append("pos", np.asarray(pos, dtype=np.int64).reshape(-1, n), np.int64)
+        sp.append("vel", np.asarray(vel, dtype=np.int64).reshape(-1, n), np.int64)
+        sp.append("cmd", cmd_a, np.int64)
+        telemetry: dict[str, list] = {}
+        for key in TELEMETRY_KEYS:  # as FirmwareLog.of: a key present in every sample
+            vals = [d.get(key) for d in tel]
+            if vals and all(v is not None for v in vals):
+                a = np.asarray(vals, dtype=float)
+                sp.append(f"telemetry.{key}", a, float)
+                telemetry[key] = a.tolist()
+        tick_k = _take(node.tick_k)
+        lateness = _take(node.lateness)
+        computed = _take(node.computed_k)
+        compute = _take(node.compute_lower)
+        sp.append("tick_k", tick_k, np.int64)
+        sp.append("sync_tx_mono", _take(node.sync_tx), np.int64)
+        sp.append("lateness_ns", lateness, np.int64)
+        sp.append("computed_k", computed, np.int64)
+        sp.append("compute_lower_ns", compute, np.int64)
+        sp.append("compute_upper_ns", _take(node.compute_upper), np.int64)
+        side = self.side
+        if side is None:
+            return
+        send = side.send
+        cmds = cmd_a.tolist()
+        cols = [(_INTERNAL_COLS[k], v) for k, v in telemetry.items()]
+        eb, vb = self.eb, self.vb
+        for i, (k, t) in enumerate(zip(ks, ts)):
+            p: dict[str, Any] = {"k": k}
+            for name, v in cols:
+                p[name] = v[i]
+            p["torque_counts"] = cmds[i]
+            p["error_bound"], p["velocity_bound"] = eb, vb
+            send(sc.INTERNALS, t, p)
+        topic = sc.timing_topic("firmware")
+        if self.lockstep:  # the lockstep model (from_run.lockstep_timing)
+            d = self.d
+            for k, t in zip(ks, ts):
+                send(topic, t, {"k": k, "lateness_ns": 0, "compute_ns": d, "latency_ns": d, "overrun": False})
+        else:  # measured, per executed tick (report.timing_rows without the plant's latency)
+            comp = dict(zip(computed.tolist(), compute.tolist()))
+            prev, T = self.prev_k, self.T
+            for k, late in zip(tick_k.tolist(), lateness.tolist()):
+                row = {"k": k, "lateness_ns": late, "overrun": k - prev - 1, "missed_feedback": k not in comp}
+                if k in comp:
+                    row["compute_ns"] = comp[k]
+                send(topic, k * T, row)
+                prev = k
+            self.prev_k = prev
+        side.flush()
