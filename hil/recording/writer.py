@@ -13,7 +13,7 @@ Incremental and crash tolerant: messages go into chunks of `chunk_size` bytes (2
 crash loses at most that); every finished chunk is written to the file at once, and with
 `flush_interval_s` the chunk in progress is also closed and handed to the OS at least that often (the
 recorder uses 0.5 s), so a killed process leaves a file that `read_trace` reads up to that point.
-Chunks are not compressed (MCAP's zstd / lz4 need packages this project does not depend on).
+Chunks are zstd-compressed (mcap's own dependency zstandard).
 
 Not for a control loop: `write` costs ~5-10 us and every chunk flush blocks for milliseconds. Nodes
 send telemetry to the recorder process over `SideChannel` instead.

@@ -281,17 +281,19 @@ def test_joining_a_channel_in_use_is_refused_with_one_line(tmp_path, channel):
         bus.shutdown()
 
 
-@pytest.mark.xfail(reason="the local hub is lossless with back-pressure on this branch: a receiver that never reads "
-                          "stalls every sender (another engineer replaces it with per-receiver queues)",
-                   raises=HilError, strict=False)  # fmt: skip
 def test_a_listener_that_never_reads_changes_nothing_but_its_own_drops(tmp_path, channel):
+    from hil.transports.localbus import channel_nodes
+
     cfg = cfg_of(tmp_path, channel, duration=3.0, lockstep_timeout_s=3.0)
     sim = simulate(cfg, None)[0]
-    deaf = LocalBus(channel)  # opened, never read
+    deaf = LocalBus(channel, rx_queue=100, name="deaf listener")  # opened, never read: as a paused can.logger
     try:
         s = launcher.run(cfg, "lockstep", "local", tmp_path / "out", channel_given=True)
+        mine = [n for n in channel_nodes(channel) if n.name == "deaf listener"]
     finally:
         deaf.shutdown()
+    assert len(mine) == 1 and mine[0].dropped > 0  # it lost its own frames, counted by the hub
+    assert not any(s["bus"]["dropped_frames"].values())  # nobody of the run lost any
     for key in ("torque_sequence_sha256", "max_error_norm", "samples", "chattering"):
         assert s[key] == sim[key], key
     assert s["bus"]["ignored_frames"] == {"plant": {}, "firmware": {}}
