@@ -152,7 +152,8 @@ def test_wrong_length_rpdo_is_ignored_counted_and_changes_nothing(tmp_path, chan
     s, _ = run_with(tmp_path, channel, frame(RPDO1, b"\x07"), cfg=cfg)
     assert s["torque_sequence_sha256"] == sim_digest(cfg)
     assert ignored(s, "plant") == {"wrong_length": 1}
-    assert ignored(s, "firmware") == {"unknown_id": 1}
+    # the firmware sees the stray RPDO, and the drive's EMCY 0x8210 (PDO not processed: length error)
+    assert ignored(s, "firmware") == {"unknown_id": 1, "emcy_0x8210": 1}
     assert s["verdict"] == "timing_degraded"
 
 
