@@ -406,14 +406,7 @@ class LocalBus(can.BusABC):
         pkt = wire.pack_frame(msg.arbitration_id, flags, msg.dlc if msg.dlc <= 64 else n, bytes(data))
         if self._targets:
             self._send_direct(pkt, fd)
-        try:
-            self._sock.send(pkt)
-            return
-        except BlockingIOError:
-            pass
-        except OSError as e:
-            self._send_failed(e)
-        self._send_blocked(pkt, timeout)
+        self._send_hub(pkt, timeout)
 
     def _send_blocked(self, pkt: bytes, timeout: float | None) -> None:
         self.blocked_sends += 1
@@ -512,7 +505,7 @@ class LocalBus(can.BusABC):
         peer.target = True
         self._targets.append(peer)
 
-    def _send_hub(self, pkt: bytes) -> None:
+    def _send_hub(self, pkt: bytes, timeout: float | None = None) -> None:
         try:
             self._sock.send(pkt)
             return
@@ -520,7 +513,7 @@ class LocalBus(can.BusABC):
             pass
         except OSError as e:
             self._send_failed(e)
-        self._send_blocked(pkt, None)
+        self._send_blocked(pkt, timeout)
 
     def _send_direct(self, pkt: bytes, is_fd: bool) -> None:
         gone = None

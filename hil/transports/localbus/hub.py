@@ -333,19 +333,11 @@ class Hub:
             node.dropped += 1
             return
         node.delivered += 1
-        if node.out:
-            node.out.append(pkt)
-            return
-        try:
-            node.sock.send(pkt)
-        except BlockingIOError:
-            node.out.append(pkt)
-            self._poller.modify(node.fd, _INOUT)
-        except OSError:
-            self._closing(node)
+        self._control(node, pkt)
 
     def _control(self, node: _Node, pkt: bytes) -> None:
-        """Queue a control packet for node in its place among its frames: never dropped, not counted."""
+        """Queue a packet for node in its place among its frames (a control packet directly: never dropped,
+        not counted)."""
         if node.out:
             node.out.append(pkt)
             return
