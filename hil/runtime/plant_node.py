@@ -186,6 +186,20 @@ class PlantNode:
         seqs.append(self.seq)
         self.seq += 1
 
+    def _sync_start(self, msg: can.Message, tnow: int) -> int | None:
+        """A SYNC's plant time (None, counted, if it falls outside the run); an RPDO set left incomplete
+        in the last period is dropped with it."""
+        t = self._now(msg)
+        if t is None or t < tnow:
+            self.anomalies.add("sync_out_of_run", msg.arbitration_id, tnow)
+            return None
+        self.sync_rx.append(time.monotonic_ns())
+        if self.cmd_seen:
+            self.anomalies.add("incomplete_command", msg.arbitration_id, t)
+            self.cmd.reset()
+            self.cmd_seen.clear()
+        return t
+
     # --- event handler
 
     def on_frame(self, msg: can.Message) -> None:
@@ -219,15 +233,9 @@ class PlantNode:
                 self.bus_time = t
             return
         if cid == COB_SYNC:
-            t = self._now(msg)
-            if t is None or t < self.core.t_ns:
-                self.anomalies.add("sync_out_of_run", cid, self.core.t_ns)
+            t = self._sync_start(msg, self.core.t_ns)
+            if t is None:
                 return
-            self.sync_rx.append(time.monotonic_ns())
-            if self.cmd_seen:  # an incomplete RPDO set of the last period: gone with this SYNC
-                self.anomalies.add("incomplete_command", cid, t)
-                self.cmd.reset()
-                self.cmd_seen.clear()
             held = self.core.held is not None
             pos, vel = self.core.on_sync(t)
             if held:
@@ -310,15 +318,9 @@ class PlantNode:
             if self.mode == "realtime" and self.start_mono is None:
                 # a master of the user's own (no TIME frame, e.g. python canopen): the first SYNC is t = 0
                 self.start_mono = (int(msg.timestamp * 1e9) - self.rt_offset) if msg.timestamp else time.monotonic_ns()
-            t = self._now(msg)
-            if t is None or t < tnow:
-                self.anomalies.add("sync_out_of_run", cid, tnow)
+            t = self._sync_start(msg, tnow)
+            if t is None:
                 return
-            self.sync_rx.append(time.monotonic_ns())
-            if self.cmd_seen:  # an incomplete RPDO set of the last period: gone with this SYNC
-                self.anomalies.add("incomplete_command", cid, t)
-                self.cmd.reset()
-                self.cmd_seen.clear()
             self.rpdo_period.clear()
             pos, vel = self.core.sample(t)  # SAMPLE: what the TPDOs of this SYNC carry
             self.drives.set_actuals(pos, vel, self.applied)
