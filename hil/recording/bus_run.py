@@ -65,7 +65,8 @@ class BusRunRecording:
 
     def finish(self, ts: dict[str, Any], summary: dict[str, Any], *, timing: Iterable[dict[str, Any]] | None = None,
                origin_monotonic_ns: int | None = None, truth_decimation: int = 1,
-               events: Iterable[dict[str, Any]] = (), live: bool = False) -> Path:  # fmt: skip
+               events: Iterable[dict[str, Any]] = (), live: bool = False,
+               also: Iterable[str] = ()) -> Path:  # fmt: skip
         """Send the run's channels, attachments and events, then finalize the trace; returns its path.
         `live`: the nodes streamed /plant/truth, /firmware/internals and /timing/firmware while the run
         went (`hil.recording.live`): only the summary, attachments and events are sent here."""
@@ -73,7 +74,8 @@ class BusRunRecording:
         try:
             with SideChannel(self.side_path, "launcher", blocking=True) as side:
                 send_run_channels(side, self.cfg, ts, summary, timing=timing, time_offset_ns=offset,
-                                  truth_decimation=truth_decimation, topics={sc.SUMMARY} if live else None)  # fmt: skip
+                                  truth_decimation=truth_decimation,
+                                  topics={sc.SUMMARY, *also} if live else None)  # fmt: skip
                 end = _end_ns(self.cfg, summary) + offset
                 for e in events:
                     e = dict(e)

@@ -250,7 +250,9 @@ class FirmwareStream(_Stream):
             p["error_bound"], p["velocity_bound"] = eb, vb
             send(sc.INTERNALS, t, p)
         topic = sc.timing_topic("firmware")
-        if self.lockstep:  # the lockstep model (from_run.lockstep_timing)
+        if self.lockstep and getattr(node, "timeline", None) is not None:
+            pass  # timing models: the modelled instants of every tick come at the end (from_run, as hil simulate)
+        elif self.lockstep:  # the lockstep model (from_run.lockstep_timing)
             d = self.d
             for k, t in zip(ks, ts):
                 send(topic, t, {"k": k, "lateness_ns": 0, "compute_ns": d, "latency_ns": d, "overrun": False})

@@ -170,13 +170,12 @@ def spin_allowed() -> bool:
         return False
 
 
-def recv_window(bus, spin_until_ns: int, deadline_ns: int):
-    """The next frame: polling (recv(0)) until spin_until_ns, then blocking until deadline_ns (CLOCK_MONOTONIC
-    ns); None at the deadline."""
+def recv_window(recv, spin_until_ns: int, deadline_ns: int):
+    """The next frame from recv (a bus's recv, or a node's receive path with its injected faults): polling
+    (recv(0)) until spin_until_ns, then blocking until deadline_ns (CLOCK_MONOTONIC ns); None at the deadline."""
     import time
 
     now = time.monotonic_ns()
-    recv = bus.recv
     while now < spin_until_ns and now < deadline_ns:
         msg = recv(0)
         if msg is not None:

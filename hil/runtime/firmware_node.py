@@ -265,7 +265,7 @@ class FirmwareNode:
             else:
                 if end - time.monotonic_ns() <= 0:
                     return False
-                msg = common.recv_window(self.bus, spin_end, end)  # polls only inside the window
+                msg = common.recv_window(recv, spin_end, end)  # polls only inside the window
                 if msg is None:
                     return False
                 if msg is _LOST:

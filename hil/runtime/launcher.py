@@ -494,7 +494,11 @@ class Supervisor:
             if self.rec.proc is not None and self.rec.proc.proc.poll() is None:
                 try:
                     if summary is not None:  # truth, internals and timing came live from the nodes
-                        self.rec.finish(ts, summary, events=events, live=True)
+                        from ..recording import schemas as sc
+
+                        # ... except the modelled instants of a lockstep run with timing models (known at the end)
+                        also = {sc.timing_topic("firmware")} if self.mode == "lockstep" and F.timing_model else set()
+                        self.rec.finish(ts, summary, events=events, live=True, also=also)
                     else:
                         self.rec.finish_events(events)
                 except (OSError, HilError) as e:

@@ -339,14 +339,14 @@ class PlantNode:
             if t is None:
                 self.anomalies.add("command_out_of_run", cid, tnow)
                 return
+            if len(msg.data) != length:  # malformed whenever it comes: the drive ignores it with EMCY 0x8210 / 0x8220
+                self._send_all(self.drives.on_frame(t, msg))
+                self.anomalies.add("wrong_length", cid, tnow)
+                return
             if cid in self.rpdo_period:  # a second RPDO of one id in one SYNC period: not for the drive
                 self.anomalies.add("duplicate_pdo", cid, tnow)
                 return
-            out = self.drives.on_frame(t, msg)  # wrong length: the drive ignores it with EMCY 0x8210 / 0x8220
-            self._send_all(out)
-            if len(msg.data) != length:
-                self.anomalies.add("wrong_length", cid, tnow)
-                return
+            self._send_all(self.drives.on_frame(t, msg))
             self.rpdo_period.add(cid)
             self.cmd_seen.add(cid)
             if self.cmd.add(msg):
@@ -367,6 +367,7 @@ class PlantNode:
             if stop:
                 self.stopped = True
                 if t < self.last_release:  # stopped before the end: the drives' torque is off from now on
+                    self.anomalies.add("nmt_stop_early", cid, t)
                     self._actuate(t, force=True)
             else:
                 self._actuate(t)

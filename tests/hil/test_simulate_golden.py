@@ -18,6 +18,7 @@ import yaml
 
 from hil import config as cfgmod
 from hil import simulate as sim
+from hil.results import timeseries, torque_digest
 
 GOLDEN = {
     "ch5_fig5_4": ("2118b6fa05fd88c469e4cde71d2c92e353de36c540401eeb7640ba808d42d643",
@@ -34,9 +35,13 @@ def _short(name: str, duration_s: float) -> cfgmod.RunConfig:
     return cfgmod.from_mapping(doc, str(path))
 
 
+# arrays the time series gained after the golden digests were taken (they add, they change no number)
+ADDED_SINCE = ("fw_k",)
+
+
 def _timeseries_digest(ts: dict[str, np.ndarray]) -> str:
     h = hashlib.sha256()
-    for key in sorted(ts):
+    for key in sorted(k for k in ts if k not in ADDED_SINCE):
         h.update(key.encode())
         h.update(np.ascontiguousarray(ts[key]).tobytes())
     return h.hexdigest()
@@ -46,7 +51,8 @@ def _timeseries_digest(ts: dict[str, np.ndarray]) -> str:
 def test_short_run_is_bit_identical_to_golden(name):
     cfg = _short(name, 0.5)
     plant, fw, _design = sim.run_virtual(cfg)
-    ts = sim.timeseries(cfg, plant, fw)
+    P, F = sim.logs_of(plant, fw, cfg.ticks)
+    ts = timeseries(cfg, P, F)
     torque, series = GOLDEN[name]
-    assert sim.torque_digest(fw.log_cmd) == torque
+    assert torque_digest(fw.log_cmd) == torque
     assert _timeseries_digest(ts) == series

@@ -67,7 +67,16 @@ def _private_bus_dir(bus_dir):
     return bus_dir
 
 
-@pytest.mark.parametrize("case", sorted(CASES))
+# Known conflict (issue 9 note): with the `late` overrun policy the firmware can send two command sets in one
+# SYNC period; the emulated CiA 402 drives of the plant count the second RPDO of one id in one period as a
+# spoof and ignore it (issue 8), while hil simulate's Timeline applies the later command. strict: the day
+# the two agree, this test says so.
+_LATE_TWO_SETS = pytest.mark.xfail(strict=True, reason="late policy sends two RPDO sets in one SYNC period; "
+                                   "the drives ignore the second, hil simulate applies it")
+
+
+@pytest.mark.parametrize("case", [pytest.param(c, marks=_LATE_TWO_SETS) if c == "delay_late_next_sync" else c
+                                  for c in sorted(CASES)])  # fmt: skip
 def test_lockstep_local_bus_equals_simulate_with_timing_models(case, tmp_path):
     path, overrides, timing = CASES[case]
     cfg = _cfg(path, overrides, timing, f"tm{sorted(CASES).index(case)}", 0.06)
