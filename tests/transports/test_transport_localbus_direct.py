@@ -18,6 +18,7 @@ from pathlib import Path
 import can
 import pytest
 import yaml
+from transport_testlib import counter_of, numbered_frame, recv_n
 
 from hil import config
 from hil.runtime import launcher
@@ -27,21 +28,6 @@ from hil.transports.localbus import LocalBus, channel_nodes
 EXAMPLES = Path(__file__).resolve().parents[2] / "hil" / "examples"
 
 
-def _frame(i: int, arb: int = 0x181) -> can.Message:
-    return can.Message(arbitration_id=arb, is_extended_id=False, data=i.to_bytes(4, "little") + arb.to_bytes(4, "little"))
-
-
-def _counter(m: can.Message) -> int:
-    return int.from_bytes(m.data[:4], "little")
-
-
-def _recv_n(bus: LocalBus, n: int) -> list[can.Message]:
-    out = []
-    for _ in range(n):
-        m = bus.recv(30)
-        assert m is not None, f"got {len(out)} of {n} frames"
-        out.append(m)
-    return out
 
 
 def _link(bus: LocalBus, peers: int) -> None:
@@ -70,18 +56,18 @@ def test_direct_peers_get_frames_once_the_hub_forwards_only_to_the_others(hub, c
         _link(a, 1)
         assert a.direct_peers == [b.node_id]
         for i in range(50):
-            a.send(_frame(i, 0x181))
-            b.send(_frame(i, 0x201))
-        got_b, got_a = _recv_n(b, 50), _recv_n(a, 50)
-        assert [(_counter(m), m.arbitration_id, m.seq) for m in got_b] == [(i, 0x181, 0) for i in range(50)]
-        assert [(_counter(m), m.arbitration_id, m.seq) for m in got_a] == [(i, 0x201, 0) for i in range(50)]
+            a.send(numbered_frame(i, 0x181))
+            b.send(numbered_frame(i, 0x201))
+        got_b, got_a = recv_n(b, 50), recv_n(a, 50)
+        assert [(counter_of(m), m.arbitration_id, m.seq) for m in got_b] == [(i, 0x181, 0) for i in range(50)]
+        assert [(counter_of(m), m.arbitration_id, m.seq) for m in got_a] == [(i, 0x201, 0) for i in range(50)]
         assert a.recv(0) is None and b.recv(0) is None  # nothing twice (the hub did not forward to them)
-        got_rec = _recv_n(rec, 100)
+        got_rec = recv_n(rec, 100)
         assert rec.recv(0) is None
         seqs = [m.seq for m in got_rec]
         assert seqs == sorted(seqs) and len(set(seqs)) == 100  # the hub's total order, for the others
         for arb in (0x181, 0x201):
-            assert [_counter(m) for m in got_rec if m.arbitration_id == arb] == list(range(50))
+            assert [counter_of(m) for m in got_rec if m.arbitration_id == arb] == list(range(50))
         info = {n.name: n for n in channel_nodes(channel)}
         assert info["a"].delivered == info["b"].delivered == 0 and info["rec"].delivered == 100
 
@@ -91,20 +77,20 @@ def test_a_node_joining_late_gets_each_senders_frames_in_order_across_the_switch
     the hub paused the direct ones arrive first and must be held until the hub path has caught up."""
     with LocalBus(channel, name="a", direct=True) as a, LocalBus(channel, name="rec") as rec:
         for i in range(100):
-            a.send(_frame(i))  # nobody direct to receive them
+            a.send(numbered_frame(i))  # nobody direct to receive them
         with LocalBus(channel, name="b", direct=True) as b:
             with _hub_paused(hub):
                 for i in range(100, 200):
-                    a.send(_frame(i))  # to b through the (paused) hub: a has not accepted b yet
+                    a.send(numbered_frame(i))  # to b through the (paused) hub: a has not accepted b yet
                 _link(a, 1)  # a tells the hub (LINK, queued behind the frames above) and switches
                 for i in range(200, 300):
-                    a.send(_frame(i))  # to b directly
+                    a.send(numbered_frame(i))  # to b directly
                 assert b.recv(0.05) is None  # held: the hub has not handed b the frames before the switch
-            got = _recv_n(b, 200)
-            assert [_counter(m) for m in got] == list(range(100, 300))
+            got = recv_n(b, 200)
+            assert [counter_of(m) for m in got] == list(range(100, 300))
             assert [m.seq > 0 for m in got] == [True] * 100 + [False] * 100
             assert b.recv(0) is None
-        assert [_counter(m) for m in _recv_n(rec, 300)] == list(range(300))
+        assert [counter_of(m) for m in recv_n(rec, 300)] == list(range(300))
 
 
 def test_a_receiver_that_never_reads_loses_only_its_own_frames_counted(hub, channel):
@@ -114,21 +100,21 @@ def test_a_receiver_that_never_reads_loses_only_its_own_frames_counted(hub, chan
         with LocalBus(channel, name="tx", direct=True) as tx:
             assert tx.direct_peers == sorted([lazy.node_id, reader.node_id])
             for i in range(n):
-                tx.send(_frame(i))  # never waits for `lazy`
-            got = _recv_n(reader, n)
-            assert [_counter(m) for m in got] == list(range(n)) and reader.rx_dropped == 0
-            assert len(_recv_n(rec, n)) == n and rec.rx_dropped == 0
+                tx.send(numbered_frame(i))  # never waits for `lazy`
+            got = recv_n(reader, n)
+            assert [counter_of(m) for m in got] == list(range(n)) and reader.rx_dropped == 0
+            assert len(recv_n(rec, n)) == n and rec.rx_dropped == 0
             dropped_by_tx = tx.direct_drops[lazy.node_id]
             assert 0 < dropped_by_tx < n
             kept = []
             while (m := lazy.recv(0)) is not None:
-                kept.append(_counter(m))
+                kept.append(counter_of(m))
             assert kept == sorted(kept) and len(kept) == n - dropped_by_tx
-            tx.send(_frame(n))  # room again: the last frame carries the count of what came before it
+            tx.send(numbered_frame(n))  # room again: the last frame carries the count of what came before it
             last = lazy.recv(30)
-            assert last is not None and _counter(last) == n
+            assert last is not None and counter_of(last) == n
             assert lazy.rx_dropped == dropped_by_tx == n - len(kept)
-            assert _counter(reader.recv(30)) == n and reader.rx_dropped == 0
+            assert counter_of(reader.recv(30)) == n and reader.rx_dropped == 0
 
 
 def test_delivery_on_close_every_frame_sent_before_shutdown_arrives(hub, channel):
@@ -136,11 +122,11 @@ def test_delivery_on_close_every_frame_sent_before_shutdown_arrives(hub, channel
         tx = LocalBus(channel, name="tx", direct=True)
         assert tx.direct_peers == [rx.node_id]
         for i in range(2000):
-            tx.send(_frame(i))
+            tx.send(numbered_frame(i))
         tx.shutdown()  # before anybody read anything
-        assert [_counter(m) for m in _recv_n(rx, 2000)] == list(range(2000))
+        assert [counter_of(m) for m in recv_n(rx, 2000)] == list(range(2000))
         assert rx.recv(0.05) is None
-        assert [_counter(m) for m in _recv_n(rec, 2000)] == list(range(2000))
+        assert [counter_of(m) for m in recv_n(rec, 2000)] == list(range(2000))
 
 
 def test_a_peer_that_leaves_is_dropped_and_the_others_still_get_everything(hub, channel):
@@ -148,19 +134,19 @@ def test_a_peer_that_leaves_is_dropped_and_the_others_still_get_everything(hub, 
         gone = LocalBus(channel, name="gone", direct=True)
         with LocalBus(channel, name="tx", direct=True) as tx:
             assert tx.direct_peers == sorted([stay.node_id, gone.node_id])
-            tx.send(_frame(0))
+            tx.send(numbered_frame(0))
             gone.shutdown()  # with a frame unread
             for i in range(1, 100):
-                tx.send(_frame(i))
+                tx.send(numbered_frame(i))
             assert tx.direct_peers == [stay.node_id]
-            assert [_counter(m) for m in _recv_n(stay, 100)] == list(range(100))
+            assert [counter_of(m) for m in recv_n(stay, 100)] == list(range(100))
 
 
 def test_fd_frames_skip_classic_only_direct_peers(hub, channel):
     with LocalBus(channel, name="classic", direct=True, fd=False) as classic, LocalBus(channel, name="fd", direct=True) as fdn:
         with LocalBus(channel, name="tx", direct=True) as tx:
             tx.send(can.Message(arbitration_id=0x10, is_extended_id=False, is_fd=True, data=bytes(range(12))))
-            tx.send(_frame(7, 0x11))
+            tx.send(numbered_frame(7, 0x11))
             m = fdn.recv(30)
             assert m.is_fd and bytes(m.data) == bytes(range(12))
             assert fdn.recv(30).arbitration_id == 0x11

@@ -20,29 +20,12 @@ import can
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from transport_testlib import LineReader
+from transport_testlib import LineReader, counter_of, numbered_frame, recv_n
 
 from hil.cli import build_parser
 from hil.transports import TransportError, check_channel, socket_path, unique_channel
 from hil.transports.localbus import HubProcess, LocalBus, NodeInfo, channel_nodes, run_hub, wire
 from hil.transports.localbus.bus import _CREDIT_STEPS, _MAX_CREDIT_STEP
-
-
-def _frame(i: int, arb: int = 0x181) -> can.Message:
-    return can.Message(arbitration_id=arb, is_extended_id=False, data=i.to_bytes(4, "little") + arb.to_bytes(4, "little"))
-
-
-def _counter(m: can.Message) -> int:
-    return int.from_bytes(m.data[:4], "little")
-
-
-def _recv_n(bus: LocalBus, n: int) -> list[can.Message]:
-    out = []
-    for _ in range(n):
-        m = bus.recv(30)
-        assert m is not None, f"got {len(out)} of {n} frames"
-        out.append(m)
-    return out
 
 
 def _by_name(channel: str) -> dict[str, NodeInfo]:
@@ -54,16 +37,16 @@ def test_receiver_that_never_reads_loses_exactly_the_overflow(hub, channel):
     with (LocalBus(channel, name="sender") as tx, LocalBus(channel, name="reader") as rx,
           LocalBus(channel, name="lazy", rx_queue=cap) as lazy):
         for i in range(n_sent):
-            tx.send(_frame(i))  # never waits for `lazy`
-        got = _recv_n(rx, n_sent)
-        assert [_counter(m) for m in got] == list(range(n_sent)) and rx.rx_dropped == 0
+            tx.send(numbered_frame(i))  # never waits for `lazy`
+        got = recv_n(rx, n_sent)
+        assert [counter_of(m) for m in got] == list(range(n_sent)) and rx.rx_dropped == 0
         seqs = [m.seq for m in got]
         assert seqs == list(range(seqs[0], seqs[0] + n_sent))
         # the other reader's frames reach the sender too
         for i in range(50):
-            rx.send(_frame(i, 0x201))
-        assert [_counter(m) for m in _recv_n(tx, 50)] == list(range(50))
-        _recv_n(lazy, 0)
+            rx.send(numbered_frame(i, 0x201))
+        assert [counter_of(m) for m in recv_n(tx, 50)] == list(range(50))
+        recv_n(lazy, 0)
         info = _by_name(channel)
         assert info["lazy"].delivered == cap and info["lazy"].dropped == n_sent + 50 - cap
         assert info["lazy"].queued == cap and info["lazy"].rx_queue == cap
@@ -71,21 +54,21 @@ def test_receiver_that_never_reads_loses_exactly_the_overflow(hub, channel):
         assert info["sender"].dropped == 0 and info["sender"].delivered == 50
         assert info["sender"].sent == n_sent and info["reader"].sent == 50
         # lazy gets the first `cap` frames, then the next frame carries its drop count and a seq gap
-        first = _recv_n(lazy, cap)
+        first = recv_n(lazy, cap)
         assert [m.seq for m in first] == seqs[:cap] and lazy.rx_dropped == 0 and lazy.recv(0) is None
-        lazy.send(_frame(0, 0x202))  # behind its read reports on its socket: once rx has it, the hub has them
-        assert _counter(rx.recv(30)) == 0
-        tx.send(_frame(n_sent))
+        lazy.send(numbered_frame(0, 0x202))  # behind its read reports on its socket: once rx has it, the hub has them
+        assert counter_of(rx.recv(30)) == 0
+        tx.send(numbered_frame(n_sent))
         last = lazy.recv(30)
-        assert _counter(last) == n_sent and lazy.rx_dropped == n_sent + 50 - cap
+        assert counter_of(last) == n_sent and lazy.rx_dropped == n_sent + 50 - cap
         assert last.seq - first[-1].seq - 1 == n_sent + 50 - cap + 1  # the dropped ones and its own frame
 
 
 def test_send_only_node_receives_nothing_and_drops_nothing(hub, channel):
     with LocalBus(channel, name="replay", rx_queue=0) as tx, LocalBus(channel, name="reader") as rx:
-        rx.send(_frame(1, 0x201))
-        tx.send(_frame(2))
-        assert _counter(rx.recv(30)) == 2
+        rx.send(numbered_frame(1, 0x201))
+        tx.send(numbered_frame(2))
+        assert counter_of(rx.recv(30)) == 2
         info = _by_name(channel)
         assert (info["replay"].delivered, info["replay"].dropped) == (0, 0) and tx.recv(0) is None
 
@@ -114,23 +97,23 @@ def test_drops_match_a_model_of_the_queue(shared_channel, cap, phases):
         k = 0
         for burst, reads in phases:
             for _ in range(burst):
-                tx.send(_frame(k))
+                tx.send(numbered_frame(k))
                 k += 1
                 if accepted - reported < cap:
                     accepted += 1
                 else:
                     dropped += 1
-            _recv_n(rx, burst)  # the hub has handled the whole burst
+            recv_n(rx, burst)  # the hub has handled the whole burst
             for _ in range(min(reads, accepted - read)):
-                _recv_n(slow, 1)
+                recv_n(slow, 1)
                 read += 1
                 if read - reported >= step:
                     reported = read
-            slow.send(_frame(0, 0x202))  # after its credits on its socket: the hub has seen them
-            assert _counter(rx.recv(30)) == 0 and _counter(tx.recv(30)) == 0
+            slow.send(numbered_frame(0, 0x202))  # after its credits on its socket: the hub has seen them
+            assert counter_of(rx.recv(30)) == 0 and counter_of(tx.recv(30)) == 0
         info = {n.number: n for n in channel_nodes(channel)}[slow.node_id]
         assert (info.delivered, info.dropped, info.queued) == (accepted, dropped, accepted - reported)
-        _recv_n(slow, accepted - read)
+        recv_n(slow, accepted - read)
         assert slow.recv(0) is None
 
 
@@ -152,21 +135,21 @@ def test_last_frame_reaches_every_reader_after_a_storm_on_graceful_close(hub, ch
           LocalBus(channel, name="lazy", rx_queue=10)):
         fw = LocalBus(channel, name="firmware")
         for i in range(1000):
-            fw.send(_frame(i, 0x080))  # the SYNC storm; lazy does not read
-        storm = _recv_n(obs, 1000)  # the hub has read them all (its socket from fw is empty again)
+            fw.send(numbered_frame(i, 0x080))  # the SYNC storm; lazy does not read
+        storm = recv_n(obs, 1000)  # the hub has read them all (its socket from fw is empty again)
         for i in range(100):
-            plant.send(_frame(i, 0x181))  # firmware never reads these (fewer than its socket holds)
-        _recv_n(obs, 100)  # so they are in the firmware's socket (a waiting send would have read them)
+            plant.send(numbered_frame(i, 0x181))  # firmware never reads these (fewer than its socket holds)
+        recv_n(obs, 100)  # so they are in the firmware's socket (a waiting send would have read them)
         with _hub_stopped(hub):
             for i in range(1000, 1100):
-                fw.send(_frame(i, 0x080))
-            fw.send(_frame(7, 0x000))  # NMT stop, then close with unread frames in its queue
+                fw.send(numbered_frame(i, 0x080))
+            fw.send(numbered_frame(7, 0x000))  # NMT stop, then close with unread frames in its queue
             fw.shutdown()
-        got = _recv_n(plant, 1101)
-        assert [_counter(m) for m in got[:-1]] == list(range(1100))
-        assert (got[-1].arbitration_id, _counter(got[-1])) == (0x000, 7)
-        assert [(m.arbitration_id, _counter(m)) for m in storm + _recv_n(obs, 101)] == [
-            (m.arbitration_id, _counter(m)) for m in got]  # every reader, the same frames
+        got = recv_n(plant, 1101)
+        assert [counter_of(m) for m in got[:-1]] == list(range(1100))
+        assert (got[-1].arbitration_id, counter_of(got[-1])) == (0x000, 7)
+        assert [(m.arbitration_id, counter_of(m)) for m in storm + recv_n(obs, 101)] == [
+            (m.arbitration_id, counter_of(m)) for m in got]  # every reader, the same frames
 
 
 def test_last_frame_reaches_every_reader_when_a_node_exits_without_closing(hub, channel, nodes):
@@ -177,14 +160,14 @@ def test_last_frame_reaches_every_reader_when_a_node_exits_without_closing(hub, 
                     "send-first", "--abrupt")
         assert LineReader(nodes.procs[0].stdout).line(120).strip() == "READY"
         for i in range(100):
-            plant.send(_frame(i, 0x181))  # the node never reads these (fewer than its socket holds)
-        _recv_n(obs, 100)  # so they are in the node's socket
+            plant.send(numbered_frame(i, 0x181))  # the node never reads these (fewer than its socket holds)
+        recv_n(obs, 100)  # so they are in the node's socket
         with _hub_stopped(hub):
             nodes.procs[0].stdin.write("GO\n")
             nodes.procs[0].stdin.flush()
             assert nodes.procs[0].wait(120) == 0
-        assert [_counter(m) for m in _recv_n(plant, 100)] == list(range(100))
-        assert [_counter(m) for m in _recv_n(obs, 100)] == list(range(100))
+        assert [counter_of(m) for m in recv_n(plant, 100)] == list(range(100))
+        assert [counter_of(m) for m in recv_n(obs, 100)] == list(range(100))
 
 
 def test_channel_nodes_show_names_pids_and_run_ids(hub, channel):
@@ -252,9 +235,9 @@ def test_verbose_hub_logs_each_node_with_its_counts(channel, capfd):
         assert LineReader(r).line(60).startswith("READY ")
         with LocalBus(channel, name="fw", run_id="r1") as a, LocalBus(channel, name="lazy", rx_queue=2):
             for i in range(5):
-                a.send(_frame(i))
+                a.send(numbered_frame(i))
             with LocalBus(channel, name="probe") as p:
-                a.send(_frame(5))
+                a.send(numbered_frame(5))
                 p.recv(30)  # every earlier frame has been handled
     finally:
         os.write(sw, b"x")
@@ -293,8 +276,8 @@ def test_a_paused_can_logger_loses_only_its_own_frames(hub, channel):
         try:
             with LocalBus(channel, name="firmware") as tx, LocalBus(channel, name="plant") as rx:
                 for i in range(500):
-                    tx.send(_frame(i))
-                assert [_counter(m) for m in _recv_n(rx, 500)] == list(range(500))
+                    tx.send(numbered_frame(i))
+                assert [counter_of(m) for m in recv_n(rx, 500)] == list(range(500))
                 info = _by_name(channel)
         finally:
             os.kill(proc.pid, signal.SIGCONT)

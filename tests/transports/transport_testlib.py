@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import can
 import pytest
 
 BUSNODE = Path(__file__).with_name("busnode.py")
@@ -73,3 +74,22 @@ class Nodes:
             if p.poll() is None:
                 p.kill()
                 p.wait()
+
+
+def numbered_frame(i: int, arb: int = 0x181) -> can.Message:
+    """Frame number i on id arb (its counter in the first 4 data bytes, the id in the last 4)."""
+    return can.Message(arbitration_id=arb, is_extended_id=False, data=i.to_bytes(4, "little") + arb.to_bytes(4, "little"))
+
+
+def counter_of(m: can.Message) -> int:
+    return int.from_bytes(m.data[:4], "little")
+
+
+def recv_n(bus, n: int) -> list[can.Message]:
+    """n frames from bus (30 s bound each: a hang guard, not a timing check)."""
+    out = []
+    for _ in range(n):
+        m = bus.recv(30)
+        assert m is not None, f"got {len(out)} of {n} frames"
+        out.append(m)
+    return out
