@@ -22,6 +22,7 @@ from hil.nodes import GroundTruth
 from hil.recording import read_trace
 from hil.recording import schemas as sc
 from hil.recording.live import FIRMWARE_SPOOL, PLANT_SPOOL
+from tools.bench.bench_rss import children
 
 GOLDEN = Path(__file__).resolve().parents[1] / "trace" / "data" / "golden.yaml"
 ROOT = Path(__file__).resolve().parents[2]
@@ -244,17 +245,8 @@ def _rows(spool: Path, field: str) -> int:
 
 
 def _child(ppid: int, role: str) -> int | None:
-    for d in os.listdir("/proc"):
-        if not d.isdigit():
-            continue
-        try:
-            stat = Path(f"/proc/{d}/stat").read_text()
-            argv = Path(f"/proc/{d}/cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if int(stat.rsplit(")", 1)[1].split()[1]) == ppid and argv[1:4] == [b"-m", b"hil", role.encode()]:
-            return int(d)
-    return None
+    """The launcher's child process of `role` (the RSS benchmark's /proc scan)."""
+    return next((pid for pid, r in children(ppid).items() if r == role), None)
 
 
 @pytest.mark.parametrize("victim", ["plant", "firmware"])

@@ -45,7 +45,7 @@ def _rss_kb(pid: int) -> int | None:
     return None
 
 
-def _children(ppid: int) -> dict[int, str]:
+def children(ppid: int) -> dict[int, str]:
     """pid -> role of the launcher's direct children."""
     out = {}
     for d in os.listdir("/proc"):
@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         while proc.poll() is None:
             now = time.monotonic() - t0
-            pids = {proc.pid: "launcher", **_children(proc.pid)}
+            pids = {proc.pid: "launcher", **children(proc.pid)}
             if ticking_at is None and {"plant", "firmware"} <= set(pids.values()):
                 ticking_at = now
             if ticking_at is not None:
