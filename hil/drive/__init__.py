@@ -6,7 +6,9 @@
     d.set_actuals(pos, vel, torque); d.target_torque_counts; d.torque_enabled
 
 The object dictionary is the shipped EDS (`EDS_PATH`, hil_drive.eds); a stock CANopen master (e.g. the
-python `canopen` library with `BaseNode402(node, EDS_PATH)`) drives it. See `hil.drive.drive`.
+python `canopen` library with `BaseNode402(node, EDS_PATH)`) drives it. See `hil.drive.drive`. The packed
+and fd layouts have one multi-axis drive (node 1, axis a at 0x6000 + 0x800 * a) whose EDS is generated
+per layout from the same file (`multi_axis_eds(layout)`, `write_eds(layout, path)`; hil.drive.eds).
 """
 
 from .drive import (
@@ -34,10 +36,13 @@ from .drive import (
     SWITCHED_ON,
     Drive,
     DriveSet,
+    can_emulate,
     scaling_values,
 )
+from .eds import AXIS_OFFSET, multi_axis_eds, write_eds
 
 __all__ = [
+    "AXIS_OFFSET",
     "ABORT_LENGTH",
     "ABORT_NOT_MAPPABLE",
     "ABORT_NO_OBJECT",
@@ -62,5 +67,8 @@ __all__ = [
     "SWITCH_ON_DISABLED",
     "Drive",
     "DriveSet",
+    "can_emulate",
+    "multi_axis_eds",
     "scaling_values",
+    "write_eds",
 ]

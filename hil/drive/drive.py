@@ -60,7 +60,19 @@ from ..protocol import (
     Layout,
     Scaling,
 )
-from ..protocol.codec import COB_HEARTBEAT_BASE, COB_SDO_RX_BASE, MAX_NODE_ID, POS, TORQUE, VEL
+from ..protocol.codec import (
+    COB_HEARTBEAT_BASE,
+    COB_SDO_RX_BASE,
+    COMMAND,
+    FEEDBACK,
+    MAX_NODE_ID,
+    CodecError,
+    FieldSpec,
+    FrameSpec,
+    fd_length,
+)
+from .eds import AXIS_OFFSET, axis_index, import_multi_axis_od, is_axis_object, mapped_object
+from .eds import check_layout as check_multi_axis_layout
 
 EDS_PATH = Path(__file__).with_name("hil_drive.eds")
 
@@ -133,8 +145,8 @@ class SdoAbort(Exception):
 class _Pdo:
     """One PDO as configured now (communication + mapping), compiled for encoding / decoding."""
 
-    __slots__ = ("number", "rx", "cob_id", "enabled", "trans_type", "event_timer_ms", "keys", "struct",
-                 "length", "count", "last_rx_ns")
+    __slots__ = ("number", "rx", "cob_id", "enabled", "trans_type", "event_timer_ms", "keys", "bits", "struct",
+                 "packer", "length", "count", "last_rx_ns")
 
     def __init__(self, number: int, rx: bool) -> None:
         self.number, self.rx = number, rx
@@ -142,21 +154,53 @@ class _Pdo:
         self.last_rx_ns: int | None = None  # RPDO timeout arming
 
 
+class _Axis:
+    """The CiA 402 side of one axis: its object keys (axis a at 0x6000 + 0x800 * a, 0x2071 + 0x800 * a),
+    power state and fault-reaction ramp. A single-axis drive has one, a multi-axis drive one per joint."""
+
+    __slots__ = ("axis", "cw", "sw", "err", "mode", "mode_disp", "pos", "vel", "tq_actual", "tq", "tq_wide",
+                 "max_tq", "state", "ramp_sign", "ramp_torque", "tq_key")
+
+    def __init__(self, axis: int) -> None:
+        o = AXIS_OFFSET * axis
+        self.axis = axis
+        self.cw, self.sw, self.err = (0x6040 + o, 0), (0x6041 + o, 0), (0x603F + o, 0)
+        self.mode, self.mode_disp = (0x6060 + o, 0), (0x6061 + o, 0)
+        self.pos, self.vel, self.tq_actual = (0x6064 + o, 0), (0x606C + o, 0), (0x6077 + o, 0)
+        self.tq, self.tq_wide, self.max_tq = (0x6071 + o, 0), (0x2071 + o, 0), (0x6072 + o, 0)
+        self.state = NOT_READY_TO_SWITCH_ON
+        self.ramp_sign = 0
+        self.ramp_torque = 0
+        self.tq_key = self.tq
+
+
 class Drive:
-    """The emulated CiA 402 drive of one joint. See the module docstring."""
+    """The emulated CiA 402 drive of one joint, or (packed / fd layouts) the multi-axis drive of all joints.
+    See the module docstring."""
 
     def __init__(self, node: int, *, values: Mapping[int | Key, Any] | None = None,
-                 layout: Layout | None = None, eds: str | Path = EDS_PATH) -> None:
+                 layout: Layout | None = None, eds: str | Path | None = None) -> None:
         if isinstance(node, bool) or not isinstance(node, int) or not 1 <= node <= MAX_NODE_ID:
             raise ConfigError(f"drive: node id {node!r} is not an integer in 1..{MAX_NODE_ID}")
         self.node = node
         self.layout = layout if layout is not None else Layout.build(node)
         if node not in self.layout.nodes:
             raise ConfigError(f"drive {node}: not a node of layout {self.layout!r}")
+        # the packed / fd layouts: one CiA 402 multi-axis drive (axis a at 0x6000 + 0x800 * a), its EDS
+        # generated from hil_drive.eds (hil.drive.eds); bit-wise PDO mapping, CAN FD PDOs in the fd layout
+        self.multi_axis = self.layout.name != "cia402"
+        self.fd = self.layout.name == "fd"
+        if self.multi_axis:
+            check_multi_axis_layout(self.layout, node)
+        eds_name = Path(eds).name if eds is not None else ("hil_drive.eds (multi-axis)" if self.multi_axis
+                                                           else EDS_PATH.name)
         try:
-            self.od = import_od(str(eds), node)
+            if eds is None and self.multi_axis:
+                self.od = import_multi_axis_od(self.layout, node)
+            else:
+                self.od = import_od(str(eds if eds is not None else EDS_PATH), node)
         except Exception as e:  # noqa: BLE001  (any parse problem is a bad file)
-            raise ConfigError(f"drive {node}: cannot read the EDS {eds}: {e}") from None
+            raise ConfigError(f"drive {node}: cannot read the EDS {eds if eds is not None else eds_name}: {e}") from None
         self._vars: dict[Key, ODVariable] = {}
         for index in self.od:
             obj = self.od[index]
@@ -173,7 +217,7 @@ class Drive:
                 raise ConfigError(f"drive {node}: object key {key!r} is not an index or an (index, subindex) pair")
             var = self._vars.get(k)
             if var is None:
-                raise ConfigError(f"drive {node}: object 0x{k[0]:04X}:{k[1]} is not in the EDS {Path(eds).name}")
+                raise ConfigError(f"drive {node}: object 0x{k[0]:04X}:{k[1]} is not in the EDS {eds_name}")
             try:
                 var.encode_raw(value)
             except Exception:  # noqa: BLE001
@@ -181,11 +225,16 @@ class Drive:
                                   f"({var.name})") from None
             self._stored[k] = value
         self._check_layout()
-        if self.layout.torque_bits == 32:  # the documented wider integer: RPDO1 maps 0x2071 (INT32)
+        if not self.multi_axis and self.layout.torque_bits == 32:  # the documented wider integer: RPDO1 maps 0x2071 (INT32)
             self._stored.setdefault((0x1600, 1), 0x2071_0020)
         self._sdo_rx = COB_SDO_RX_BASE + node
         self.nmt_state: int | None = None  # None: not powered
-        self.state = NOT_READY_TO_SWITCH_ON
+        self.n_axes = self.layout.n_joints if self.multi_axis else 1
+        self._axes = [_Axis(a) for a in range(self.n_axes)]
+        self._cw_axis = {ax.cw: ax for ax in self._axes}
+        self._mode_axis = {ax.mode: ax for ax in self._axes}
+        # PDO limits: a classic frame holds 64 bits, a CAN FD frame 512; a mapping at most 64 entries
+        self._pdo_bits = 512 if self.fd else 64
         self._v: dict[Key, Any] = {}
         self._reset_values(all_values=True)
         self._check_default_mapping()
@@ -193,25 +242,47 @@ class Drive:
     # --- public API --------------------------------------------------------------------------------
 
     @property
+    def state(self) -> str:
+        """The CiA 402 power state (of axis 1 in a multi-axis drive: see `axis_states`)."""
+        return self._axes[0].state
+
+    @property
+    def axis_states(self) -> tuple[str, ...]:
+        return tuple(ax.state for ax in self._axes)
+
+    @property
     def torque_enabled(self) -> bool:
-        """Power stage on: OPERATION ENABLED, or braking in QUICK STOP ACTIVE / FAULT REACTION ACTIVE."""
-        return self.state in (OPERATION_ENABLED, QUICK_STOP_ACTIVE, FAULT_REACTION_ACTIVE)
+        """Power stage on: OPERATION ENABLED, or braking in QUICK STOP ACTIVE / FAULT REACTION ACTIVE (axis 1)."""
+        return self._axes[0].state in (OPERATION_ENABLED, QUICK_STOP_ACTIVE, FAULT_REACTION_ACTIVE)
+
+    @property
+    def axis_torque_enabled(self) -> tuple[bool, ...]:
+        return tuple(ax.state in (OPERATION_ENABLED, QUICK_STOP_ACTIVE, FAULT_REACTION_ACTIVE) for ax in self._axes)
 
     @property
     def target_torque_counts(self) -> int:
         """The torque the plant applies now, in torque counts (0x6071 limited by 0x6072 in OPERATION ENABLED;
-        0x2071, the INT32 target torque of a layout with torque_bits 32, unlimited by the drive)."""
-        st = self.state
+        0x2071, the INT32 target torque of a layout with torque_bits 32, unlimited by the drive). Axis 1 of
+        a multi-axis drive: see `target_torques`."""
+        return self._axis_torque(self._axes[0])
+
+    @property
+    def target_torques(self) -> tuple[int, ...]:
+        """Per axis, the torque the plant applies now (see `target_torque_counts`)."""
+        return tuple(self._axis_torque(ax) for ax in self._axes)
+
+    def _axis_torque(self, ax: _Axis) -> int:
+        st = ax.state
         if st == OPERATION_ENABLED:
-            if self._v[(0x6061, 0)] != MODE_CST:
+            if self._v[ax.mode_disp] != MODE_CST:
                 return 0
-            tq = self._v[self._tq_key]
-            if self._tq_key != (0x6071, 0):
+            tq = self._v[ax.tq_key]
+            if ax.tq_key != ax.tq:
                 return tq  # the INT32 target torque 0x2071: the plant's actuator range limits it
-            lim = self._v[(0x6072, 0)]
+            lim = self._v[ax.max_tq]
             return lim if tq > lim else -lim if tq < -lim else tq
         if st in (QUICK_STOP_ACTIVE, FAULT_REACTION_ACTIVE):
-            return self._ramp_torque
+            return ax.ramp_torque
         return 0
 
     @property
@@ -226,18 +297,26 @@ class Drive:
         """Current value of an object (as an SDO upload would return it)."""
         return self._v[(index, subindex)]
 
-    def set_actuals(self, pos_counts: int, vel_counts: int, torque_counts: int) -> None:
-        """Position (0x6064), velocity (0x606C) and applied torque (0x6077) for the next TPDOs."""
+    def set_actuals(self, pos_counts: int, vel_counts: int, torque_counts: int, axis: int = 0) -> None:
+        """Position (0x6064), velocity (0x606C) and applied torque (0x6077) of `axis` for the next TPDOs."""
         lo, hi = _I32
         if not (lo <= pos_counts <= hi and lo <= vel_counts <= hi):
-            raise HilError(f"drive {self.node}: position {pos_counts} or velocity {vel_counts} counts outside "
-                           f"INT32 (0x6064 / 0x606C): use a coarser encoder resolution")
+            where = f"drive {self.node}" + (f" axis {axis + 1}" if self.multi_axis else "")
+            o = AXIS_OFFSET * axis
+            raise HilError(f"{where}: position {pos_counts} or velocity {vel_counts} counts outside "
+                           f"INT32 (0x{0x6064 + o:04X} / 0x{0x606C + o:04X}): use a coarser encoder resolution")
+        ax = self._axes[axis]
         v = self._v
-        v[(0x6064, 0)] = pos_counts
-        v[(0x606C, 0)] = vel_counts
-        v[(0x6077, 0)] = max(_I16[0], min(_I16[1], torque_counts))
-        if self._ramp_sign and (vel_counts > 0) - (vel_counts < 0) != self._ramp_sign:
-            self._end_ramp()
+        v[ax.pos] = pos_counts
+        v[ax.vel] = vel_counts
+        v[ax.tq_actual] = max(_I16[0], min(_I16[1], torque_counts))
+        if ax.ramp_sign and (vel_counts > 0) - (vel_counts < 0) != ax.ramp_sign:
+            self._end_ramp(ax)
+
+    def set_axes_actuals(self, pos_counts, vel_counts, torque_counts) -> None:
+        """`set_actuals` of every axis (a multi-axis drive: one value per joint)."""
+        for a, (p, vel, tq) in enumerate(zip(pos_counts, vel_counts, torque_counts)):
+            self.set_actuals(p, vel, tq, a)
 
     def power_on(self, t_ns: int) -> list[can.Message]:
         """Power-on (or reset node): boot-up message, then pre-operational."""
@@ -310,8 +389,9 @@ class Drive:
             self._sync_last_ns = None
             for p in self._pdos:
                 p.last_rx_ns = None
-            if self.state in (OPERATION_ENABLED, QUICK_STOP_ACTIVE, FAULT_REACTION_ACTIVE):
-                self._set_state(SWITCH_ON_DISABLED if self.state != FAULT_REACTION_ACTIVE else FAULT)
+            for ax in self._axes:
+                if ax.state in (OPERATION_ENABLED, QUICK_STOP_ACTIVE, FAULT_REACTION_ACTIVE):
+                    self._set_state(ax, SWITCH_ON_DISABLED if ax.state != FAULT_REACTION_ACTIVE else FAULT)
 
     def _hb_period_ns(self) -> int:
         return self._v[(0x1017, 0)] * 1_000_000
@@ -355,8 +435,16 @@ class Drive:
             p.count += 1
             if p.count >= p.trans_type:
                 p.count = 0
-                data = p.struct.pack(*[v[k] for k in p.keys])
-                out.append(can.Message(arbitration_id=p.cob_id, data=data, dlc=p.length, is_extended_id=False))
+                if p.packer is None:
+                    data = p.struct.pack(*[v[k] for k in p.keys])
+                    out.append(can.Message(arbitration_id=p.cob_id, data=data, dlc=p.length, is_extended_id=False))
+                else:  # multi-axis: the codec's packer of the mapping (bit-wise, CAN FD padded)
+                    try:
+                        data = p.packer.pack([v[k] for k in p.keys])
+                    except CodecError as e:
+                        raise HilError(f"drive {self.node}: TPDO{p.number}: {e}") from None
+                    out.append(can.Message(arbitration_id=p.cob_id, data=data, dlc=p.length, is_extended_id=False,
+                                           is_fd=self.fd, bitrate_switch=self.fd))
 
     def _on_rpdo(self, t: int, p: _Pdo, data: bytes, out: list[can.Message]) -> None:
         if len(data) != p.length:
@@ -364,7 +452,7 @@ class Drive:
             self._emcy(code, ERR_GENERIC | ERR_COMMUNICATION, out, vendor=len(data))
             return
         p.last_rx_ns = t
-        values = p.struct.unpack(data)
+        values = p.struct.unpack(data) if p.packer is None else p.packer.unpack(data)
         if p.trans_type <= 240:
             self._pending[p.number] = values
         else:
@@ -372,12 +460,12 @@ class Drive:
 
     def _apply_rpdo(self, t: int, p: _Pdo, values: tuple[int, ...], out: list[can.Message]) -> None:
         for key, value in zip(p.keys, values):
-            if key == (0x6040, 0):
-                self._controlword(value, out)
-            elif key == (0x6060, 0):
+            if key in self._cw_axis:
+                self._controlword(self._cw_axis[key], value, out)
+            elif key in self._mode_axis:
                 if value in MODES:
                     self._v[key] = value
-                    self._v[(0x6061, 0)] = value
+                    self._v[self._mode_axis[key].mode_disp] = value
             else:
                 self._v[key] = value
 
@@ -396,8 +484,15 @@ class Drive:
                 p.event_timer_ms = v.get((comm + i, 5), 0)
                 entries = [v[(mapping + i, s)] for s in range(1, v[(mapping + i, 0)] + 1)]
                 p.keys = [(e >> 16, (e >> 8) & 0xFF) for e in entries]
-                p.struct = struct.Struct("<" + "".join(_STRUCT[self._vars[k].data_type] for k in p.keys))
-                p.length = p.struct.size
+                p.bits = [e & 0xFF for e in entries]
+                if self.multi_axis:  # bit-wise mapping: entry length = field width, packed by the codec
+                    p.struct = None
+                    p.packer = self._pdo_packer(p, entries)
+                    p.length = p.packer.length
+                else:
+                    p.packer = None
+                    p.struct = struct.Struct("<" + "".join(_STRUCT[self._vars[k].data_type] for k in p.keys))
+                    p.length = p.struct.size
                 self._pdos.append(p)
         old = {(p.rx, p.number): p for p in getattr(self, "_rpdos", []) + getattr(self, "_tpdos", [])}
         for p in self._pdos:
@@ -406,27 +501,50 @@ class Drive:
         self._rpdos = [p for p in self._pdos if p.rx]
         self._tpdos = [p for p in self._pdos if not p.rx]
         self._rpdo_by_cob = {p.cob_id: p for p in self._rpdos if p.enabled}
-        # the target torque: 0x6071, or the INT32 0x2071 where an enabled RPDO maps it
-        wide = any((0x2071, 0) in p.keys for p in self._rpdos if p.enabled)
-        self._tq_key = (0x2071, 0) if wide else (0x6071, 0)
+        # the target torque of each axis: 0x6071, or the INT32 0x2071 where an enabled RPDO maps it
+        mapped = {k for p in self._rpdos if p.enabled for k in p.keys}
+        for ax in self._axes:
+            ax.tq_key = ax.tq_wide if ax.tq_wide in mapped else ax.tq
         self._pending: dict[int, tuple[int, ...]] = {}
+
+    def _pdo_packer(self, p: _Pdo, entries: list[int]):
+        """The codec's packer (hil.protocol) of a multi-axis PDO: fields at the mapping's bit offsets, the
+        payload rounded up to whole bytes (and to the next CAN FD length in the fd layout)."""
+        fields, start = [], 0
+        for e in entries:
+            var = self._vars[(e >> 16, (e >> 8) & 0xFF)]
+            bits = e & 0xFF
+            fields.append(FieldSpec(var.name.replace(" ", "_"), "od", -1, start, bits,
+                                    var.data_type in (0x2, 0x3, 0x4)))
+            start += bits
+        n_bytes = (start + 7) // 8
+        length = fd_length(n_bytes) if self.fd else n_bytes
+        kind = COMMAND if p.rx else FEEDBACK
+        spec = FrameSpec(f"{'R' if p.rx else 'T'}PDO{p.number}_{self.node}", kind, p.cob_id, self.node, length,
+                         self.fd, tuple(fields), "", "")
+        return spec.packer
 
     def _check_layout(self) -> None:
         lo = self.layout
+        if self.multi_axis:
+            return  # checked by hil.drive.eds.check_layout
         if lo.name != "cia402" or (lo.pos_bits, lo.vel_bits) != (32, 32) or lo.torque_bits not in (16, 32):
             raise ConfigError(f"drive {self.node}: the emulated drives speak the cia402 layout with CiA 402 field "
                               f"sizes (32/32/16 bits, or torque INT32 in 0x2071), not {lo!r}")
 
     def _check_default_mapping(self) -> None:
         """The EDS's default PDOs must be the layout's TPDO1_n / RPDO1_n (same COB-IDs, objects, sizes)."""
-        objects = {POS: 0x6064, VEL: 0x606C, TORQUE: 0x2071 if self.layout.torque_bits == 32 else 0x6071}
+        tb = self.layout.torque_bits
         for frames, pdos in ((self.layout.feedback_frames, self._tpdos), (self.layout.command_frames, self._rpdos)):
             for spec in frames:
                 if spec.node != self.node:
                     continue
-                want = [(objects[f.quantity], 0, f.bits) for f in spec.fields]
-                have = [(p.keys, p.length) for p in pdos if p.enabled and p.cob_id == spec.cob_id]
-                got = [(i, s, len(self._vars[(i, s)])) for i, s in have[0][0]] if have else None
+                want = [(axis_index(mapped_object(f.quantity, f.bits, tb), f.joint if self.multi_axis else 0), 0, f.bits)
+                        for f in spec.fields]
+                have = [p for p in pdos if p.enabled and p.cob_id == spec.cob_id]
+                got = [(i, s, b) for (i, s), b in zip(have[0].keys, have[0].bits)] if have else None
+                if have and have[0].length != spec.length:
+                    got = None
                 if got != want or [f.start for f in spec.fields] != [sum(b for *_, b in want[:k]) for k in range(len(want))]:
                     raise ConfigError(f"drive {self.node}: the EDS's default PDO mapping {got} does not match the "
                                       f"layout's {spec.name} {want}")
@@ -435,28 +553,29 @@ class Drive:
         """(COB-ID, enabled, transmission type, [(index, subindex, bits)]) of RPDOn / TPDOn now."""
         for p in self._rpdos if rx else self._tpdos:
             if p.number == number:
-                return p.cob_id, p.enabled, p.trans_type, [(i, s, len(self._vars[(i, s)])) for i, s in p.keys]
+                return p.cob_id, p.enabled, p.trans_type, [(i, s, b) for (i, s), b in zip(p.keys, p.bits)]
         raise KeyError(f"{'R' if rx else 'T'}PDO{number}")
 
     # --- CiA 402 power state machine ---------------------------------------------------------------
 
-    def _set_state(self, state: str) -> None:
-        self.state = state
-        self._v[(0x6041, 0)] = STATUSWORD[state] | SW_REMOTE
+    def _set_state(self, ax: _Axis, state: str) -> None:
+        ax.state = state
+        self._v[ax.sw] = STATUSWORD[state] | SW_REMOTE
         if state not in (QUICK_STOP_ACTIVE, FAULT_REACTION_ACTIVE):
-            self._ramp_sign = 0
-            self._ramp_torque = 0
+            ax.ramp_sign = 0
+            ax.ramp_torque = 0
 
-    def _controlword(self, cw: int, out: list[can.Message]) -> None:
-        prev = self._v[(0x6040, 0)]
-        self._v[(0x6040, 0)] = cw
-        st = self.state
+    def _controlword(self, ax: _Axis, cw: int, out: list[can.Message]) -> None:
+        prev = self._v[ax.cw]
+        self._v[ax.cw] = cw
+        st = ax.state
         if st == FAULT:
             if cw & CW_FAULT_RESET and not prev & CW_FAULT_RESET:  # transition 15 on the rising edge
-                self._v[(0x603F, 0)] = 0
-                self._v[(0x1001, 0)] = 0
-                self._set_state(SWITCH_ON_DISABLED)
-                self._emcy(EMCY_ERROR_RESET, 0, out)
+                self._v[ax.err] = 0
+                self._set_state(ax, SWITCH_ON_DISABLED)
+                if all(a.state != FAULT for a in self._axes):  # the node's error register: no axis in fault
+                    self._v[(0x1001, 0)] = 0
+                    self._emcy(EMCY_ERROR_RESET, 0, out)
             return
         if st in (FAULT_REACTION_ACTIVE, NOT_READY_TO_SWITCH_ON) or cw & CW_FAULT_RESET:
             return
@@ -467,61 +586,64 @@ class Drive:
         enable = cw & 0x0F == 0x0F
         if st == SWITCH_ON_DISABLED:
             if shutdown:
-                self._set_state(READY_TO_SWITCH_ON)  # 2
+                self._set_state(ax, READY_TO_SWITCH_ON)  # 2
         elif st == READY_TO_SWITCH_ON:
             if switch_on:
-                self._set_state(SWITCHED_ON)  # 3
+                self._set_state(ax, SWITCHED_ON)  # 3
             elif enable:
-                self._set_state(OPERATION_ENABLED)  # 3 + 4
+                self._set_state(ax, OPERATION_ENABLED)  # 3 + 4
             elif disable_voltage or quick_stop:
-                self._set_state(SWITCH_ON_DISABLED)  # 7
+                self._set_state(ax, SWITCH_ON_DISABLED)  # 7
         elif st == SWITCHED_ON:
             if enable:
-                self._set_state(OPERATION_ENABLED)  # 4
+                self._set_state(ax, OPERATION_ENABLED)  # 4
             elif shutdown:
-                self._set_state(READY_TO_SWITCH_ON)  # 6
+                self._set_state(ax, READY_TO_SWITCH_ON)  # 6
             elif disable_voltage or quick_stop:
-                self._set_state(SWITCH_ON_DISABLED)  # 10
+                self._set_state(ax, SWITCH_ON_DISABLED)  # 10
         elif st == OPERATION_ENABLED:
             if switch_on:
-                self._set_state(SWITCHED_ON)  # 5
+                self._set_state(ax, SWITCHED_ON)  # 5
             elif shutdown:
-                self._set_state(READY_TO_SWITCH_ON)  # 8
+                self._set_state(ax, READY_TO_SWITCH_ON)  # 8
             elif disable_voltage:
-                self._set_state(SWITCH_ON_DISABLED)  # 9
+                self._set_state(ax, SWITCH_ON_DISABLED)  # 9
             elif quick_stop:
-                self._start_ramp(QUICK_STOP_ACTIVE)  # 11
+                self._start_ramp(ax, QUICK_STOP_ACTIVE)  # 11
         elif st == QUICK_STOP_ACTIVE:
             if disable_voltage:
-                self._set_state(SWITCH_ON_DISABLED)  # 12
+                self._set_state(ax, SWITCH_ON_DISABLED)  # 12
             elif enable:
-                self._set_state(OPERATION_ENABLED)  # 16
+                self._set_state(ax, OPERATION_ENABLED)  # 16
 
-    def _start_ramp(self, state: str) -> None:
-        self._set_state(state)
-        vel = self._v[(0x606C, 0)]
+    def _start_ramp(self, ax: _Axis, state: str) -> None:
+        self._set_state(ax, state)
+        vel = self._v[ax.vel]
         sign = (vel > 0) - (vel < 0)
-        brake = min(self._v[(0x2001, 0)], self._v[(0x6072, 0)], _I16[1])
+        brake = min(self._v[(0x2001, 0)], self._v[ax.max_tq], _I16[1])
         if brake == 0 or sign == 0:
-            self._end_ramp()
+            self._end_ramp(ax)
             return
-        self._ramp_sign = sign
-        self._ramp_torque = -sign * brake
+        ax.ramp_sign = sign
+        ax.ramp_torque = -sign * brake
 
-    def _end_ramp(self) -> None:
-        if self.state == QUICK_STOP_ACTIVE:
-            self._set_state(SWITCH_ON_DISABLED)  # quick stop option code 2: stop, then switch on disabled
-        elif self.state == FAULT_REACTION_ACTIVE:
-            self._set_state(FAULT)  # 14
+    def _end_ramp(self, ax: _Axis) -> None:
+        if ax.state == QUICK_STOP_ACTIVE:
+            self._set_state(ax, SWITCH_ON_DISABLED)  # quick stop option code 2: stop, then switch on disabled
+        elif ax.state == FAULT_REACTION_ACTIVE:
+            self._set_state(ax, FAULT)  # 14
         else:
-            self._ramp_sign = 0
+            ax.ramp_sign = 0
 
     def _fault(self, code: int, out: list[can.Message], vendor: int = 0) -> None:
-        self._v[(0x603F, 0)] = code
+        """A node-wide fault (heartbeat, SYNC watchdog, RPDO timeout): one EMCY, every axis's fault reaction."""
+        for ax in self._axes:
+            self._v[ax.err] = code
         self._v[(0x1001, 0)] |= ERR_GENERIC | ERR_COMMUNICATION
         self._emcy(code, self._v[(0x1001, 0)], out, vendor)
-        if self.state not in (FAULT, FAULT_REACTION_ACTIVE):
-            self._start_ramp(FAULT_REACTION_ACTIVE)  # 13
+        for ax in self._axes:
+            if ax.state not in (FAULT, FAULT_REACTION_ACTIVE):
+                self._start_ramp(ax, FAULT_REACTION_ACTIVE)  # 13
 
     def _emcy(self, code: int, register: int, out: list[can.Message], vendor: int = 0) -> None:
         if self.nmt_state in (NMT_PRE_OPERATIONAL, NMT_OPERATIONAL):
@@ -534,9 +656,10 @@ class Drive:
             if all_values or 0x1000 <= k[0] <= 0x1FFF:
                 self._v[k] = self._stored.get(k, d)
         if all_values:
-            self._set_state(NOT_READY_TO_SWITCH_ON)
-            self._set_state(SWITCH_ON_DISABLED)  # transition 1: automatic after initialisation
-            self._v[(0x6061, 0)] = self._v[(0x6060, 0)] if self._v[(0x6060, 0)] in MODES else 0
+            for ax in self._axes:
+                self._set_state(ax, NOT_READY_TO_SWITCH_ON)
+                self._set_state(ax, SWITCH_ON_DISABLED)  # transition 1: automatic after initialisation
+                self._v[ax.mode_disp] = self._v[ax.mode] if self._v[ax.mode] in MODES else 0
         self._seg: dict[str, Any] | None = None
         self._compile_pdos()
         self._configure_consumer()
@@ -654,13 +777,13 @@ class Drive:
         if 0x1400 <= index <= 0x1BFF:
             self._write_pdo_parameter(key, value)
             return
-        if key == (0x6040, 0):
-            self._controlword(value, out)
+        if key in self._cw_axis:
+            self._controlword(self._cw_axis[key], value, out)
             return
-        if key == (0x6060, 0):
+        if key in self._mode_axis:
             if value not in MODES:
                 raise SdoAbort(ABORT_VALUE_RANGE)
-            self._v[(0x6061, 0)] = value
+            self._v[self._mode_axis[key].mode_disp] = value
         self._v[key] = value
         if key == (0x1017, 0):
             self._hb_next_ns = t + self._hb_period_ns()
@@ -690,7 +813,7 @@ class Drive:
             if enabled:
                 raise SdoAbort(ABORT_STATE)
             if sub == 0:
-                if value > 8:
+                if value > (64 if self.multi_axis else 8) or (mapping, value) not in v:
                     raise SdoAbort(ABORT_VALUE_RANGE)
                 bits = 0
                 for s in range(1, value + 1):
@@ -699,7 +822,7 @@ class Drive:
                     if entry == 0:
                         raise SdoAbort(ABORT_NOT_MAPPABLE)
                     bits += entry & 0xFF
-                if bits > 64:
+                if bits > self._pdo_bits:
                     raise SdoAbort(ABORT_PDO_LENGTH)
             else:
                 if v[(mapping, 0)] != 0:
@@ -713,7 +836,9 @@ class Drive:
             return
         key = (entry >> 16, (entry >> 8) & 0xFF)
         var = self._vars.get(key)
-        if (var is None or not var.pdo_mappable or var.data_type not in _STRUCT or len(var) != entry & 0xFF
+        bits = entry & 0xFF
+        size_ok = 1 <= bits <= len(var) if self.multi_axis and var is not None else var is not None and len(var) == bits
+        if (var is None or not var.pdo_mappable or var.data_type not in _STRUCT or not size_ok
                 or not (var.writable if rx else var.readable)):
             raise SdoAbort(ABORT_NOT_MAPPABLE)
 
@@ -734,20 +859,36 @@ def scaling_values(scaling: Scaling, joint: int) -> dict[int | Key, int]:
 
 
 class DriveSet:
-    """The drives of all joints of a cia402 layout (joint j = node j+1), as the plant node holds them.
+    """The drives of the plant node: in the cia402 layout one drive per joint (joint j = node j+1); in the
+    packed / fd layouts one multi-axis drive (node 1, joint j = axis j at 0x6000 + 0x800 * j).
 
     Every frame goes to every drive (each ignores what is not addressed to it); the answers come back in
     node order. Per SYNC the plant calls `set_actuals` with its sampled counts *before* `on_frame(t, sync)`,
     so the TPDOs carry the sample of that SYNC; after every frame, `target_torque_counts` is the torque
-    to apply from now on.
+    to apply from now on (one per joint). `values`: per joint, object values of that joint's drive / axis
+    (per-axis objects are moved to the joint's axis; node-wide ones of a multi-axis drive come from joint 1).
     """
 
     def __init__(self, layout: Layout, values: list[Mapping[int | Key, Any]] | None = None) -> None:
         if values is not None and len(values) != layout.n_joints:
             raise ConfigError(f"drives: {len(values)} value sets for {layout.n_joints} joints")
         self.layout = layout
-        self.drives = [Drive(j + 1, layout=layout, values=values[j] if values else None)
-                       for j in range(layout.n_joints)]
+        self.multi_axis = layout.name != "cia402"
+        if not self.multi_axis:
+            self.drives = [Drive(j + 1, layout=layout, values=values[j] if values else None)
+                           for j in range(layout.n_joints)]
+            return
+        merged: dict[Key, Any] = {}
+        for j, vals in enumerate(values or []):
+            for key, value in vals.items():
+                k = key if isinstance(key, tuple) else (key, 0)
+                if is_axis_object(k[0]):
+                    merged[(axis_index(k[0], j), k[1])] = value
+                elif j == 0:
+                    merged[k] = value
+        (node,) = layout.nodes[:1] or (1,)
+        self.drives = [Drive(node, layout=layout, values=merged)]
+        self._drive = self.drives[0]
 
     def power_on(self, t_ns: int) -> list[can.Message]:
         return [m for d in self.drives for m in d.power_on(t_ns)]
@@ -759,13 +900,32 @@ class DriveSet:
         return [m for d in self.drives for m in d.on_time(t_ns)]
 
     def set_actuals(self, pos_counts, vel_counts, torque_counts) -> None:
+        if self.multi_axis:
+            self._drive.set_axes_actuals(pos_counts, vel_counts, torque_counts)
+            return
         for d, p, v, tq in zip(self.drives, pos_counts, vel_counts, torque_counts):
             d.set_actuals(p, v, tq)
 
     @property
     def target_torque_counts(self) -> tuple[int, ...]:
+        if self.multi_axis:
+            return self._drive.target_torques
         return tuple(d.target_torque_counts for d in self.drives)
 
     @property
     def torque_enabled(self) -> tuple[bool, ...]:
+        if self.multi_axis:
+            return self._drive.axis_torque_enabled
         return tuple(d.torque_enabled for d in self.drives)
+
+
+def can_emulate(layout: Layout) -> bool:
+    """The plant can run emulated drives for `layout`: always in cia402 (one per joint); in packed / fd if
+    one CiA 402 multi-axis drive carries it (at most 8 axes, PDOs on node 1 only, fields of <= 32 bits)."""
+    if layout.name == "cia402":
+        return True  # (a cia402 layout with wider fields is refused by the drive with one line)
+    try:
+        check_multi_axis_layout(layout, 1)
+    except ConfigError:
+        return False
+    return True

@@ -10,6 +10,15 @@ HilError naming the drive, the object and the abort reason. The whole sequence p
     for req in enable_requests(layout, node):                          # shutdown, switch on, enable
         send(req); check_sdo_response(wait_for(0x580 + node), req)
     # then SYNC; the drive answers with TPDO1 (position, velocity) at every SYNC and applies RPDO1
+
+The multi-axis drive of the packed / fd layouts (one node, axis a at 0x6000 + 0x800 * a) gets the same
+sequence with `axes=layout.n_joints`, preceded by `mapping_requests` (the layout's PDO mapping written
+over SDO on classic frames, as a master configures a drive whose defaults it does not trust; in the fd
+layout the PDOs themselves are CAN FD frames):
+
+    for req in mapping_requests(layout, 1) + configure_requests(layout, 1, ..., axes=n, rpdos=k): ...
+    send(layout.encode_nmt(NMT_START))
+    for req in enable_requests(layout, 1, axes=n): ...                 # every axis to OPERATION ENABLED
 """
 
 from __future__ import annotations
@@ -20,6 +29,7 @@ from ..errors import HilError
 from ..protocol import Layout
 from ..protocol.codec import COB_SDO_TX_BASE
 from .drive import MODE_CST
+from .eds import AXIS_OFFSET, PDO_INVALID, default_mappings
 
 #: controlwords from SWITCH ON DISABLED to OPERATION ENABLED: shutdown, switch on, enable operation
 ENABLE_CONTROLWORDS = (0x0006, 0x0007, 0x000F)
@@ -86,13 +96,16 @@ def check_sdo_response(msg: can.Message, request: can.Message) -> int | None:
 
 def configure_requests(layout: Layout, node: int, *, master_id: int | None = None, heartbeat_ms: int = 0,
                        sync_period_us: int = 0, sync_watchdog_periods: int = 0, rpdo_synchronous: bool = False,
-                       rpdo_timeout_ms: int = 0, producer_heartbeat_ms: int | None = None) -> list[can.Message]:
+                       rpdo_timeout_ms: int = 0, producer_heartbeat_ms: int | None = None, axes: int = 1,
+                       rpdos: int = 1) -> list[can.Message]:
     """SDO writes (in pre-operational) that set a drive up for a run.
 
     master_id / heartbeat_ms: the drive watches the master's heartbeat (0x1016); sync_period_us and
     sync_watchdog_periods: the SYNC watchdog (0x1006, 0x2002); rpdo_synchronous: the torque takes effect
     at the next SYNC (RPDO1 transmission type 1) instead of on receipt (255); rpdo_timeout_ms: RPDO1
     deadline (0x1400:5); producer_heartbeat_ms: the drive's heartbeat period (0x1017). 0 = off.
+    axes: the mode of operation of every axis (0x6060 + 0x800 * a); rpdos: the transmission type of
+    RPDO1..rpdos (a multi-axis drive may take its torques in several RPDOs).
     """
     reqs = []
     if producer_heartbeat_ms is not None:
@@ -101,12 +114,32 @@ def configure_requests(layout: Layout, node: int, *, master_id: int | None = Non
         reqs.append(sdo_write(layout, node, 0x1016, 1, master_id << 16 | heartbeat_ms, 4))
     reqs.append(sdo_write(layout, node, 0x1006, 0, sync_period_us, 4))
     reqs.append(sdo_write(layout, node, 0x2002, 0, sync_watchdog_periods, 1))
-    reqs.append(sdo_write(layout, node, 0x1400, 2, 1 if rpdo_synchronous else 255, 1))
+    for i in range(rpdos):
+        reqs.append(sdo_write(layout, node, 0x1400 + i, 2, 1 if rpdo_synchronous else 255, 1))
     reqs.append(sdo_write(layout, node, 0x1400, 5, rpdo_timeout_ms, 2))
-    reqs.append(sdo_write(layout, node, 0x6060, 0, MODE_CST, 1))
+    for a in range(axes):
+        reqs.append(sdo_write(layout, node, 0x6060 + AXIS_OFFSET * a, 0, MODE_CST, 1))
     return reqs
 
 
-def enable_requests(layout: Layout, node: int) -> list[can.Message]:
-    """Controlword writes from SWITCH ON DISABLED to OPERATION ENABLED (shutdown, switch on, enable)."""
-    return [sdo_write(layout, node, 0x6040, 0, cw, 2) for cw in ENABLE_CONTROLWORDS]
+def mapping_requests(layout: Layout, node: int = 1) -> list[can.Message]:
+    """SDO writes (in pre-operational) of the layout's PDO mapping into a multi-axis drive: per PDO the
+    CiA 301 sequence: COB-ID invalid (bit 31), mapping count 0, the entries, the count, COB-ID valid."""
+    reqs = []
+    for (rx, number), (cob, entries) in sorted(default_mappings(layout, node).items()):
+        comm = (0x1400 if rx else 0x1800) + number - 1
+        mapping = comm + 0x200
+        reqs.append(sdo_write(layout, node, comm, 1, PDO_INVALID | cob, 4))
+        reqs.append(sdo_write(layout, node, mapping, 0, 0, 1))
+        for s, e in enumerate(entries, 1):
+            reqs.append(sdo_write(layout, node, mapping, s, e, 4))
+        reqs.append(sdo_write(layout, node, mapping, 0, len(entries), 1))
+        reqs.append(sdo_write(layout, node, comm, 1, cob, 4))
+    return reqs
+
+
+def enable_requests(layout: Layout, node: int, axes: int = 1) -> list[can.Message]:
+    """Controlword writes from SWITCH ON DISABLED to OPERATION ENABLED (shutdown, switch on, enable), axis
+    by axis (0x6040 + 0x800 * a)."""
+    return [sdo_write(layout, node, 0x6040 + AXIS_OFFSET * a, 0, cw, 2) for a in range(axes)
+            for cw in ENABLE_CONTROLWORDS]

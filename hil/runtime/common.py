@@ -127,9 +127,14 @@ FAULT_EMCY = {0x8100: "SYNC watchdog", 0x8130: "heartbeat of the master lost", 0
 
 
 def has_drives(cfg: RunConfig) -> bool:
-    """The plant runs emulated CiA 402 drives (`hil.drive.DriveSet`) in the cia402 layout; the multi-axis
-    layouts (packed, fd) keep the plain PDO exchange (no NMT / SDO / 402 state machine)."""
-    return cfg.bus.layout == "cia402"
+    """The plant runs emulated CiA 402 drives (`hil.drive.DriveSet`): one per joint in the cia402 layout,
+    one multi-axis drive in the packed / fd layouts where one can carry them (`hil.drive.can_emulate`:
+    at most 8 axes, PDOs on node 1, fields of <= 32 bits); other layouts keep the plain PDO exchange."""
+    if cfg.bus.layout == "cia402":
+        return True
+    from ..drive import can_emulate
+
+    return can_emulate(layout_of(cfg))
 
 
 def drive_values(cfg: RunConfig) -> list[dict]:

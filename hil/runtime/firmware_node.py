@@ -146,21 +146,27 @@ class FirmwareNode:
             return False
         lay, wd, T = self.layout, self.wd, self.schedule.period_ns
         deadline = time.monotonic() + timeout_s
+        # packed / fd: one multi-axis drive (axis a at 0x6000 + 0x800 * a), its PDO mapping written first
+        multi = lay.name != "cia402"
+        axes = lay.n_joints if multi else 1
         for node in lay.nodes:
             reqs = master.configure_requests(
                 lay, node, master_id=common.MASTER_NODE_ID if wd.heartbeat_timeout_ms else None,
                 heartbeat_ms=wd.heartbeat_timeout_ms, sync_period_us=round(T / 1000),
                 sync_watchdog_periods=wd.sync_watchdog_periods, rpdo_synchronous=self.schedule.at_next_sync,
-                rpdo_timeout_ms=wd.rpdo_timeout_ms, producer_heartbeat_ms=wd.heartbeat_ms)  # fmt: skip
-            for req in reqs:
+                rpdo_timeout_ms=wd.rpdo_timeout_ms, producer_heartbeat_ms=wd.heartbeat_ms, axes=axes,
+                rpdos=sum(f.node == node for f in lay.command_frames))  # fmt: skip
+            for req in (master.mapping_requests(lay, node) if multi else []) + reqs:
                 self._sdo(req, deadline)
         self.bus.send(lay.encode_nmt(NMT_START))
         for node in lay.nodes:
-            for req in master.enable_requests(lay, node):
+            for req in master.enable_requests(lay, node, axes):
                 self._sdo(req, deadline)
-            sw = self._sdo(master.sdo_read(lay, node, 0x6041), deadline)
-            if sw is None or sw & 0x6F != 0x27:
-                raise HilError(f"drive {node}: not in OPERATION ENABLED after the enable sequence (statusword 0x{sw or 0:04X})")
+            for a in range(axes):
+                sw = self._sdo(master.sdo_read(lay, node, 0x6041 + 0x800 * a), deadline)
+                if sw is None or sw & 0x6F != 0x27:
+                    where = f"drive {node}" + (f" axis {a + 1}" if multi else "")
+                    raise HilError(f"{where}: not in OPERATION ENABLED after the enable sequence (statusword 0x{sw or 0:04X})")
         self.drive_hb = dict.fromkeys(lay.nodes, 0)
         return True
 

@@ -119,8 +119,11 @@ def test_bad_construction_is_a_one_line_config_error():
 
     with pytest.raises(ConfigError, match=r"^drive 1: the emulated drives speak the cia402 layout"):
         Drive(1, layout=Layout.build(1, "cia402", pos_bits=64))
-    with pytest.raises(ConfigError, match=r"^drive 1: the emulated drives speak the cia402 layout"):
-        Drive(1, layout=Layout.build(1, "packed", pos_bits=20, vel_bits=20, torque_bits=16))
+    # the packed / fd layouts are one multi-axis drive (tests/drive/test_multi_axis.py), within its limits
+    with pytest.raises(ConfigError, match=r"^drive 1: a CiA 402 multi-axis drive has at most 8 axes"):
+        Drive(1, layout=Layout.build(9, "fd"))
+    with pytest.raises(ConfigError, match=r"^drive 1: the multi-axis drive maps .* fields of at most 32 bits"):
+        Drive(1, layout=Layout.build(1, "packed", pos_bits=40, vel_bits=20, torque_bits=16))
 
 
 def test_wide_torque_layout_maps_the_int32_target_torque():
