@@ -151,7 +151,7 @@ def multi_axis_eds(layout: Layout, node: int = 1) -> str:
                                             str(len(entries))))
             for s in range(1, n_entries + 1):
                 e = entries[s - 1] if s <= len(entries) else 0
-                _section(cp, f"{sec}sub{s}", _var(f"Application object {s}", "0x0007", "rw", f"0x{e:08X}"))
+                _section(cp, f"{sec}sub{s:X}", _var(f"Application object {s}", "0x0007", "rw", f"0x{e:08X}"))
     for a in range(n):
         for sec in src.sections():
             try:
