@@ -199,6 +199,17 @@ def bus_load(layout: Layout, period_ns: int, bitrate: int = DEFAULT_BITRATE, dat
     return BusLoad(layout, period_ns, bitrate, dbr, time_frame, heartbeat_period_ns, tuple(loads))
 
 
+def heartbeat_load(producers: int, heartbeat_period_ns: int, bitrate: int = DEFAULT_BITRATE) -> tuple[float, float]:
+    """(worst case, unstuffed) load of `producers` heartbeats (1-byte classic frames) every
+    heartbeat_period_ns: what the drives' and the master's heartbeats add to a run (1.0 = 100 %)."""
+    if heartbeat_period_ns <= 0 or producers <= 0:
+        return 0.0, 0.0
+    bits = frame_bits(1)
+    per = Fraction(producers, heartbeat_period_ns)
+    return (float(per * _time_ns(bits.nominal, 0, bitrate, bitrate)),
+            float(per * _time_ns(bits.nominal_unstuffed, 0, bitrate, bitrate)))
+
+
 def compare(n_joints: int, period_ns: int, bitrate: int = DEFAULT_BITRATE, data_bitrate: int | None = None, *,
             widths: dict[str, dict[str, int]] | None = None,
             max_counts: tuple[int, int, int] | None = None, **kw) -> dict[str, BusLoad]:

@@ -635,8 +635,14 @@ def bus_load(cfg: RunConfig, layout, mode: str) -> dict[str, Any]:
     bl = busload.bus_load(layout, cfg.lower_period_ns, cfg.bus.bitrate, cfg.bus.data_bitrate, time_frame=mode == "lockstep")
     alts = busload.compare(cfg.n, cfg.lower_period_ns, cfg.bus.bitrate, cfg.bus.data_bitrate,
                            max_counts=max_counts(cfg), time_frame=mode == "lockstep")  # fmt: skip
+    # the heartbeats at the run's period (faults.watchdogs.heartbeat_ms): every drive node, and the master's
+    # where the plant runs emulated drives (the headline counts the drives' at 100 ms, the default)
+    producers = len(layout.nodes) + (1 if common.has_drives(cfg) else 0)
+    hb, hb_unstuffed = busload.heartbeat_load(producers, cfg.faults.watchdogs.heartbeat_ms * 1_000_000, cfg.bus.bitrate)
     return {"layout": layout.name, "headline": bl.headline(), "fits": bool(bl.fits), "advice": busload.advise(bl, alts),
-            "load_percent": float(bl.load) * 100.0 if hasattr(bl, "load") else None}  # fmt: skip
+            "load_percent": float(bl.load) * 100.0 if hasattr(bl, "load") else None,
+            "heartbeats": {"producers": producers, "period_ms": cfg.faults.watchdogs.heartbeat_ms,
+                           "percent": round(hb * 100.0, 6), "percent_unstuffed": round(hb_unstuffed * 100.0, 6)}}  # fmt: skip
 
 
 def collect(cfg, design, out: Path, mode, transport, channel, load, counts: dict[str, int], P, F,

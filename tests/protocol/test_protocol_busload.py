@@ -87,6 +87,16 @@ def test_time_frame_and_heartbeats_are_counted():
     assert hb.busy_ns - base.busy_ns == Fraction(2 * 65_000, 100)
 
 
+def test_heartbeat_load_of_the_drives_and_the_master():
+    from hil.protocol.busload import heartbeat_load
+
+    # a 1-byte classic frame: 34 + 8 + 13 = 55 bits, worst case + floor(41 / 4) = 10 stuff bits -> 65 us at 1 Mbit/s
+    worst, unstuffed = heartbeat_load(2, 100_000_000, 1_000_000)
+    assert worst == pytest.approx(2 * 65e-6 / 0.1) and unstuffed == pytest.approx(2 * 55e-6 / 0.1)
+    assert heartbeat_load(2, 10_000_000, 500_000)[0] == pytest.approx(2 * 130e-6 / 0.01)
+    assert heartbeat_load(0, 100_000_000) == (0.0, 0.0)
+
+
 def test_cli_report(capsys):
     assert main(["--joints", "3", "--period-us", "500", "--data-bitrate", "5000000"]) == 0
     out = capsys.readouterr().out
