@@ -1,7 +1,10 @@
 """One emulated CiA 301 / CiA 402 torque drive: frames in, frames out, time passed in by the caller.
 
-A `Drive` is the CANopen node of one joint (node id n): its object dictionary comes from the shipped
-EDS (`hil_drive.eds`, read by `canopen.objectdictionary.import_od`); it answers SDO requests, follows
+A `Drive` is the CANopen node of one joint (node id n; cia402 layout) or, in the packed / fd layouts,
+the CiA 402 multi-axis drive of all joints (node 1, axis a's profile objects at 0x6000 + 0x800 * a, its
+PDOs the layout's multi-axis frames: bit-wise mapping, CAN FD PDOs in fd; see hil.drive.eds). Its object
+dictionary comes from the shipped EDS (`hil_drive.eds`, generated per number of axes from it for a
+multi-axis drive, read by `canopen.objectdictionary.import_od`); it answers SDO requests, follows
 NMT commands, produces heartbeats, EMCYs and TPDOs, consumes RPDOs, runs the CiA 402 power state
 machine and watches the master (heartbeat consumer, SYNC watchdog, RPDO timeout). It is pure: no
 threads, clocks or sockets. The caller (the plant node) passes the time of every event in integer ns:
@@ -32,6 +35,10 @@ Behaviour (CiA 301 / 402, see also the README section on the drives):
   the motion until the velocity changes sign (0: torque 0 at once), then FAULT; 0x603F and 0x1001 set.
   A timeout is detected at the first `on_frame` / `on_time` call after it expired, so the plant's
   calling period bounds the detection delay.
+- Multi-axis: each axis has its own 402 state machine, controlword, statusword, mode, error code and
+  torque (`axis_states`, `target_torques`, `set_actuals(..., axis)`); the node-wide faults above (one
+  EMCY of the node) start every axis's fault reaction, so the quick stop zeroes every axis; a fault
+  reset clears the error register once no axis is in FAULT.
 """
 
 from __future__ import annotations

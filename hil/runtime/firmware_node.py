@@ -10,8 +10,9 @@ over the bus. Only where time comes from differs between the two modes:
              the TPDOs until a timeout -> step -> RPDOs at the release instant. Late wake-ups that miss
              whole periods skip them (counted as overruns, never replayed).
 Before the first tick the firmware waits for every drive's heartbeat (an explicit handshake: a
-slow-starting plant must not miss the first SYNC); in the cia402 layout it then brings the drives up as
-a CANopen master does (`bring_up`: SDO configuration, NMT start, 402 enable, statusword check). During
+slow-starting plant must not miss the first SYNC); where the plant has drives it then brings them up as
+a CANopen master does (`bring_up`: SDO configuration (and the PDO mapping of a multi-axis drive), NMT
+start, 402 enable of every axis, statusword check). During
 the run it produces its own heartbeat (node 127) and watches the drives': an EMCY with which a drive
 enters FAULT, a drive heartbeat missing for `faults.watchdogs.heartbeat_timeout_ms`, or (lockstep) no
 complete TPDO set within `run.lockstep_timeout_s` stop it with one line naming the drive and why (exit
@@ -511,7 +512,7 @@ class FirmwareNode:
             self._housekeeping(t)  # bus_off: nothing leaves this node any more
 
     def run(self) -> None:
-        """Handshake (the drives' bring-up in the cia402 layout), the run in this node's mode, then NMT stop."""
+        """Handshake (the drives' bring-up where the plant has drives), the run in this node's mode, then NMT stop."""
         r = self.cfg.run
         try:
             if self.drives:

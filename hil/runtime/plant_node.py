@@ -12,14 +12,15 @@ Real time: t = CLOCK_MONOTONIC - start, where start comes in the first TIME fram
 its integration current while idle (it wakes at every sub-step boundary) and integrates up to the
 actual arrival time of each frame (its kernel receive timestamp) before acting on it.
 
-Drives (cia402 layout): every joint is an emulated CiA 301 / 402 node (hil.drive.DriveSet): boot-up,
+Drives: every joint is an emulated CiA 301 / 402 node (cia402 layout), or an axis of one multi-axis
+node (packed / fd layouts, node 1; hil.drive.DriveSet): boot-up,
 heartbeats, NMT, SDO server, 402 power state machine, watchdogs and EMCYs; the torque applied is always
 the drives' decision (0 unless OPERATION ENABLED, the RPDO's value on receipt or at the next SYNC, zero
 after a fault reaction). Their time is the bus time (lockstep, from TIME frames: exactly deterministic)
 or the run clock (real time: on_time at most T/8 apart while idle, every frame at its arrival time); 0
 before the run's time origin. A plant started without our firmware (a master of the user's own, which
-sends no TIME frame) takes its real-time origin from the first SYNC. The multi-axis layouts (packed, fd)
-keep the plain PDO exchange below (no NMT / SDO / 402 / watchdogs). Joints have hard stops at
+sends no TIME frame) takes its real-time origin from the first SYNC. A packed / fd layout that one
+multi-axis drive cannot carry (`hil.drive.can_emulate`) keeps the plain PDO exchange below. Joints have hard stops at
 +-theta_max (plant_sim), reported as `hard_stop_jointN` with the anomalies.
 
 Both: phase order per event is read (frame) -> update (integrate, apply/sample) -> write (TPDOs).
@@ -92,7 +93,7 @@ class PlantNode:
         self.stopped = False
         self.announced_stopped = False
         self.interrupted = False  # stopped by a signal, not by an NMT stop
-        # the emulated CiA 402 drives (cia402 layout): NMT, SDO, 402 state machine, watchdogs, EMCY
+        # the emulated CiA 402 drives (one per joint, or one multi-axis drive): NMT, SDO, 402, watchdogs, EMCY
         self.drives = DriveSet(self.layout, common.drive_values(cfg)) if common.has_drives(cfg) else None
         self.applied = [0] * cfg.n  # the torque counts the plant applies now (the drives' decision)
         self.rpdo_held = False  # next_sync: a complete RPDO set waits in the drives for the next SYNC
