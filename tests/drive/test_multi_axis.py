@@ -427,3 +427,28 @@ def test_ch6_case_ii_killed_firmware_every_axis_torque_zero_within_two_sync_peri
     assert t_zero == last_sync + T + T // 4 and t_zero - last_sync < 2 * T
     frames = s["bus"]["frames_per_id"]
     assert frames["0x081"] == 1 and frames["0x601"] == frames["0x581"] > 0  # the EMCY; the SDO bring-up
+
+
+def test_ch6_case_ii_multi_axis_emcy_stops_the_firmware_with_one_line(tmp_path, bus_dir):
+    """SYNC loss on the fd layout: the multi-axis drive's SYNC watchdog (EMCY 0x8100 of node 1) stops the
+    firmware (one line naming the drive), and every axis's torque is zero from the drive's reaction on."""
+    import json
+
+    from hil.runtime import launcher
+
+    cfg = config.load("hil/examples/ch6_case_ii.yaml").with_overrides({
+        "duration_s": 0.06, "bus.channel": "mafd2", "faults.watchdogs.sync_watchdog_periods": 2,
+        "faults.inject": [{"kind": "sync_loss", "at_s": 0.02, "for_s": 0.005}]})
+    with pytest.raises(launcher.ChildFailed) as e:
+        launcher.run(cfg, "lockstep", "local", tmp_path / "out")
+    msg = str(e.value)
+    assert "\n" not in msg and "drive 1: EMCY 0x8100 (SYNC watchdog)" in msg and "NMT stop" in msg
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert "drive 1: EMCY 0x8100" in summary["run"]["failure"]
+    T = cfg.lower_period_ns
+    ts = np.load(tmp_path / "out" / "timeseries.npz")
+    t, u = ts["t_ns"], ts["u_applied"]
+    nonzero = np.nonzero(np.any(u != 0.0, axis=1))[0]
+    assert nonzero.size and np.all(u[nonzero[-1] + 1:] == 0.0)
+    # the last SYNC before the loss at 19.5 ms; the watchdog (2 periods) read on the T/4 TIME grid
+    assert int(t[nonzero[-1]]) == 39 * T + 2 * T + T // 4
