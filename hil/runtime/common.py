@@ -117,7 +117,7 @@ def realtime_setup(mode: str, cpu: int | None, fifo: int | None) -> list[str]:
     return list(rt.configure(cpu=cpu, fifo_priority=fifo, cpu_latency_us=0).warnings)
 
 
-# --- the CiA 402 drives of a cia402 run (hil.drive), the master's side of them ---------------------------
+# --- the CiA 402 drives of a run (hil.drive: per joint, or one multi-axis drive), the master's side ---------
 
 MASTER_NODE_ID = 127  # the firmware's own CANopen node id: its heartbeat 0x77F (the drives consume it)
 
