@@ -25,7 +25,7 @@ from typing import Any
 from ..errors import ConfigError
 from . import executors, results
 from . import point as pt
-from .spec import Axis, SweepSpec, TMultiple, parse_time_value
+from .spec import BASE_KEY, Axis, SweepSpec, TMultiple, parse_time_value
 
 
 @dataclass
@@ -111,10 +111,11 @@ def plan(spec: SweepSpec, points: list[dict[str, Any]]) -> list[Run]:
         for seed in spec.seeds:
             r = Run(values=dict(values), seed=seed)
             try:
-                doc, cfg = pt.resolve(spec.base_doc, str(spec.base_path), {**spec.fixed, **values}, seed, spec.seed_key,
+                base = spec.base_of(values)
+                doc, cfg = pt.resolve(base.doc, str(base.path), spec.overrides_of(values), seed, spec.seed_key,
                                       where=spec.path)  # fmt: skip
                 for k in values:
-                    r.resolved[k] = _get(doc, k)
+                    r.resolved[k] = values[k] if k == BASE_KEY else _get(doc, k)
                     if isinstance(values[k], TMultiple):
                         r.in_T[k] = round(r.resolved[k] * 1e9) / cfg.lower_period_ns  # ns / ns: 0.9, not 0.8999...
                 r.key = pt.run_key(cfg, seed, spec.mode)
@@ -154,8 +155,9 @@ def execute(spec: SweepSpec, runs: list[Run], out: Path, executor, progress: Pro
     tasks = []
     for key in keys:
         r = todo[key][0]
+        base = spec.base_of(r.values)
         tasks.append({
-            "base_doc": spec.base_doc, "base_path": str(spec.base_path), "overrides": {**spec.fixed, **r.values},
+            "base_doc": base.doc, "base_path": str(base.path), "overrides": spec.overrides_of(r.values),
             "seed": r.seed, "seed_key": spec.seed_key, "mode": spec.mode,
             "outputs": "all" if spec.mode == "realtime" else spec.executor["outputs"],
             "out_dir": str((out / "runs" / key).resolve()),
@@ -170,7 +172,7 @@ def execute(spec: SweepSpec, runs: list[Run], out: Path, executor, progress: Pro
             summary = result["summary"]
             head = group[0]
             pt.write_json(d / "point.json", {
-                "sweep": spec.name, "base": str(spec.base_path), "values": {k: str(v) if isinstance(v, TMultiple) else v
+                "sweep": spec.name, "base": str(spec.base_of(head.values).path), "values": {k: str(v) if isinstance(v, TMultiple) else v
                                                                             for k, v in head.values.items()},
                 "resolved": head.resolved, "seed": head.seed, "seed_key": spec.seed_key, "mode": spec.mode,
                 "key": key, "host": result.get("host")})  # fmt: skip

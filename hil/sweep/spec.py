@@ -5,6 +5,7 @@ sweep file and the field:
 
     name: ch5_delay_small            # optional, default: the file's stem
     base: ch5_fig5_4                 # config path relative to this file, or a shipped example name
+                                     # (or vary the base itself: `vary: {base: [...]}`, below)
     mode: virtual                    # virtual (hil simulate, points in parallel) | realtime (one at a time)
     seeds: 3                         # N -> seeds 1..N, or an explicit list [4, 8, 15]
     seed_key: null                   # where the seed goes; default timing.seed if the config schema has a
@@ -23,6 +24,17 @@ sweep file and the field:
       outputs: all                   # all: each run writes its full outputs (time series, trace) into
                                      # runs/<key>/; summary: only summary.json (clusters without a shared
                                      # filesystem: the worker returns the summary, this process writes it)
+
+The base config may itself be an axis (then without a top-level `base:`): a list of configs, or a
+mapping from each config to the fixed overrides of its own points (applied after `set:`; a key may not
+be both in `set:` and a base's overrides, nor in `vary`):
+
+    vary:
+      base: [ch6_case_i, ch6_case_ii]
+      # or:  base: {ch6_case_i: {firmware.period_s: 0.0021}, ch6_case_ii: {firmware.period_s: 0.0004}}
+
+results.csv then has a `base` column (the name as written); each run's key is still the hash of its
+resolved config and seed, so a sweep resumes as before.
 
 Values with a unit suffix `T` ("0.25T", "T", "1.5 T") are allowed for keys ending in `_s` and mean
 multiples of the point's `firmware.period_s` (after the point's other overrides, so sweeping the
@@ -67,7 +79,8 @@ SWEEP_SCHEMA = F(
     children={
         "name": F("str", default=None, nullable=True),
         "description": F("str", default="", nullable=True),
-        "base": F("str", doc="base config: a path relative to the sweep file, or a shipped example name"),
+        "base": F("str", default=None, nullable=True,
+                  doc="base config: a path relative to the sweep file, or a shipped example name"),
         "mode": F("enum", choices=("virtual", "realtime"), default="virtual"),
         "seeds": F("any", default=1, check=_seeds_check, doc="N (seeds 1..N) or a list of integers"),
         "seed_key": F("str", default=None, nullable=True),
@@ -107,11 +120,24 @@ class Axis:
         return any(isinstance(v, TMultiple) for v in self.values)
 
 
+BASE_KEY = "base"  # the axis that varies the base config itself
+
+
+@dataclass
+class Base:
+    """One base config of a sweep: its name as written, where it is, its mapping, its own overrides."""
+
+    name: str
+    path: Path
+    doc: dict[str, Any]
+    fixed: dict[str, Any] = field(default_factory=dict)
+
+
 @dataclass
 class SweepSpec:
     path: str
     name: str
-    base_path: Path
+    base_path: Path  # the (first) base config
     base_doc: dict[str, Any]
     mode: str
     seeds: list[int]
@@ -121,6 +147,18 @@ class SweepSpec:
     executor: dict[str, Any]
     description: str = ""
     raw: dict[str, Any] = field(default_factory=dict)
+    bases: dict[str, Base] = field(default_factory=dict)  # name -> base; one entry unless vary.base
+
+    def base_of(self, values: dict[str, Any]) -> Base:
+        """The base config of a point (its `base` value when the base is swept)."""
+        name = values.get(BASE_KEY) if BASE_KEY in values else None
+        if name is None:
+            return next(iter(self.bases.values())) if self.bases else Base("", self.base_path, self.base_doc)
+        return self.bases[name]
+
+    def overrides_of(self, values: dict[str, Any]) -> dict[str, Any]:
+        """The dotted overrides of a point: `set:`, then its base's own, then its swept values."""
+        return {**self.fixed, **self.base_of(values).fixed, **{k: v for k, v in values.items() if k != BASE_KEY}}
 
     def points(self) -> list[dict[str, Any]]:
         """The cartesian product of the axes, in order (last axis fastest): one {key: given value} each."""
@@ -235,16 +273,21 @@ def from_mapping(doc: Any, path: str = "<sweep>") -> SweepSpec:
     if not isinstance(doc, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level")
     raw = validate(doc, SWEEP_SCHEMA, path)
-    base_path = _resolve_base(raw["base"], Path(path).parent, path)
-    base_doc = pt.read_config_doc(base_path)
     seed_key = raw["seed_key"] or pt.default_seed_key()
     pt.check_key(seed_key, f"{path}: seed_key")
     fixed: dict[str, Any] = {}
     for key, v in raw["set"].items():
         pt.check_key(key, f"{path}: set.{key}")
         fixed[key] = parse_time_value(v, key, f"{path}: set.{key}")
+    bases = _bases(raw, path, fixed, seed_key)
     axes = []
     for key, entry in raw["vary"].items():
+        if key == BASE_KEY:
+            axes.append(Axis(key, list(bases)))
+            continue
+        for b in bases.values():
+            if key in b.fixed:
+                raise ConfigError(f"{path}: vary.{key}: also given in vary.base.{b.name}")
         field_ = pt.check_key(key, f"{path}: vary.{key}")
         if key == seed_key:
             raise ConfigError(f"{path}: vary.{key}: this is the seed key; give the seeds with `seeds:`")
@@ -258,11 +301,12 @@ def from_mapping(doc: Any, path: str = "<sweep>") -> SweepSpec:
     ex = raw["executor"]
     if ex["kind"] == "local" and ex["scheduler"] is not None:
         raise ConfigError(f"{path}: executor.scheduler: only for kind dask")
+    first = next(iter(bases.values()))
     return SweepSpec(
         path=path,
         name=raw["name"] or Path(path).stem,
-        base_path=base_path,
-        base_doc=base_doc,
+        base_path=first.path,
+        base_doc=first.doc,
         mode=raw["mode"],
         seeds=seeds,
         seed_key=seed_key,
@@ -271,10 +315,57 @@ def from_mapping(doc: Any, path: str = "<sweep>") -> SweepSpec:
         executor=dict(ex),
         description=raw["description"] or "",
         raw=raw,
+        bases=bases,
     )
 
 
-def _resolve_base(base: str, sweep_dir: Path, where: str) -> Path:
+def _bases(raw: dict[str, Any], path: str, fixed: dict[str, Any], seed_key: str) -> dict[str, Base]:
+    """The top-level `base:`, or the values of `vary.base` (a list, or a mapping to each one's overrides)."""
+    sweep_dir = Path(path).parent
+    entry = raw["vary"].get(BASE_KEY)
+    if entry is None:
+        if raw["base"] is None:
+            raise ConfigError(f"{path}: base: missing (a config path or example name, or a list in vary.base)")
+        p = _resolve_base(raw["base"], sweep_dir, path)
+        return {raw["base"]: Base(raw["base"], p, pt.read_config_doc(p))}
+    where = f"{path}: vary.{BASE_KEY}"
+    if raw["base"] is not None:
+        raise ConfigError(f"{path}: base: give the base config here or in vary.{BASE_KEY}, not both")
+    if isinstance(entry, list):
+        items = [(name, None) for name in entry]
+    elif isinstance(entry, dict):
+        items = list(entry.items())
+    else:
+        raise ConfigError(f"{where}: expected a list of configs, or a mapping from each config to its overrides")
+    if not items:
+        raise ConfigError(f"{where}: empty list of configs")
+    bases: dict[str, Base] = {}
+    for i, (name, over) in enumerate(items):
+        w = f"{where}[{i}]" if isinstance(entry, list) else f"{where}.{name}"
+        if not isinstance(name, str) or not name:
+            raise ConfigError(f"{w}: expected a config path or example name, got {name!r}")
+        if name in bases:
+            raise ConfigError(f"{w}: {name} is given twice")
+        if over is None:
+            over = {}
+        if not isinstance(over, dict):
+            raise ConfigError(f"{w}: expected a mapping of dotted config keys to values (this base's overrides), got {over!r}")
+        own: dict[str, Any] = {}
+        for key, v in over.items():
+            if not isinstance(key, str):
+                raise ConfigError(f"{w}: {key!r} is not a dotted config key")
+            pt.check_key(key, f"{w}.{key}")
+            if key in fixed:
+                raise ConfigError(f"{w}.{key}: also given in set")
+            if key == seed_key:
+                raise ConfigError(f"{w}.{key}: this is the seed key; give the seeds with `seeds:`")
+            own[key] = parse_time_value(v, key, f"{w}.{key}")
+        p = _resolve_base(name, sweep_dir, w, label="")
+        bases[name] = Base(name, p, pt.read_config_doc(p), own)
+    return bases
+
+
+def _resolve_base(base: str, sweep_dir: Path, where: str, label: str = "base: ") -> Path:
     from ..config import resolve_path
 
     local = sweep_dir / base
@@ -283,4 +374,4 @@ def _resolve_base(base: str, sweep_dir: Path, where: str) -> Path:
     try:
         return resolve_path(base)
     except ConfigError:
-        raise ConfigError(f"{where}: base: {base}: no such config (relative to the sweep file, or a shipped example)") from None
+        raise ConfigError(f"{where}: {label}{base}: no such config (relative to the sweep file, or a shipped example)") from None

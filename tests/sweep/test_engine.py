@@ -134,6 +134,36 @@ def test_outputs_summary_keeps_only_the_summaries_and_the_same_table(tiny, tmp_p
         assert (tmp_path / "a" / "runs" / r.key / "timeseries.npz").is_file()
 
 
+def test_a_swept_base_runs_each_config_with_its_overrides_and_resumes(tiny, tmp_path):
+    doc = yaml.safe_load(tiny.read_text())
+    doc["duration_s"] = 0.03
+    (tiny.parent / "other.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
+    p = write_sweep(tiny.parent, """
+vary:
+  base: {tiny.yaml: {firmware.period_s: 0.002}, other.yaml: null}
+  firmware.w: [0.992, 1.2]
+executor: {outputs: summary}
+""")
+    out = tmp_path / "out"
+    res = run_sweep(load(p), out, workers=2, progress=False, plots=False)
+    assert res.counts() == {"runs": 4, "executed": 4, "skipped": 0, "failed": 0}
+    table = rows(res.results_csv)
+    assert list(table[0])[:2] == ["base", "firmware.w"]
+    assert [(r["base"], r["firmware.w"]) for r in table] == [("tiny.yaml", "0.992"), ("tiny.yaml", "1.2"),
+                                                             ("other.yaml", "0.992"), ("other.yaml", "1.2")]  # fmt: skip
+    # each row is the run of its own base: the same numbers as `run_point` on that config
+    for r in table:
+        over = {"firmware.w": float(r["firmware.w"])} | ({"firmware.period_s": 0.002} if r["base"] == "tiny.yaml" else {})
+        s = run_point(str(tiny.parent / r["base"]), over, 1, None, outputs="summary")
+        assert float(r["max_error_norm"]) == s["max_error_norm"]
+        assert s["samples"] == (50 if r["base"] == "tiny.yaml" else 30)  # 0.1 s at 2 ms, 0.03 s at 1 ms
+        point_doc = json.loads((out / "runs" / r["key"] / "point.json").read_text())
+        assert point_doc["base"] == str(tiny.parent / r["base"]) and point_doc["values"]["base"] == r["base"]
+    again = run_sweep(load(p), out, workers=2, progress=False, plots=False)
+    assert again.counts() == {"runs": 4, "executed": 0, "skipped": 4, "failed": 0}
+    assert again.results_csv.read_text() == res.results_csv.read_text()
+
+
 def test_dask_without_a_scheduler_or_without_the_extra_is_one_line(tiny, tmp_path, monkeypatch, capsys):
     pytest.importorskip("distributed")
     from hil.errors import HilError

@@ -168,3 +168,65 @@ def test_find_margin_tolerance_is_in_the_axis_unit(tiny):
         engine.parse_tolerance("-1", s.axis("plant.viscous_friction"), "--tolerance")
     with pytest.raises(ConfigError, match="not one of the keys in vary"):
         s.axis("firmware.w")
+
+
+def _second_base(tiny, **changes):
+    doc = yaml.safe_load(tiny.read_text())
+    doc.update(changes)
+    p = tiny.parent / "other.yaml"
+    p.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return p
+
+
+def test_the_base_can_be_an_axis_with_its_own_overrides(tiny):
+    _second_base(tiny, duration_s=0.05)
+    p = write_sweep(tiny.parent, """
+seeds: 2
+set: {design.samples: 150}
+vary:
+  base:
+    tiny.yaml: {firmware.period_s: 0.002, firmware.computation_delay_s: 0.5T}
+    other.yaml: null
+  bus.actuation: [on_receipt, next_sync]
+""")
+    s = spec.load(p)
+    assert [a.key for a in s.axes] == ["base", "bus.actuation"]
+    assert s.axis("base").values == ["tiny.yaml", "other.yaml"]
+    runs = engine.plan(s, s.points())
+    assert len(runs) == 2 * 2 * 2 and all(r.status == "pending" for r in runs)
+    by = {(r.resolved["base"], r.resolved["bus.actuation"], r.seed): r for r in runs}
+    assert len({r.key for r in runs}) == 8
+    # each run is exactly the point resolved by hand from its own base (the keys agree)
+    for (base, act, seed), r in by.items():
+        over = {"design.samples": 150, "bus.actuation": act}
+        if base == "tiny.yaml":
+            over |= {"firmware.period_s": 0.002, "firmware.computation_delay_s": spec.TMultiple(0.5)}
+        doc0 = point.read_config_doc(tiny.parent / base)
+        _doc, cfg = point.resolve(doc0, str(tiny.parent / base), over, seed)
+        assert r.key == point.run_key(cfg, seed, "virtual")
+        if base == "tiny.yaml":  # 0.5T of its own period
+            assert cfg.lower_period_ns == 2_000_000 and _doc["firmware"]["computation_delay_s"] == 0.001
+        else:
+            assert cfg.duration_ns == 50_000_000 and cfg.lower_period_ns == 1_000_000
+    # the list form: no overrides of its own
+    s2 = spec.from_mapping({"vary": {"base": ["tiny.yaml", "other.yaml"]}}, str(tiny.parent / "s.yaml"))
+    assert [b.fixed for b in s2.bases.values()] == [{}, {}]
+
+
+@pytest.mark.parametrize("body, message", [
+    ("seeds: 1\n", r"sweep.yaml: base: missing"),
+    ("base: tiny.yaml\nvary: {base: [tiny.yaml]}\n", r"sweep.yaml: base: give the base config here or in vary.base, not both"),
+    ("vary: {base: []}\n", r"sweep.yaml: vary.base: empty list of configs"),
+    ("vary: {base: tiny.yaml}\n", r"sweep.yaml: vary.base: expected a list of configs"),
+    ("vary: {base: [tiny.yaml, tiny.yaml]}\n", r"sweep.yaml: vary.base\[1\]: tiny.yaml is given twice"),
+    ("vary: {base: [tiny.yaml, nowhere.yaml]}\n", r"sweep.yaml: vary.base\[1\]: nowhere.yaml: no such config"),
+    ("vary: {base: {tiny.yaml: {firmware.bogus: 1}}}\n", r"sweep.yaml: vary.base.tiny.yaml.firmware.bogus: unknown config key"),
+    ("vary: {base: {tiny.yaml: 3}}\n", r"sweep.yaml: vary.base.tiny.yaml: expected a mapping of dotted config keys"),
+    ("set: {duration_s: 0.1}\nvary: {base: {tiny.yaml: {duration_s: 0.2}}}\n", r"vary.base.tiny.yaml.duration_s: also given in set"),
+    ("vary: {base: {tiny.yaml: {duration_s: 0.2}}, duration_s: [0.1]}\n", r"vary.duration_s: also given in vary.base.tiny.yaml"),
+    ("vary: {base: {tiny.yaml: {timing.seed: 2}}}\n", r"vary.base.tiny.yaml.timing.seed: this is the seed key"),
+])  # fmt: skip
+def test_a_bad_base_axis_is_one_line_naming_the_field(tiny, body, message):
+    p = write_sweep(tiny.parent, body)
+    with pytest.raises(ConfigError, match=message):
+        spec.load(p)
