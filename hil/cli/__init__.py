@@ -12,7 +12,8 @@ import sys
 
 from ..errors import HilError
 
-SUBCOMMANDS = ("simulate", "design", "examples", "run", "node", "bus", "trace", "dbc", "busload", "recorder", "sweep", "twin")
+SUBCOMMANDS = ("simulate", "design", "examples", "run", "node", "bus", "trace", "dbc", "busload", "opcount", "recorder", "sweep",
+               "twin")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -114,6 +114,60 @@ def thesis_rig_time_per_operation(p: int = 0) -> Fraction:
     return t_mul
 
 
+# --- the periods a processor affords (Table 6.2's argument) -------------------------------------------
+
+
+def per_lower_period(scheme: str, n: int, p: int = 0, upper_ratio: int = 1) -> OpCount:
+    """The operations one processor does per lower-loop period of `scheme`.
+
+    Non-hierarchical: its one loop. Hierarchical: the lower loop, plus the upper loop's count spread
+    over the `upper_ratio` lower periods of one upper period (rounded up per kind): the upper loop's
+    computation runs in the background, preempted by the lower loop, and its result is used one
+    upper period later, as (6.13) does (M_(i-1), h_(i-1)). This is what a single processor sustains;
+    Table 6.2's own ratio (`counts(scheme, "lower", n, p)` against the non-hierarchical law) leaves
+    the upper loop's share out."""
+    if isinstance(upper_ratio, bool) or not isinstance(upper_ratio, int) or upper_ratio < 1:
+        raise ValueError(f"upper_ratio must be a positive integer, got {upper_ratio!r}")
+    if scheme == "ch6_nonhierarchical":
+        if upper_ratio != 1:
+            raise ValueError("ch6_nonhierarchical is single-rate: upper_ratio must be 1")
+        return counts(scheme, "lower", n, p)
+    lo, up = counts(scheme, "lower", n, p), counts(scheme, "upper", n, p)
+    return OpCount(lo.mul + -(-up.mul // upper_ratio), lo.add + -(-up.add // upper_ratio))
+
+
+def affordable_period_ns(scheme: str, n: int, p: int, time_per_op_ns: int, upper_ratio: int = 1) -> int:
+    """The shortest lower-loop period (integer ns) at which the computation of every lower period fits
+    in it, at `time_per_op_ns` per operation (`per_lower_period`)."""
+    if isinstance(time_per_op_ns, bool) or not isinstance(time_per_op_ns, int) or time_per_op_ns <= 0:
+        raise ValueError(f"time_per_op_ns must be a positive integer, got {time_per_op_ns!r}")
+    return per_lower_period(scheme, n, p, upper_ratio).time_ns(time_per_op_ns, time_per_op_ns)
+
+
+def affordable_table(ns: tuple[int, ...] = (3, 6), p: int = 1, time_per_op_ns: int | None = None,
+                     upper_ratio: int = 16) -> list[dict]:  # fmt: skip
+    """Per n: the operations per lower period and the affordable periods of both schemes at one
+    processor speed (default: the sec. 2.5 rig, `thesis_rig_time_per_operation(p)` rounded to ns)."""
+    t = time_per_op_ns if time_per_op_ns is not None else round(thesis_rig_time_per_operation(p))
+    rows = []
+    for n in ns:
+        single = per_lower_period("ch6_nonhierarchical", n, p)
+        lower_alone = hierarchical_lower(n, p)
+        shared = per_lower_period("ch6_hierarchical", n, p, upper_ratio)
+        t_single = single.time_ns(t, t)
+        t_hier = shared.time_ns(t, t)
+        rows.append({
+            "n": n, "p": p, "time_per_op_ns": t, "upper_ratio": upper_ratio,
+            "nonhierarchical_ops": single.total, "nonhierarchical_period_ns": t_single,
+            "hierarchical_lower_ops": lower_alone.total, "hierarchical_upper_ops": hierarchical_upper(n).total,
+            "hierarchical_ops_per_lower_period": shared.total, "hierarchical_lower_period_ns": t_hier,
+            "hierarchical_upper_period_ns": upper_ratio * t_hier,
+            "speedup": t_single / t_hier,
+            "table_6_2_ratio": single.total / lower_alone.total,  # the lower loop alone (the thesis's ~1/9)
+        })  # fmt: skip
+    return rows
+
+
 # Table 6.2 as printed: per (n, row) the multiplications as (constant, coefficient of p), the
 # additions, the total of both (mul + add, printed beside Mul.) as (constant, coefficient of p)
 # and the printed ratio to the lower loop's total (in parentheses).

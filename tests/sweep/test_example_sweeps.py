@@ -86,3 +86,43 @@ def test_ch6_bus_layouts_fd_holds_case_ii_and_cia402_does_not(tmp_path):
     # an overloaded bus: the wire model's load is 100 % and the RPDOs queue behind the next periods' frames
     assert float(t["cia402"]["bus_load"]) > 0.99 > float(t["fd"]["bus_load"])
     assert float(t["cia402"]["latency_mean_us"]) > 500.0 > float(t["fd"]["latency_mean_us"])
+
+
+def _period_ns(overrides: dict, key: str = "firmware.period_s") -> int:
+    return round(overrides[key] * 1e9)
+
+
+def test_ch6_hier_vs_nonhier_runs_each_scheme_at_the_period_the_opcount_model_affords():
+    """The sweep file's periods and counts are the operation-count model's (not numbers typed by hand)."""
+    from hil.timing import opcount
+
+    spec = load(SWEEPS / "ch6_hier_vs_nonhier.yaml")
+    t = round(opcount.thesis_rig_time_per_operation(1))
+    assert round(spec.fixed["timing.computation.lower.time_per_op_s"] * 1e9) == t  # the sec. 2.5 rig
+    single, hier = spec.bases["ch6_case_i"].fixed, spec.bases["ch6_case_ii"].fixed
+    ratio = _period_ns(hier, "firmware.upper_period_s") // _period_ns(hier)
+    assert ratio * _period_ns(hier) == _period_ns(hier, "firmware.upper_period_s") and ratio == 16
+    assert _period_ns(single) == opcount.affordable_period_ns("ch6_nonhierarchical", 3, single["timing.computation.lower.p"], t)
+    assert _period_ns(hier) == opcount.affordable_period_ns("ch6_hierarchical", 3, 1, t, ratio)
+    share = opcount.per_lower_period("ch6_hierarchical", 3, 1, ratio)
+    assert (hier["timing.computation.lower.mul"], hier["timing.computation.lower.add"]) == (share.mul, share.add)
+
+
+def test_ch6_hierarchical_affords_a_faster_lower_loop_and_reaches_a_tighter_error(tmp_path):
+    p = _copy(tmp_path, "ch6_hier_vs_nonhier", set__duration_s=0.6)
+    res = run_sweep(load(p), tmp_path / "out", workers=2, progress=False, plots=False)
+    assert res.counts()["failed"] == 0
+    by = {r["base"]: r for r in _rows(res.results_csv)}
+    single, hier = by["ch6_case_i"], by["ch6_case_ii"]
+    # each computation fits its period exactly: the model's delay is the period, no overrun
+    for r in (single, hier):
+        assert int(r["overruns"]) == 0 and float(r["latency_mean_us"]) * 1e3 == pytest.approx(
+            load(p).bases[r["base"]].fixed["firmware.period_s"] * 1e9, abs=1)  # fmt: skip
+    assert float(hier["latency_mean_us"]) < float(single["latency_mean_us"])  # the faster loop
+    assert float(hier["max_error_norm"]) < float(single["max_error_norm"])  # ... and the tighter error
+    assert hier["bound_holds"] == "true"  # Theorem 6.1's eps at its own period
+    # and one step faster than affordable, the computation no longer fits: every tick overruns
+    faster = _copy(tmp_path, "ch6_hier_vs_nonhier", set__duration_s=0.02,
+                   vary={"base": {"ch6_case_i": {"firmware.period_s": 0.002089802, "timing.computation.lower.p": 1}}})
+    (r,) = run_sweep(load(faster), tmp_path / "faster", workers=1, progress=False, plots=False).runs
+    assert r.summary["timing"]["lower"]["overruns"] == r.summary["samples"] > 0

@@ -90,3 +90,42 @@ def test_thesis_rig_time_per_operation():
     t_int = round(t)
     assert opcount.hierarchical_lower(3, 1).time_ns(t_int, t_int) == 68 * 2937
     assert opcount.nonhierarchical(3, 1).time_ns(t_int, t_int) == 713 * 2937
+
+
+@given(st.integers(1, 12), st.integers(0, 6), st.integers(1, 64), st.integers(1, 10_000))
+def test_the_affordable_period_is_the_shortest_one_processor_sustains(n, p, ratio, t):
+    """Brute force over one upper period of `ratio` lower periods: the work is ratio lower loops plus one
+    upper loop (per kind); the period is the least whole number of ops per kind that covers it, times t."""
+    lo, up = opcount.hierarchical_lower(n, p), opcount.hierarchical_upper(n)
+    share = opcount.per_lower_period("ch6_hierarchical", n, p, ratio)
+    for kind in ("mul", "add"):
+        need = ratio * getattr(lo, kind) + getattr(up, kind)
+        got = getattr(share, kind)
+        assert ratio * got >= need > ratio * (got - 1)
+    assert opcount.affordable_period_ns("ch6_hierarchical", n, p, t, ratio) == share.total * t
+    single = opcount.nonhierarchical(n, p)
+    assert opcount.affordable_period_ns("ch6_nonhierarchical", n, p, t) == single.total * t
+
+
+def test_affordable_table_for_n_3_and_6_at_the_rig_and_the_hil_opcount_command(capsys):
+    import json
+
+    from hil.cli import main
+
+    rows = opcount.affordable_table((3, 6), p=1, upper_ratio=16)
+    t = round(opcount.thesis_rig_time_per_operation(1))
+    for r in rows:
+        assert r["time_per_op_ns"] == t
+        assert r["nonhierarchical_period_ns"] == (opcount.nonhierarchical(r["n"], 1).total) * t
+        assert r["hierarchical_upper_period_ns"] == 16 * r["hierarchical_lower_period_ns"]
+        assert r["speedup"] > 1  # the hierarchical lower loop is faster, with the upper loop's share in it
+        # Table 6.2's ratio leaves the upper loop's share out: larger than the sustained speed-up
+        assert r["table_6_2_ratio"] == pytest.approx(opcount.TABLE_6_2_PRINTED[r["n"]]["nonhierarchical"]["ratio"], abs=0.6)
+        assert r["table_6_2_ratio"] > r["speedup"]
+    assert main(["opcount", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == {"rows": rows}
+    assert main(["opcount", "--joints", "3", "--time-per-op-us", "1"]) == 0
+    assert "| 3 | 713 | 0.7130 ms |" in capsys.readouterr().out
+    assert main(["opcount", "--upper-ratio", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "upper_ratio must be a positive integer" in err[0]
