@@ -65,7 +65,7 @@ _KIND_TEXTS = {
     "wrong_length": "ignored a frame of the wrong length (a CANopen drive answers EMCY 0x8210)",
     "unknown_id": "ignored a frame of an id it does not use",
     "extended_id": "ignored an extended-id frame",
-    "duplicate_pdo": "ignored a second PDO of one kind in one period",
+    "duplicate_pdo": "a second PDO of one id in one period (a TPDO: ignored; an RPDO: latched, the last one wins)",
     "incomplete_command": "dropped an incomplete RPDO set at the next SYNC",
     "foreign_nmt": "saw an NMT command it did not send",
     "nmt_stop_early": "obeyed an NMT stop before the run's last sample (not the firmware's end-of-run stop)",

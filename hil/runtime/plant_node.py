@@ -15,7 +15,8 @@ actual arrival time of each frame (its kernel receive timestamp) before acting o
 Drives (cia402 layout): every joint is an emulated CiA 301 / 402 node (hil.drive.DriveSet): boot-up,
 heartbeats, NMT, SDO server, 402 power state machine, watchdogs and EMCYs; the torque applied is always
 the drives' decision (0 unless OPERATION ENABLED, the RPDO's value on receipt or at the next SYNC, zero
-after a fault reaction). Their time is the bus time (lockstep, from TIME frames: exactly deterministic)
+after a fault reaction; a second RPDO of one id in one SYNC period is counted as duplicate_pdo and
+latched as CiA 301 does, the last one before the SYNC winning). Their time is the bus time (lockstep, from TIME frames: exactly deterministic)
 or the run clock (real time: on_time at most T/8 apart while idle, every frame at its arrival time); 0
 before the run's time origin. A plant started without our firmware (a master of the user's own, which
 sends no TIME frame) takes its real-time origin from the first SYNC. The multi-axis layouts (packed, fd)
@@ -96,7 +97,8 @@ class PlantNode:
         self.drives = DriveSet(self.layout, common.drive_values(cfg)) if common.has_drives(cfg) else None
         self.applied = [0] * cfg.n  # the torque counts the plant applies now (the drives' decision)
         self.rpdo_held = False  # next_sync: a complete RPDO set waits in the drives for the next SYNC
-        self.rpdo_period: set[int] = set()  # RPDO ids received since the last SYNC (a second one is a spoof)
+        self.rpdo_period: set[int] = set()  # RPDO ids received since the last SYNC (a second one is counted)
+        self.rpdo_again: set[int] = set()  # ... and those received a second time (counted as duplicate_pdo)
         self.master_hb = common.heartbeat_id(common.MASTER_NODE_ID)
         sched = Schedule.of(cfg)
         last = sched.n_ticks - 1
@@ -194,7 +196,7 @@ class PlantNode:
             self.anomalies.add("sync_out_of_run", msg.arbitration_id, tnow)
             return None
         self.sync_rx.append(time.monotonic_ns())
-        if self.cmd_seen:
+        if self.cmd_seen and not self.cmd_seen <= self.rpdo_again:  # (a lone repeat is counted once, as a duplicate)
             self.anomalies.add("incomplete_command", msg.arbitration_id, t)
             self.cmd.reset()
             self.cmd_seen.clear()
@@ -322,6 +324,7 @@ class PlantNode:
             if t is None:
                 return
             self.rpdo_period.clear()
+            self.rpdo_again.clear()
             pos, vel = self.core.sample(t)  # SAMPLE: what the TPDOs of this SYNC carry
             self.drives.set_actuals(pos, vel, self.applied)
             out = self.drives.on_frame(t, msg)  # TPDOs; synchronous RPDO data takes effect
@@ -343,11 +346,16 @@ class PlantNode:
                 self._send_all(self.drives.on_frame(t, msg))
                 self.anomalies.add("wrong_length", cid, tnow)
                 return
-            if cid in self.rpdo_period:  # a second RPDO of one id in one SYNC period: not for the drive
+            if cid in self.rpdo_period:
+                # a second RPDO of one id in one SYNC period: counted (CAN cannot tell a spoof from a late
+                # command set), and taken as a CiA 301 drive does: a synchronous RPDO's buffer keeps the
+                # last frame received before the SYNC (hil.schedule.Timeline holds the last set too)
                 self.anomalies.add("duplicate_pdo", cid, tnow)
-                return
+                self.rpdo_again.add(cid)
             self._send_all(self.drives.on_frame(t, msg))
             self.rpdo_period.add(cid)
+            if cid in self.cmd_seen:
+                return  # a repeat within an unfinished set: the drive holds the newer value, the set waits on
             self.cmd_seen.add(cid)
             if self.cmd.add(msg):
                 self.cmd.reset()

@@ -347,6 +347,23 @@ def test_synchronous_rpdo_takes_effect_at_the_next_sync():
     assert d.target_torque_counts == 77
 
 
+def test_synchronous_rpdo_buffer_keeps_the_last_frame_before_the_sync():
+    """CiA 301: a synchronous RPDO's data is buffered and taken over at the next SYNC; a newer frame
+    overwrites the buffer (the late overrun policy's second command set in one period, or a spoof)."""
+    d = booted(1)
+    write_u(d, 1, 0x1400, 2, 1, 1)
+    nmt(d, 2)
+    for cw in (0x06, 0x07, 0x0F):
+        write_u(d, 2, 0x6040, 0, cw, 2)
+    for t, value in ((3, 77), (5, -12), (6, 40)):
+        d.on_frame(t, LAYOUT.encode_command([value, 0, 0])[0])
+        assert d.target_torque_counts == 0
+    d.on_frame(7, LAYOUT.encode_sync(0))
+    assert d.target_torque_counts == 40
+    d.on_frame(8, LAYOUT.encode_sync(1))  # nothing new: the buffer was taken, the torque stays
+    assert d.target_torque_counts == 40
+
+
 def test_remap_tpdo_over_sdo_and_the_encoding_follows():
     d = booted(2)
     write_u(d, 1, 0x1800, 1, 0x8000_0182, 4)  # disable

@@ -67,16 +67,10 @@ def _private_bus_dir(bus_dir):
     return bus_dir
 
 
-# Known conflict (issue 9 note): with the `late` overrun policy the firmware can send two command sets in one
-# SYNC period; the emulated CiA 402 drives of the plant count the second RPDO of one id in one period as a
-# spoof and ignore it (issue 8), while hil simulate's Timeline applies the later command. strict: the day
-# the two agree, this test says so.
-_LATE_TWO_SETS = pytest.mark.xfail(strict=True, reason="late policy sends two RPDO sets in one SYNC period; "
-                                   "the drives ignore the second, hil simulate applies it")
-
-
-@pytest.mark.parametrize("case", [pytest.param(c, marks=_LATE_TWO_SETS) if c == "delay_late_next_sync" else c
-                                  for c in sorted(CASES)])  # fmt: skip
+# delay_late_next_sync: with the `late` overrun policy the firmware can send two command sets in one SYNC
+# period; the CiA 402 drives latch synchronous RPDOs as CiA 301 defines (the last frame before the SYNC wins,
+# the repeat counted as duplicate_pdo), as hil simulate's Timeline holds the later command.
+@pytest.mark.parametrize("case", sorted(CASES))
 def test_lockstep_local_bus_equals_simulate_with_timing_models(case, tmp_path):
     path, overrides, timing = CASES[case]
     cfg = _cfg(path, overrides, timing, f"tm{sorted(CASES).index(case)}", 0.06)
@@ -89,6 +83,8 @@ def test_lockstep_local_bus_equals_simulate_with_timing_models(case, tmp_path):
         assert t["missed_feedback"] > 0 and t["commands_lost"] > 0
     if case == "delay_late_next_sync":
         assert t["applied_late"] > 0
+        # two sets in one period did happen, and the drives took the second (the digests above are equal)
+        assert _run["bus"]["ignored_frames"]["plant"]["duplicate_pdo"] > 0
     if case == "ch6_upper_overrun":  # 1095 operations x 8 us > the 8 ms upper period: every upper tick
         assert sim["timing"]["upper"]["overruns"] == _run["timing"]["upper"]["overruns"] > 0
 
