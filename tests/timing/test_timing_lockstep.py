@@ -27,6 +27,9 @@ CASES = {
     "delay_late_next_sync": (GOLDEN, {"firmware.computation_delay_s": 0.0, "bus.actuation": "next_sync"},
                              {"seed": 5, "computation": {"lower": {"kind": "normal", "mean_s": 8e-4, "std_s": 3e-4,
                                                                     "max_s": 2e-3}}, "overrun": "late"}),
+    "delay_late_on_receipt": (GOLDEN, {"firmware.computation_delay_s": 0.0, "bus.actuation": "on_receipt"},
+                              {"seed": 5, "computation": {"lower": {"kind": "normal", "mean_s": 8e-4, "std_s": 3e-4,
+                                                                     "max_s": 2e-3}}, "overrun": "late"}),
     "abort_hold": (GOLDEN, {"firmware.computation_delay_s": 0.0},
                    {"seed": 6, "computation": {"lower": {"kind": "uniform", "low_s": 4e-4, "high_s": 1.4e-3}},
                     "overrun": "abort_hold"}),
@@ -67,9 +70,10 @@ def _private_bus_dir(bus_dir):
     return bus_dir
 
 
-# delay_late_next_sync: with the `late` overrun policy the firmware can send two command sets in one SYNC
-# period; the CiA 402 drives latch synchronous RPDOs as CiA 301 defines (the last frame before the SYNC wins,
-# the repeat counted as duplicate_pdo), as hil simulate's Timeline holds the later command.
+# delay_late_*: with the `late` overrun policy the firmware can send two command sets in one SYNC period;
+# the CiA 402 drives take both as CiA 301 defines (a synchronous RPDO's buffer keeps the last frame before
+# the SYNC; on receipt each applies as it comes), each repeat counted as duplicate_pdo, as hil simulate's
+# Timeline applies / holds the later command.
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_lockstep_local_bus_equals_simulate_with_timing_models(case, tmp_path):
     path, overrides, timing = CASES[case]
@@ -81,7 +85,7 @@ def test_lockstep_local_bus_equals_simulate_with_timing_models(case, tmp_path):
         assert t["overruns"] > 0
     if case == "wire_loss":
         assert t["missed_feedback"] > 0 and t["commands_lost"] > 0
-    if case == "delay_late_next_sync":
+    if case in ("delay_late_next_sync", "delay_late_on_receipt"):
         assert t["applied_late"] > 0
         # two sets in one period did happen, and the drives took the second (the digests above are equal)
         assert _run["bus"]["ignored_frames"]["plant"]["duplicate_pdo"] > 0
