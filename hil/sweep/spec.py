@@ -151,7 +151,7 @@ class SweepSpec:
 
     def base_of(self, values: dict[str, Any]) -> Base:
         """The base config of a point (its `base` value when the base is swept)."""
-        name = values.get(BASE_KEY) if BASE_KEY in values else None
+        name = values.get(BASE_KEY)
         if name is None:
             return next(iter(self.bases.values())) if self.bases else Base("", self.base_path, self.base_doc)
         return self.bases[name]
