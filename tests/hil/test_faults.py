@@ -152,8 +152,9 @@ def test_unknown_watchdog_key_names_the_file():
 
 
 def test_duplicated_rpdos_at_the_plant_are_counted_and_harmless(tmp_path):
-    """Every RPDO1_1 arrives twice at the plant: the second of one id in one SYNC period never reaches the
-    drive, so the run equals `hil simulate` of the same config bit for bit, and each one is counted."""
+    """Every RPDO1_1 arrives twice at the plant: the drive takes the copy (the last frame wins, and it
+    carries the same value), so the run equals `hil simulate` of the same config bit for bit, and each
+    one is counted."""
     from hil.simulate import simulate
 
     cfg = example("lossy_feedback", duration_s=0.1, **{"bus.channel": "f4",
