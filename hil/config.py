@@ -181,6 +181,9 @@ SCHEMA = F(
                 "actuation": F("enum", choices=("on_receipt", "next_sync"), default="on_receipt",
                                doc="torque takes effect when the RPDO arrives, or at the next SYNC (CiA 402 sync mode)"),
                 "options": F("map", default={}, open_keys=True, values=F("any"), doc="passed to can.Bus"),
+                "recorder_rx_queue": F("int", default=None, nullable=True, minimum=1,
+                                       doc="local bus: frames the hub holds for the recorder before it drops "
+                                           "(counted) for it; default RECORDER_RX_QUEUE (2**17, ~11 MiB)"),
             },
         ),
         "faults": F(
@@ -323,6 +326,7 @@ class BusSection:
     layout: str
     actuation: str  # on_receipt | next_sync
     options: dict[str, Any]
+    recorder_rx_queue: int | None = None  # None: hil.transports.localbus.RECORDER_RX_QUEUE
 
     @property
     def fd(self) -> bool:
@@ -608,7 +612,8 @@ def from_mapping(doc: Any, path: str = "<config>", *, base_dir: str | Path | Non
         raise ConfigError(f"{where('metrics.bound_after_s')}: {m['bound_after_s']} s leaves no samples to evaluate "
                           f"(duration_s is {raw['duration_s']} s)")  # fmt: skip
     b = raw["bus"]
-    bus = BusSection(b["transport"], b["channel"], b["bitrate"], b["data_bitrate"], b["layout"], b["actuation"], dict(b["options"]))
+    bus = BusSection(b["transport"], b["channel"], b["bitrate"], b["data_bitrate"], b["layout"], b["actuation"], dict(b["options"]),
+                     b["recorder_rx_queue"])
     r = raw["run"]
     run = RunSection(r["mode"], r["trace"], r["fifo_priority"], tuple(r["cpus"]) if r["cpus"] is not None else None,
                      round(r["spin_us"] * 1000), r["feedback_timeout_fraction"], r["handshake_timeout_s"],

@@ -7,6 +7,14 @@ It runs in its own process because an MCAP chunk flush blocks for 10-24 ms, whic
 a control loop. Two reader threads (bus frames, side-channel datagrams) feed a queue; the main thread
 writes the trace, so a flush only delays writing, not receiving.
 
+Memory stays bounded however slow the writing gets (a CPU-starved or stopped recorder): the queue holds
+at most QUEUE_ITEMS items, of them at most SIDE_PENDING side datagrams; a full queue makes the reader
+wait, so what cannot be taken waits where it is bounded and counted, never at a sender: bus frames in
+the recorder's receive queue at the hub (`rx_queue` frames, RECORDER_RX_QUEUE by default; beyond it the
+hub drops them for the recorder alone and counts them: the ``recorder`` metadata ``bus_frames_dropped``,
+a warning event, the summary's bus.dropped_frames), side datagrams in the socket and the senders'
+bounded backlogs (dropped and counted there: the ``side_channel`` metadata).
+
 - Frames are recorded with `FrameRecorder` (the same path `hil simulate`'s trace uses).
 - Side-channel datagrams come from `SideChannel` clients (node telemetry, metadata, attachments).
 - Ready handshake: once the bus is open, the socket bound and the file started, the recorder writes
@@ -57,6 +65,8 @@ from .side import decode_datagram
 from .writer import TraceWriter
 
 _FRAME, _SIDE = 0, 1
+QUEUE_ITEMS = 16384  # frames + side datagrams read and not yet written, at most (a few MB)
+SIDE_PENDING = 64  # side datagrams among them, at most (each up to RECV_SIZE; nodes batch ~32 KB)
 RECV_SIZE = 1 << 18  # largest side datagram accepted
 
 
@@ -64,7 +74,8 @@ class Recorder:
     def __init__(self, out: str | Path, *, transport: str | None = None, channel: str | None = None,
                  side_path: str | None = None, cfg=None, layout=None, scaling=None, clock: str = "monotonic",
                  t0_ns: int | None = None, mode: str | None = None, flush_interval_s: float = 0.5,
-                 bus: can.BusABC | None = None) -> None:  # fmt: skip
+                 bus: can.BusABC | None = None, rx_queue: int | None = None, queue_items: int = QUEUE_ITEMS,
+                 side_pending: int = SIDE_PENDING) -> None:  # fmt: skip
         if clock not in ("virtual", "monotonic", "time_origin"):
             raise ValueError(f"clock must be 'virtual', 'monotonic' or 'time_origin', got {clock!r}")
         # time_origin: CLOCK_MONOTONIC with t = 0 at the run start carried by the first TIME frame
@@ -86,7 +97,9 @@ class Recorder:
         self.sock: socket.socket | None = None
         self.writer: TraceWriter | None = None
         self.frames: FrameRecorder | None = None
-        self.q: queue.SimpleQueue = queue.SimpleQueue()
+        self.rx_queue = rx_queue  # frames the hub may hold for us (local bus; None: RECORDER_RX_QUEUE)
+        self.q: queue.Queue = queue.Queue(maxsize=max(1, int(queue_items)))
+        self._side_slots = threading.BoundedSemaphore(max(1, int(side_pending)))
         self._stop = threading.Event()  # stop requested
         self._threads_stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -116,7 +129,11 @@ class Recorder:
             from ..transports.localbus import RECORDER_RX_QUEUE
 
             # a queue deep enough that a chunk flush never costs frames (and never back-pressures anyone)
-            self.bus = open_bus(self.transport, self.channel, name="recorder", rx_queue=RECORDER_RX_QUEUE,
+            rxq = self.rx_queue
+            if rxq is None and self.cfg is not None:
+                rxq = self.cfg.bus.recorder_rx_queue  # bus.recorder_rx_queue of the run's config
+            rxq = RECORDER_RX_QUEUE if rxq is None else int(rxq)
+            self.bus = open_bus(self.transport, self.channel, name="recorder", rx_queue=rxq,
                                 run_id=os.environ.get("HIL_RUN_ID"))  # fmt: skip
         w = self.writer = TraceWriter(self.out, layout=self.layout, flush_interval_s=self.flush_interval_s)
         frame_id = str(self.channel if self.channel is not None else (self.transport or "bus"))
@@ -164,8 +181,12 @@ class Recorder:
         if self.writer is None or self.writer.finished:
             return self.stats
         self._threads_stop.set()
-        for t in self._threads:
-            t.join(timeout=5.0)
+        deadline = time.monotonic() + 5.0
+        while any(t.is_alive() for t in self._threads) and time.monotonic() < deadline:
+            try:  # the readers drain their sources into a bounded queue: keep taking while they do
+                self._handle(self.q.get(timeout=0.05))
+            except queue.Empty:
+                pass
         while True:
             try:
                 item = self.q.get_nowait()
@@ -177,7 +198,7 @@ class Recorder:
             for m, st in early:
                 self.frames.record(m, max(0, st - self._offset_ns - self.t0_ns), st)
         fr = self.frames
-        rx_dropped = int(getattr(self.bus, "rx_dropped", 0) or 0)  # the local bus counts what our queue lost
+        rx_dropped = self._bus_frames_dropped()
         self.stats = {"frames": fr.frames, "undecoded_frames": fr.undecoded, "side_messages": self.side_messages,
                       "bad_datagrams": self.bad_datagrams, "bus_frames_dropped": rx_dropped}  # fmt: skip
         w = self.writer
@@ -204,6 +225,20 @@ class Recorder:
             self.bus.shutdown()
         return self.stats
 
+    def _bus_frames_dropped(self) -> int:
+        """Bus frames our receive queue lost: the local bus's count in the last frame we got, or the hub's
+        own count if it has a later one (frames dropped after the last one we read carry no header)."""
+        n = int(getattr(self.bus, "rx_dropped", 0) or 0)
+        node_id = getattr(self.bus, "node_id", None)
+        if node_id is not None and self.channel is not None and str(self.transport) in ("local", "hil_local"):
+            try:
+                from ..transports.localbus import channel_nodes
+
+                n = max([n] + [i.dropped for i in channel_nodes(str(self.channel)) if i.number == node_id])
+            except Exception:  # noqa: BLE001 - the hub is gone: the last frame's count is all there is
+                pass
+        return n
+
     # --- reader threads ------------------------------------------------------------------------------
 
     def _bus_loop(self) -> None:
@@ -213,29 +248,36 @@ class Recorder:
             while not stop.is_set():
                 msg = bus.recv(0.1)
                 if msg is not None:
-                    put((_FRAME, msg, mono()))
+                    put((_FRAME, msg, mono()))  # waits while the queue is full: the hub holds (or drops) the rest
             while (msg := bus.recv(0.0)) is not None:  # drain what arrived before the stop
                 put((_FRAME, msg, mono()))
         except (can.CanError, OSError, ValueError) as e:
             put((_SIDE, None, repr(e)))
 
     def _side_loop(self) -> None:
-        sock, put, stop = self.sock, self.q.put, self._threads_stop
+        sock, put, stop, slots = self.sock, self.q.put, self._threads_stop, self._side_slots
         mono = time.monotonic_ns
         while not stop.is_set():
+            if not slots.acquire(timeout=0.1):  # SIDE_PENDING datagrams wait already: leave the rest in the socket
+                continue
             try:
                 data = sock.recv(RECV_SIZE)
             except TimeoutError:
+                slots.release()
                 continue
             except OSError:
+                slots.release()
                 return
             put((_SIDE, data, mono()))
         sock.setblocking(False)
         while True:
+            slots.acquire()  # the writer is draining now (close)
             try:
-                put((_SIDE, sock.recv(RECV_SIZE), mono()))
+                data = sock.recv(RECV_SIZE)
             except OSError:
+                slots.release()
                 return
+            put((_SIDE, data, mono()))
 
     # --- writing ---------------------------------------------------------------------------------------
 
@@ -246,7 +288,10 @@ class Recorder:
         kind, obj, extra = item
         if kind == _FRAME:
             self._frame(obj, extra)
-        elif obj is None:  # a reader thread failed
+            return
+        if obj is not None:
+            self._side_slots.release()
+        if obj is None:  # a reader thread failed
             self.writer.write(sc.EVENT, self._now_log_ns(), {"level": "error", "source": "recorder",
                                                              "text": f"bus reader stopped: {extra}"})
         else:

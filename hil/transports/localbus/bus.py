@@ -74,8 +74,10 @@ from .wire import F_BRS, F_ECHO, F_ERR, F_ESI, F_EXT, F_FD, F_RTR, NodeInfo
 #: frames a receiver may have unread in the hub before it loses frames: several seconds of a control
 #: run's traffic (about 10 frames per 1 ms tick), ~100 bytes each in the hub
 DEFAULT_RX_QUEUE = 2**16
-#: what a recorder should ask for (it must not lose frames while an MCAP chunk is flushed)
-RECORDER_RX_QUEUE = 2**20
+#: what a recorder should ask for: deep (an MCAP chunk flush or a CPU-starved recorder must not lose
+#: frames), and bounded: the hub holds ~85 bytes per queued frame (measured: 2**20 frames were ~87 MiB
+#: of hub RSS for a stopped recorder, this ~11 MiB); beyond it the hub drops for the recorder alone, counted
+RECORDER_RX_QUEUE = 2**17
 _CREDIT_STEPS = 8  # a node reports what it has read every rx_queue / _CREDIT_STEPS frames ...
 _MAX_CREDIT_STEP = 1024  # ... at most every this many frames
 
