@@ -19,8 +19,11 @@ Channels: the plant streams /plant/truth (the GroundTruth samples, which plant.r
 thinned again by `truth_decimation_for`: lockstep none, as in `hil simulate`'s trace; real time one per
 lower-loop period by default; the trace's metadata ``plant_stream`` says the total); the firmware streams /firmware/internals and
 /timing/firmware (lockstep: the lockstep model of `from_run.lockstep_timing`; real time: the measured
-per-cycle lateness, overrun count, missed feedback and compute time; the per-tick sensor-to-actuation
-latency needs the plant's stamps and is in the summary's `timing` section only).
+per-cycle lateness, overrun count, missed feedback and compute time, and the per-tick sensor-to-actuation
+latency_ns, which needs both nodes' stamps: the firmware's rows carry their SYNC send stamp, the plant
+streams the instant each SYNC's torque took effect (`APPLY_TOPIC`, an internal message, never written)
+and the recorder joins the two (`LatencyJoin`) with the rule of `hil.runtime.report.latency_by_tick`,
+so a live row's latency_ns equals the end-of-run one).
 
 The recorder's socket comes from the environment (`SIDE_ENV`, set by `hil run` for its nodes); without it
 the node only spools (a node started by hand, an untraced run).
@@ -50,6 +53,10 @@ PLANT_SPOOL = "plant.log.d"  # next to the footers plant.log.npz / firmware.log.
 FIRMWARE_SPOOL = "firmware.log.d"
 STALL_FLUSHES = 20  # the plant flushes without an actuation after this many flush intervals
 FLUSH_NS = 5_000_000  # run time between flushes: a few ticks, so one flush is a few hundred microseconds of work
+
+APPLY_TOPIC = "/_hil/plant_apply"  # plant -> recorder: per SYNC index, the instant its torque was applied
+SYNC_TX_KEY = "_sync_tx_mono"  # in the firmware's live real-time /timing rows until the recorder joins them
+JOIN_HOLD = 4096  # rows the recorder holds for the plant's stamps at most (then written without latency_ns)
 
 _TRUTH_COLS = {key: name for name, key in _TRUTH}  # ts key -> trace field
 _INTERNAL_COLS = {key[3:]: name for name, key in _INTERNALS}  # telemetry key -> trace field
@@ -133,9 +140,12 @@ class PlantStream(_Stream):
     """/plant/truth, and the plant log's arrays (truth, SYNC arrival and actuation stamps)."""
 
     def __init__(self, cfg, truth, spool_dir: Path, side: SideChannel | None, *, sync_rx: array, apply_wall: array,
-                 applied_t: list | None = None, truth_decimation: int = 1, flush_ns: int = FLUSH_NS) -> None:  # fmt: skip
+                 applied_t: list | None = None, truth_decimation: int = 1, flush_ns: int = FLUSH_NS,
+                 apply_stamps: bool = False) -> None:  # fmt: skip
         """applied_t: PlantCore.applied_t (no log field: only emptied at each flush, it grows by one int per
-        command). truth_decimation: every how many samples go to the trace (`truth_decimation_for`)."""
+        command). truth_decimation: every how many samples go to the trace (`truth_decimation_for`).
+        apply_stamps: stream the application stamps (`APPLY_TOPIC`) for the recorder's latency join (real
+        time: the firmware's live rows have measured SYNC stamps; lockstep rows carry the modelled latency)."""
         super().__init__(spool_dir, "PlantLog", side, flush_ns)
         if truth_decimation < 1:
             raise ValueError(f"truth_decimation must be >= 1, got {truth_decimation}")
@@ -149,6 +159,37 @@ class PlantStream(_Stream):
         self.n = cfg.n
         self.ref = TruthSeries(cfg)
         self.sync_rx, self.apply_wall = sync_rx, apply_wall
+        self._n_sync = 0  # SYNCs received before this chunk (the global index of the chunk's first one)
+        self._applied: dict[int, int] = {}  # SYNC index -> the last application after it (not final yet)
+        self._final = False
+        self._said_below = 0  # the last final_below sent
+        self.apply_stamps = bool(apply_stamps)
+
+    def save(self, path: Path, kind: type, scalars: dict[str, Any]) -> None:
+        self._final = True
+        super().save(path, kind, scalars)
+
+    def close(self) -> tuple[int, int]:
+        self._final = True
+        return super().close()
+
+    def _apply_message(self, rx: np.ndarray, ap: np.ndarray) -> dict[str, Any] | None:
+        """The stamps for `LatencyJoin`: each application matched to the last SYNC received before it (its
+        global index), as `hil.runtime.report.latency_by_tick` does; a SYNC's entry goes out once a later
+        SYNC came (no later application can be matched to it), or at the end."""
+        base = self._n_sync
+        if ap.size:
+            idx = np.searchsorted(rx, ap, side="right") - 1 + base
+            for i, a in zip(idx.tolist(), ap.tolist()):
+                if i >= 0:
+                    self._applied[i] = a
+        self._n_sync = base + int(rx.size)
+        final_below = self._n_sync if self._final else self._n_sync - 1
+        done = sorted(i for i in self._applied if i < final_below)
+        if not done and final_below <= self._said_below:
+            return None  # nothing new to say (e.g. no SYNC yet)
+        self._said_below = final_below
+        return {"i": done, "apply_mono": [self._applied.pop(i) for i in done], "final_below": final_below}
 
     def after_frame(self, t_ns: int, actuated: bool) -> None:
         """The plant's call after each frame: flush after an actuation (the next SYNC is a period away) once
@@ -169,11 +210,16 @@ class PlantStream(_Stream):
         sp.append("q", q, float)
         sp.append("dq", dq, float)
         sp.append("u", u, float)
-        sp.append("sync_rx_mono", _take(self.sync_rx), np.int64)
-        sp.append("apply_mono", _take(self.apply_wall), np.int64)
+        rx, ap = _take(self.sync_rx), _take(self.apply_wall)
+        sp.append("sync_rx_mono", rx, np.int64)
+        sp.append("apply_mono", ap, np.int64)
         if self.applied_t is not None:
             self.applied_t.clear()
         side = self.side
+        if side is not None and self.apply_stamps:
+            msg = self._apply_message(rx, ap)
+            if msg is not None:
+                side.send(APPLY_TOPIC, 0, msg)
         m = t.size
         first = (-self._seen) % self.decimation  # the first index of this chunk on the decimation grid
         self._seen += m
@@ -230,7 +276,8 @@ class FirmwareStream(_Stream):
         computed = _take(node.computed_k)
         compute = _take(node.compute_lower)
         sp.append("tick_k", tick_k, np.int64)
-        sp.append("sync_tx_mono", _take(node.sync_tx), np.int64)
+        sync_tx = _take(node.sync_tx)
+        sp.append("sync_tx_mono", sync_tx, np.int64)
         sp.append("lateness_ns", lateness, np.int64)
         sp.append("computed_k", computed, np.int64)
         sp.append("compute_lower_ns", compute, np.int64)
@@ -256,14 +303,80 @@ class FirmwareStream(_Stream):
             d = self.d
             for k, t in zip(ks, ts):
                 send(topic, t, {"k": k, "lateness_ns": 0, "compute_ns": d, "latency_ns": d, "overrun": False})
-        else:  # measured, per executed tick (report.timing_rows without the plant's latency)
+        else:  # measured, per executed tick (report.timing_rows; the recorder joins the plant's latency)
             comp = dict(zip(computed.tolist(), compute.tolist()))
             prev, T = self.prev_k, self.T
-            for k, late in zip(tick_k.tolist(), lateness.tolist()):
+            tx = sync_tx.tolist() if sync_tx.size == tick_k.size else [None] * tick_k.size
+            for k, late, t_tx in zip(tick_k.tolist(), lateness.tolist(), tx):
                 row = {"k": k, "lateness_ns": late, "overrun": k - prev - 1, "missed_feedback": k not in comp}
                 if k in comp:
                     row["compute_ns"] = comp[k]
+                row[SYNC_TX_KEY] = t_tx
                 send(topic, k * T, row)
                 prev = k
             self.prev_k = prev
         side.flush()
+
+
+class LatencyJoin:
+    """The recorder's join of the firmware's live real-time /timing rows (each with its SYNC send stamp,
+    `SYNC_TX_KEY`, the i-th row = the i-th SYNC sent) and the plant's `APPLY_TOPIC` messages (SYNC index ->
+    the instant its torque was applied): latency_ns = applied - sent, as `report.latency_by_tick`.
+
+        join = LatencyJoin()
+        for t, row in join.firmware(t, row): write(...)   # a row goes out once its latency is known,
+        for t, row in join.plant(msg): write(...)         # or known to be absent (no torque applied
+        for t, row in join.drain(): write(...)            # after that SYNC), in order; drain at the end
+
+    At most `hold` rows wait (a plant that streams nothing: they go out without latency_ns, counted in
+    `unjoined`), and at most `max_stamps` plant stamps wait for their rows (a firmware that stopped
+    streaming: the oldest go), so the recorder's memory stays bounded."""
+
+    def __init__(self, hold: int = JOIN_HOLD, max_stamps: int = 4 * JOIN_HOLD) -> None:
+        from collections import deque
+
+        self.hold = int(hold)
+        self.max_stamps = int(max_stamps)
+        self.rows: deque = deque()  # (index, log_time, row, sent) in order
+        self.n_rows = 0  # firmware rows seen (the next one's SYNC index)
+        self.next_out = 0  # the index of the next row to go out
+        self.applied: dict[int, int] = {}
+        self.final_below = 0  # the plant says: no more stamps for SYNC indices below this
+        self.joined = 0
+        self.unjoined = 0
+
+    def firmware(self, t: int, row: dict[str, Any]) -> list[tuple[int, dict[str, Any]]]:
+        sent = row.pop(SYNC_TX_KEY, None)
+        self.rows.append((self.n_rows, t, row, sent))
+        self.n_rows += 1
+        return self._ready()
+
+    def plant(self, msg: dict[str, Any]) -> list[tuple[int, dict[str, Any]]]:
+        for i, a in zip(msg.get("i", ()), msg.get("apply_mono", ())):
+            if int(i) >= self.next_out:
+                self.applied[int(i)] = int(a)
+        self.final_below = max(self.final_below, int(msg.get("final_below", 0)))
+        return self._ready()
+
+    def drain(self) -> list[tuple[int, dict[str, Any]]]:
+        return self._ready(everything=True)
+
+    def _ready(self, everything: bool = False) -> list[tuple[int, dict[str, Any]]]:
+        out, rows, applied = [], self.rows, self.applied
+        while rows:
+            i, t, row, sent = rows[0]
+            a = applied.pop(i, None)
+            if a is None and i >= self.final_below and not everything and len(rows) <= self.hold:
+                break
+            rows.popleft()
+            if a is not None and sent is not None:
+                row["latency_ns"] = a - int(sent)
+                self.joined += 1
+            elif i >= self.final_below:
+                self.unjoined += 1  # the plant's stamps never came (in time)
+            out.append((t, row))
+            self.next_out = i + 1
+        if len(applied) > self.max_stamps:  # stamps for rows that will not come (a firmware that stopped streaming)
+            for i in sorted(applied)[: len(applied) - self.max_stamps]:
+                del applied[i]
+        return out

@@ -60,6 +60,7 @@ from . import schemas as sc
 from .bus import open_bus
 from .frames import FrameRecorder
 from .layouts import bitrates_for_config, layout_for_config, protocol_metadata, scaling_for_config
+from .live import APPLY_TOPIC, SYNC_TX_KEY, LatencyJoin
 from .meta import write_run_facts
 from .side import decode_datagram
 from .writer import TraceWriter
@@ -67,6 +68,7 @@ from .writer import TraceWriter
 _FRAME, _SIDE = 0, 1
 QUEUE_ITEMS = 16384  # frames + side datagrams read and not yet written, at most (a few MB)
 SIDE_PENDING = 64  # side datagrams among them, at most (each up to RECV_SIZE; nodes batch ~32 KB)
+TIMING_FW = sc.timing_topic("firmware")
 RECV_SIZE = 1 << 18  # largest side datagram accepted
 
 
@@ -109,6 +111,7 @@ class Recorder:
         self.bad_datagrams = 0
         self.reports: dict[str, list[int]] = {}
         self.stats: dict[str, Any] = {}
+        self.join = LatencyJoin()  # live real-time /timing/firmware rows + the plant's stamps -> latency_ns
 
     # --- lifecycle ---------------------------------------------------------------------------------
 
@@ -197,6 +200,8 @@ class Recorder:
             early, self._early = self._early, None
             for m, st in early:
                 self.frames.record(m, max(0, st - self._offset_ns - self.t0_ns), st)
+        for tj, row in self.join.drain():
+            self.writer.write(TIMING_FW, tj, row)
         fr = self.frames
         rx_dropped = self._bus_frames_dropped()
         self.stats = {"frames": fr.frames, "undecoded_frames": fr.undecoded, "side_messages": self.side_messages,
@@ -328,7 +333,16 @@ class Recorder:
         w = self.writer
         try:
             if kind == "B":
+                join = self.join
                 for topic, t, payload in content:
+                    if topic == APPLY_TOPIC:  # the plant's stamps for the live latency: joined, not written
+                        for tj, row in join.plant(payload):
+                            w.write(TIMING_FW, tj, row)
+                        continue
+                    if topic == TIMING_FW and SYNC_TX_KEY in payload:
+                        for tj, row in join.firmware(t, payload):
+                            w.write(TIMING_FW, tj, row)
+                        continue
                     w.write(topic, t, payload)
                 self.side_messages += len(content)
             elif kind == "D":

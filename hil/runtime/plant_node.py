@@ -112,7 +112,8 @@ class PlantNode:
 
         self.stream = PlantStream(cfg, self.truth, out / PLANT_SPOOL, side_of("plant"), sync_rx=self.sync_rx,
                                   apply_wall=self.apply_wall, applied_t=self.core.applied_t,
-                                  truth_decimation=truth_decimation_for(cfg, mode))  # fmt: skip
+                                  truth_decimation=truth_decimation_for(cfg, mode),
+                                  apply_stamps=mode == "realtime")  # fmt: skip
 
     # --- helpers
 
