@@ -18,7 +18,8 @@ Rows, per example (value, baseline, ratio = value / baseline, target):
                       otherwise), stamped by the same listener; target <= 0.25x
   recording_cpu_<ex>  CPU time (user + system) of the whole process tree of the same real-time run with the
                       trace recorded against `--no-trace` (resource.getrusage(RUSAGE_CHILDREN) around each
-                      run: launcher, recorder, plant, firmware and the hub); target <= 1.1x
+                      run: launcher, recorder, plant, firmware and the hub); target <= 1.1x. The detail
+                      has the CPU by process, sampled from /proc every 0.25 s (so a little short)
 
 Each run joins a hub this benchmark starts (`hil run --channel`, the hub placed as `hil run` places its
 own: SCHED_FIFO 10 below the nodes), so the listener can be on the bus from the first SYNC; the design is
@@ -136,6 +137,46 @@ def _hub(channel: str, fifo: int | None):
     return hub
 
 
+def _cpu_of(pid: int) -> float | None:
+    """utime + stime of a live process, s (/proc/PID/stat)."""
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+class _CpuByRole:
+    """Samples the CPU time of the launcher's processes by role (bench_rss's /proc scan) every `every` s: the
+    last sample of each process, so up to `every` of its end is missing (the total comes from getrusage)."""
+
+    def __init__(self, root_pid: int, extra: dict[int, str], every: float = 0.25) -> None:
+        import threading  # noqa: PLC0415
+
+        self.root, self.extra, self.every = root_pid, extra, every
+        self.last: dict[int, tuple[str, float]] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="bench-cpu", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        from tools.bench.bench_rss import children  # noqa: PLC0415
+
+        while not self._stop.wait(self.every):
+            for pid, role in {self.root: "launcher", **self.extra, **children(self.root)}.items():
+                c = _cpu_of(pid)
+                if c is not None:
+                    self.last[pid] = (role, c)
+
+    def close(self) -> dict[str, float]:
+        self._stop.set()
+        self._thread.join(10)
+        out: dict[str, float] = {}
+        for role, c in self.last.values():
+            out[role] = out.get(role, 0.0) + c
+        return out
+
+
 def hil_run(cfg_file: Path, cfg, out: Path, trace: bool) -> dict[str, Any]:
     """`hil run CFG --mode realtime --transport local --channel CH` in a child process, on a hub of this
     benchmark (a child too, so its CPU time counts) with a listening direct node: the summary, wall and
@@ -152,11 +193,17 @@ def hil_run(cfg_file: Path, cfg, out: Path, trace: bool) -> dict[str, Any]:
         try:
             lis = _Listener(channel)
             try:
-                rc = subprocess.run(cmd, stdout=so, stderr=se, cwd=ROOT).returncode
+                proc = subprocess.Popen(cmd, stdout=so, stderr=se, cwd=ROOT)
+                sampler = _CpuByRole(proc.pid, {hub.pid: "bus hub"} if hub.pid else {})
+                rc = proc.wait()
+                by_role = sampler.close()
             finally:
                 stamps, dropped = lis.close()
         finally:
+            hub_cpu = _cpu_of(hub.pid) if hub.pid else None
             hub.stop()
+        if hub_cpu is not None:
+            by_role["bus hub"] = hub_cpu
         wall, cpu = time.monotonic() - t0, _children_cpu_s() - cpu0
         so.seek(0)
         se.seek(0)
@@ -167,7 +214,7 @@ def hil_run(cfg_file: Path, cfg, out: Path, trace: bool) -> dict[str, Any]:
         tail = [ln for ln in err.splitlines() if ln.strip()][-3:]
         raise SystemExit(f"bench realtime: `hil run` exit {rc}, no summary: {' | '.join(tail)}") from None
     return {"summary": summary, "exit_status": rc, "wall_s": wall, "cpu_s": cpu, "sync_stamps": stamps,
-            "listener_dropped": dropped}  # fmt: skip
+            "listener_dropped": dropped, "cpu_by_role_s": {k: round(v, 2) for k, v in sorted(by_role.items())}}  # fmt: skip
 
 
 # --- the baselines ---------------------------------------------------------------------------------------
@@ -278,7 +325,8 @@ def bench_example(example: str, duration_s: float, figures: set[str], tmp: Path)
         rows.append(_row(f"recording_cpu_{example}", "CPU s", on["cpu_s"], off["cpu_s"],
                          "the same run with --no-trace", "recording_cpu",
                          {"wall_s": on["wall_s"], "baseline_wall_s": off["wall_s"],
-                          "baseline_verdict": off["summary"].get("verdict")}))  # fmt: skip
+                          "baseline_verdict": off["summary"].get("verdict"), "cpu_by_role_s": on["cpu_by_role_s"],
+                          "baseline_cpu_by_role_s": off["cpu_by_role_s"]}))  # fmt: skip
     return rows
 
 
@@ -302,6 +350,12 @@ def main(argv: list[str] | None = None) -> int:
             log(f"bench realtime: {ex}")
             report["rows"] += bench_example(ex, a.duration, figures, Path(tmp))
     report["machine"]["load_avg_after"] = os.getloadavg()
+    for r in report["rows"]:
+        if r["name"].startswith("recording_cpu_"):
+            d = r["detail"]
+            text_roles = ", ".join(f"{k} {v:.1f}/{d['baseline_cpu_by_role_s'].get(k, 0.0):.1f}"
+                                   for k, v in d["cpu_by_role_s"].items())  # fmt: skip
+            log(f"{r['name']}: CPU s by process (sampled), traced/untraced: {text_roles}")
     text = table(report) + f"\nload average before {_load(report['machine']['load_avg_before'])}, after " \
                            f"{_load(report['machine']['load_avg_after'])}"  # fmt: skip
     if a.json:
