@@ -3,6 +3,7 @@
     python -m tools.bench.realtime                     # ch5_fig5_4 and ch6_case_ii, 8 s of real time each
     python -m tools.bench.realtime --duration 5 --json # one JSON document on stdout, progress on stderr
     python -m tools.bench.realtime --example ch6_case_ii --only sync_jitter
+    python -m tools.bench.realtime --repeat 3 --duration 5   # medians of 3 (the machine may be shared)
 
 Rows, per example (value, baseline, ratio = value / baseline, target):
   lateness_<ex>       lower-loop wake-up lateness p99 of `hil run EX --mode realtime --transport local` (the
@@ -110,10 +111,13 @@ class _Listener:
 
     def _run(self) -> None:
         bus, out, stop = self.bus, self.stamps, self._stop
-        while not stop.is_set():
-            m = bus.recv(0.1)
-            if m is not None and m.arbitration_id == COB_SYNC and not m.is_extended_id:
-                out.append(m.timestamp_ns)
+        try:
+            while not stop.is_set():
+                m = bus.recv(0.1)
+                if m is not None and m.arbitration_id == COB_SYNC and not m.is_extended_id:
+                    out.append(m.timestamp_ns)
+        except Exception as e:  # noqa: BLE001 - the bus went away: what was stamped stays; say so
+            log(f"bench realtime: the listener stopped: {e}")
 
     def close(self) -> tuple[list[int], int]:
         """(stamps, frames its queue lost)."""
@@ -141,9 +145,9 @@ def _cpu_of(pid: int) -> float | None:
     """utime + stime of a live process, s (/proc/PID/stat)."""
     try:
         f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
+        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):  # gone (or going) meanwhile
         return None
-    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
 
 
 class _CpuByRole:
@@ -330,6 +334,33 @@ def bench_example(example: str, duration_s: float, figures: set[str], tmp: Path)
     return rows
 
 
+def _median(rows: list[dict[str, Any]], key: str) -> float | None:
+    import statistics  # noqa: PLC0415
+
+    v = [r[key] for r in rows if r[key] is not None]
+    return statistics.median(v) if v else None
+
+
+def combine(reps: list[list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """One row per figure from repeated measurements: the medians of value and baseline, the median of the
+    per-repeat ratios (each value paired with the baseline measured right after it), every repeat in detail."""
+    import statistics  # noqa: PLC0415
+
+    if len(reps) == 1:
+        return reps[0]
+    out = []
+    for i, first in enumerate(reps[0]):
+        rows = [rep[i] for rep in reps]
+        ratios = [r["ratio"] for r in rows if r["ratio"] is not None]
+        ratio = statistics.median(ratios) if ratios else None
+        target = TARGETS[next(f for f in FIGURES if first["name"].startswith(f))]
+        out.append({**first, "value": _median(rows, "value"), "baseline": _median(rows, "baseline"), "ratio": ratio,
+                    "met": None if ratio is None else ratio <= target,
+                    "detail": {"repeats": len(rows), "ratios": ratios, "values": [r["value"] for r in rows],
+                               "baselines": [r["baseline"] for r in rows], "each": [r["detail"] for r in rows]}})  # fmt: skip
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     from tools.bench.__main__ import machine, table  # noqa: PLC0415
 
@@ -338,21 +369,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--example", action="append", choices=EXAMPLES, help="only this example (repeatable)")
     p.add_argument("--duration", type=float, default=8.0, help="real-time run length, s (default 8)")
     p.add_argument("--only", action="append", choices=FIGURES, help="only this figure (repeatable)")
+    p.add_argument("--repeat", type=int, default=1, help="measure each figure this many times: medians (default 1)")
     p.add_argument("--json", action="store_true", help="print one JSON document on stdout (progress on stderr)")
     a = p.parse_args(argv)
     if a.duration <= 0:
         p.error("--duration must be > 0")
-    report: dict[str, Any] = {"machine": machine(), "duration_s": a.duration, "rows": []}
+    if a.repeat < 1:
+        p.error("--repeat must be >= 1")
+    report: dict[str, Any] = {"machine": machine(), "duration_s": a.duration, "repeat": a.repeat, "rows": []}
     report["machine"]["load_avg_before"] = os.getloadavg()
     figures = set(a.only or FIGURES)
     with tempfile.TemporaryDirectory(prefix="bench-rt-") as tmp:
         for ex in a.example or EXAMPLES:
             log(f"bench realtime: {ex}")
-            report["rows"] += bench_example(ex, a.duration, figures, Path(tmp))
+            report["rows"] += combine([bench_example(ex, a.duration, figures, Path(tmp)) for _ in range(a.repeat)])
     report["machine"]["load_avg_after"] = os.getloadavg()
     for r in report["rows"]:
         if r["name"].startswith("recording_cpu_"):
-            d = r["detail"]
+            d = r["detail"]["each"][-1] if "each" in r["detail"] else r["detail"]
             text_roles = ", ".join(f"{k} {v:.1f}/{d['baseline_cpu_by_role_s'].get(k, 0.0):.1f}"
                                    for k, v in d["cpu_by_role_s"].items())  # fmt: skip
             log(f"{r['name']}: CPU s by process (sampled), traced/untraced: {text_roles}")
