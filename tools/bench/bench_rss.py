@@ -15,14 +15,20 @@ its end-of-run summary: it reads the whole logs back, which takes memory in prop
 growth should be about zero; before, the nodes' in-memory logs grew with the run (about 0.5 KB per
 ground-truth sample). It also prints the run's verdict, the trace size and the side-channel drops.
 
+--stop-recorder AT,FOR starves the recorder: SIGSTOP it AT s after both nodes appeared, SIGCONT it FOR s
+later (the hub's queue for it and the nodes' side-channel backlogs must stay bounded, the loss counted:
+the report adds the summary's bus.dropped_frames and the trace's recorder metadata).
+
 --json prints one JSON document on stdout; the table and progress go to stderr.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -84,8 +90,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", help="the run's output directory (default: a temporary one, removed)")
     ap.add_argument("--root", default=str(ROOT), help="the checkout whose `hil` runs (default this one; e.g. an "
                     "exported older commit, for a baseline)")
+    ap.add_argument("--stop-recorder", default=None, metavar="AT,FOR",
+                    help="SIGSTOP the recorder AT s after the nodes appeared, for FOR s (a starved recorder)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    stop_at = stop_for = None
+    if args.stop_recorder:
+        try:
+            stop_at, stop_for = (float(x) for x in args.stop_recorder.split(","))
+        except ValueError:
+            ap.error(f"--stop-recorder: AT,FOR in seconds, got {args.stop_recorder!r}")
 
     doc = yaml.safe_load(_config_path(args.config).read_text())
     doc["duration_s"] = float(args.duration)
@@ -101,12 +115,23 @@ def main(argv: list[str] | None = None) -> int:
     proc = subprocess.Popen(cmd, stdout=summary_file, stderr=subprocess.DEVNULL, cwd=args.root)
     samples: dict[str, list[tuple[float, int]]] = {}
     ticking_at = nodes_seen_at = None
+    stopped_pid, stop_window = None, None
     try:
         while proc.poll() is None:
             now = time.monotonic() - t0
             pids = {proc.pid: "launcher", **children(proc.pid)}
             if ticking_at is None and {"plant", "firmware"} <= set(pids.values()):
                 ticking_at = now
+            if stop_at is not None and ticking_at is not None:
+                rec = next((pid for pid, r in pids.items() if r == "recorder"), None)
+                if stopped_pid is None and stop_window is None and rec and now >= ticking_at + stop_at:
+                    os.kill(rec, signal.SIGSTOP)
+                    stopped_pid, stop_window = rec, [round(now, 1), None]
+                    print(f"  t={now:6.1f} s  recorder {rec} stopped", file=sys.stderr, flush=True)
+                elif stopped_pid is not None and now >= ticking_at + stop_at + stop_for:
+                    os.kill(stopped_pid, signal.SIGCONT)
+                    stopped_pid, stop_window[1] = None, round(now, 1)
+                    print(f"  t={now:6.1f} s  recorder continued", file=sys.stderr, flush=True)
             if ticking_at is not None:
                 live = {}
                 for pid, role in pids.items():
@@ -125,6 +150,9 @@ def main(argv: list[str] | None = None) -> int:
         summary_file.seek(0)
         stdout = summary_file.read()
     finally:
+        if stopped_pid is not None:
+            with contextlib.suppress(OSError):
+                os.kill(stopped_pid, signal.SIGCONT)
         if proc.poll() is None:
             proc.kill()
             proc.wait()
@@ -149,12 +177,14 @@ def main(argv: list[str] | None = None) -> int:
            "exit_status": proc.returncode, "verdict": summary.get("verdict"),
            "ticks_executed": (summary.get("run") or {}).get("ticks_executed"),
            "trace_mib": trace.stat().st_size / 2**20 if trace.exists() else None, "processes": procs,
-           "machine": {"cpus": os.cpu_count(), "kernel": os.uname().release, "load_avg": os.getloadavg()}}  # fmt: skip
+           "machine": {"cpus": os.cpu_count(), "kernel": os.uname().release, "load_avg": os.getloadavg()},
+           "recorder_stopped_s": stop_window, "dropped_frames": (summary.get("bus") or {}).get("dropped_frames")}  # fmt: skip
     try:
         from hil.recording import read_trace
 
         meta = read_trace(trace, topics=set()).metadata
         res["side_channel"] = {k: json.loads(v) for k, v in meta.get("side_channel", {}).items()}
+        res["recorder"] = dict(meta.get("recorder", {}))
     except Exception as e:  # noqa: BLE001 - the report stays useful without it
         res["side_channel"] = f"unreadable: {e}"
     print(f"{'process':10s} {'start MiB':>10s} {'end MiB':>10s} {'growth MiB':>11s} {'MiB/min':>8s} {'peak MiB':>10s} "
@@ -165,6 +195,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{'-' if g is None else f'{g:8.3f}':>8s} {p['peak_mib']:10.1f} {p['last_mib']:9.1f}", file=sys.stderr)  # fmt: skip
     print(f"verdict {res['verdict']}, exit {proc.returncode}, wall {wall:.1f} s, trace {res['trace_mib']} MiB, "
           f"side channel {res['side_channel']}", file=sys.stderr)  # fmt: skip
+    if stop_window is not None:
+        print(f"recorder stopped over t = {stop_window} s; frames dropped per receiver {res['dropped_frames']}; "
+              f"recorder metadata {res.get('recorder')}", file=sys.stderr)  # fmt: skip
     if args.json:
         print(json.dumps(res, indent=2, default=str))
     summary_file.close()
