@@ -184,10 +184,11 @@ class Recorder:
         if self.writer is None or self.writer.finished:
             return self.stats
         self._threads_stop.set()
-        deadline = time.monotonic() + 5.0
-        while any(t.is_alive() for t in self._threads) and time.monotonic() < deadline:
-            try:  # the readers drain their sources into a bounded queue: keep taking while they do
+        idle_since = time.monotonic()
+        while any(t.is_alive() for t in self._threads) and time.monotonic() - idle_since < 5.0:
+            try:  # the readers drain their sources into a bounded queue: keep taking while they bring items
                 self._handle(self.q.get(timeout=0.05))
+                idle_since = time.monotonic()
             except queue.Empty:
                 pass
         while True:
