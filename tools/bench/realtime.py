@@ -129,7 +129,9 @@ class _Listener:
 
 
 def _hub(channel: str, fifo: int | None):
-    """A hub for the channel, placed as `hil run` places its own (SCHED_FIFO 10 below the nodes, best effort)."""
+    """A hub for the channel, placed as `hil run` places its own (SCHED_FIFO 10 below the nodes, best effort;
+    on a machine with more than two CPUs `hil run` also keeps its own hub off the two control CPUs, which
+    this one is not: on 2 CPUs there is nowhere else)."""
     from hil.transports.localbus import HubProcess  # noqa: PLC0415
 
     hub = HubProcess(channel).start()
