@@ -24,6 +24,7 @@ from .codec import (
     EMCY,
     FEEDBACK,
     HEARTBEAT,
+    MASTER_NODE_ID,
     MAX_NODE_ID,
     NMT,
     NMT_ALL_NODES,
@@ -47,6 +48,7 @@ from .codec import (
     Record,
     Scaling,
     UnknownFrameError,
+    encode_master_heartbeat,
 )
 from .layout import LAYOUTS, Collector, Layout, pick_widths, signed_bits
 
@@ -65,6 +67,7 @@ __all__ = [
     "FEEDBACK",
     "HEARTBEAT",
     "LAYOUTS",
+    "MASTER_NODE_ID",
     "MAX_NODE_ID",
     "NMT",
     "NMT_ALL_NODES",
@@ -90,6 +93,7 @@ __all__ = [
     "Record",
     "Scaling",
     "UnknownFrameError",
+    "encode_master_heartbeat",
     "pick_widths",
     "signed_bits",
 ]

@@ -54,6 +54,7 @@ NMT_COMMAND_NAMES = {
 }
 NMT_ALL_NODES = 0
 MAX_NODE_ID = 127
+MASTER_NODE_ID = 127  # the NMT master's (our firmware's) own node id: its heartbeat is 0x77F (drives consume it)
 
 #: NMT states (the heartbeat's byte, CiA 301 7.2.8.3.2)
 NMT_BOOT_UP = 0x00
@@ -90,6 +91,20 @@ KINDS = (SYNC, TIME, FEEDBACK, COMMAND, HEARTBEAT, EMCY, NMT, SDO)
 POS = "pos"
 VEL = "vel"
 TORQUE = "torque"
+
+
+def encode_master_heartbeat(state: int, node: int = MASTER_NODE_ID):
+    """The NMT master's own heartbeat (0x700 + its node id, one byte: its NMT state, CiA 301 7.2.8.3.2.2).
+    Not a frame of a layout (a layout's heartbeats are its drive nodes'), so it is built here, once."""
+    import can
+
+    if state not in NMT_STATE_NAMES:
+        known = ", ".join(f"0x{c:02X} {n}" for c, n in NMT_STATE_NAMES.items())
+        raise CodecError(f"master heartbeat (0x{COB_HEARTBEAT_BASE + MASTER_NODE_ID:03X}): state {state!r} is not an "
+                         f"NMT state ({known})")  # fmt: skip
+    if isinstance(node, bool) or not isinstance(node, int) or not 1 <= node <= MAX_NODE_ID:
+        raise CodecError(f"master heartbeat: node {node!r} is not a node id in 1..127")
+    return can.Message(arbitration_id=COB_HEARTBEAT_BASE + node, data=bytes([state]), is_extended_id=False)
 
 
 class CodecError(ValueError):

@@ -9,7 +9,10 @@ from pathlib import Path
 
 from ..config import RunConfig
 from ..errors import HilError
-from ..protocol.codec import COB_HEARTBEAT_BASE
+from ..protocol.codec import (
+    COB_HEARTBEAT_BASE,
+    MASTER_NODE_ID,  # noqa: F401 - the firmware's own node id (heartbeat 0x77F), re-exported
+)
 from ..protocol.from_config import layout_of  # noqa: F401 - the nodes' layout rule, re-exported
 
 PLANT_LOG = "plant.log.npz"
@@ -119,7 +122,6 @@ def realtime_setup(mode: str, cpu: int | None, fifo: int | None) -> list[str]:
 
 # --- the CiA 402 drives of a cia402 run (hil.drive), the master's side of them ---------------------------
 
-MASTER_NODE_ID = 127  # the firmware's own CANopen node id: its heartbeat 0x77F (the drives consume it)
 
 #: EMCY codes with which a drive enters FAULT (hil.drive): the master stops the run on them; other EMCYs
 #: (0x8210 / 0x8220: a PDO of the wrong length, ignored by the drive) are counted as bus anomalies
@@ -142,13 +144,6 @@ def drive_values(cfg: RunConfig) -> list[dict]:
     scaling = Scaling(tuple(float(c) for c in d.counts_per_rev), tuple(r * d.torque_unit for r in d.rated_torque_nm))
     return [{**scaling_values(scaling, j), 0x6072: min(m, 0xFFFF)} for j, m in enumerate(d.max_torque_counts)]
 
-
-def master_heartbeat(state: int):
-    """The master's own heartbeat frame (0x700 + MASTER_NODE_ID, one byte: its NMT state). The protocol's
-    layout encodes heartbeats of drive nodes only, so this one frame is built here (CiA 301 7.2.8.3.2.2)."""
-    import can
-
-    return can.Message(arbitration_id=heartbeat_id(MASTER_NODE_ID), data=bytes([state]), is_extended_id=False)
 
 # --- busy-polling reception inside the window where a frame is due (real time only) --------------------
 # A sleeping receiver's wake-up costs 50-150 us on these VMs (vCPU wake-up, a non-preemptible kernel

@@ -188,9 +188,9 @@ class FirmwareNode:
             return
         hb = self.wd.heartbeat_ms * 1_000_000
         if t >= self.hb_next:
-            from ..protocol import NMT_OPERATIONAL
+            from ..protocol import NMT_OPERATIONAL, encode_master_heartbeat
 
-            self.bus.send(common.master_heartbeat(NMT_OPERATIONAL))
+            self.bus.send(encode_master_heartbeat(NMT_OPERATIONAL))
             self.hb_next = t - t % hb + hb
         timeout = self.wd.heartbeat_timeout_ms * 1_000_000
         if timeout:

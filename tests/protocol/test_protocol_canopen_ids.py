@@ -127,3 +127,15 @@ def test_nmt_command_names_in_dbc():
     assert sig.choices[0x01] == "Start remote node" and sig.choices[0x82] == "Reset communication"
     assert sorted(_db(0).get_message_by_name("NMT").receivers) == ["DRIVE_1", "DRIVE_2", "DRIVE_3"]
     assert _db(0).get_message_by_name("SDORX_2").receivers == {"DRIVE_2"}
+
+
+def test_golden_bytes_of_the_master_heartbeat():
+    from hil.protocol import MASTER_NODE_ID, encode_master_heartbeat
+
+    m = encode_master_heartbeat(NMT_OPERATIONAL)
+    assert MASTER_NODE_ID == 127  # CiA 301 node ids are 1..127; the drives are 1..n
+    assert (m.arbitration_id, bytes(m.data), m.dlc, m.is_extended_id) == (0x77F, b"\x05", 1, False)
+    assert bytes(encode_master_heartbeat(NMT_PRE_OPERATIONAL).data) == b"\x7f"
+    for state in (0x01, 0x100, None):
+        with pytest.raises(CodecError, match=r"^master heartbeat \(0x77F\): state"):
+            encode_master_heartbeat(state)
