@@ -33,6 +33,12 @@ periods or 1 s without its heartbeat): a real-time run on a shared, loaded VM ha
 ms that tighter values would turn into faults. On a quiet machine, or in lockstep (bus time: no stalls),
 tighten them; examples/faults/firmware_dies.yaml uses the RPDO timeout of 1 ms.
 
+Every injected fault is an event of the run (`fault_event`: the trace's /run/event, level "fault"): its
+time (ns, the run's time), the node it acts on, the CAN id (0 for node faults and SYNC loss), the kind,
+which fault of `faults.inject` it is and the index of the seeded draw that fired it (the n-th frame of a
+matching id drawn by that fault's generator, 0-based; for a schedule, the instant's position in `at_s`).
+The nodes stream them live to the recorder (hil.recording.live), so a killed node's faults are in the trace.
+
 Pure: no bus, no clock; the nodes ask `FrameFaults.on_receive(t_ns, msg)` for what to deliver.
 """
 
@@ -190,25 +196,69 @@ def _spec(f: Any, where: str) -> FaultSpec:
 
 NONE = FaultsSection(1, Watchdogs(), ())
 
+EVENT_KIND_PREFIX = "injected_"  # /run/event kind of an injected fault: injected_drop, injected_kill, ...
+
+
+def fault_event(t_ns: int, node: str, kind: str, cob_id: int = 0, fault: int = 0, draw: int = 0,
+                **extra: Any) -> dict[str, Any]:  # fmt: skip
+    """One injected fault as a /run/event payload (with its `t_ns`, the run's time).
+    node: the node it acts on (frame faults: the receiving node); fault: its index in faults.inject; draw:
+    the index of the seeded draw (or schedule instant) that fired it."""
+    what = f"frame 0x{cob_id:03X}" if kind in FRAME_KINDS else f"the {node}" if kind in NODE_KINDS else "SYNC"
+    text = f"{node}: injected {kind.replace('_', ' ')} of {what} at t = {t_ns * 1e-9:.6f} s (faults.inject[{fault}], draw {draw})"
+    if extra.get("for_ns"):
+        text += f" for {extra['for_ns'] * 1e-9:g} s"
+    return {"t_ns": int(t_ns), "level": "fault", "source": node, "kind": EVENT_KIND_PREFIX + kind,
+            "cob_id": int(cob_id), "fault": int(fault), "draw": int(draw), "text": text, **extra}  # fmt: skip
+
+
+def node_fault_events(section: FaultsSection, node: str) -> list[tuple[int, str, int, int]]:
+    """The node faults and SYNC losses that act on `node` (SYNC loss: the firmware), as (at_ns, kind, fault
+    index, for_ns), in time order: each is one event, at the first instant the node is at or past at_ns."""
+    out = []
+    for i, f in enumerate(section.inject):
+        if f.kind in NODE_KINDS and f.node == node or (f.kind == "sync_loss" and node == "firmware"):
+            out.append((f.at_ns[0], f.kind, i, f.for_ns))
+    return sorted(out)
+
+
+class NodeFaultEvents:
+    """The node's scheduled node faults, each reported once: `due(t_ns)` returns the events of those whose
+    instant the node reached at t_ns (stamped with t_ns, when the node acted on it)."""
+
+    def __init__(self, section: FaultsSection, node: str) -> None:
+        self.node = node
+        self.pending = node_fault_events(section, node)
+
+    def due(self, t_ns: int) -> list[dict[str, Any]]:
+        out = []
+        while self.pending and self.pending[0][0] <= t_ns:
+            _at, kind, i, length = self.pending.pop(0)
+            out.append(fault_event(t_ns, self.node, kind, 0, i, 0, **({"for_ns": length} if length else {})))
+        return out
+
 
 class FrameFaults:
     """The frame faults of one receiving node: deterministic for a given seed and frame sequence.
 
     One random generator per fault spec (seeded from the section's seed and the spec's index), drawn
     once per received frame of a matching id, so adding a fault for one id never changes the draws of
-    another. `counts[(kind, id)]` counts the injected faults; `events` keeps (t_ns, kind, id).
+    another. `counts[(kind, id)]` counts the injected faults; `events` holds the `fault_event`s not yet
+    taken (`take_events`).
     """
 
     def __init__(self, section: FaultsSection, node: str) -> None:
+        self.node = node
         self.specs = [(i, f) for i, f in enumerate(section.inject) if f.kind in FRAME_KINDS and f.node == node]
         self.rngs = {i: random.Random(f"{section.seed}/{i}") for i, _ in self.specs}
         self.next_at = {i: 0 for i, _ in self.specs}  # schedule position
+        self.draws = {i: 0 for i, _ in self.specs}  # draws made so far by each fault's generator
         self.by_id: dict[int, list[tuple[int, FaultSpec]]] = {}
         for i, f in self.specs:
             for cid in f.ids:
                 self.by_id.setdefault(cid, []).append((i, f))
         self.counts: dict[tuple[str, int], int] = {}
-        self.events: list[tuple[int, str, int]] = []
+        self.events: list[dict[str, Any]] = []
         self.held: list[tuple[int, int, can.Message]] = []  # (due ns, order, frame) of delayed frames
         self._order = 0
         self.late = 0  # how many frames at the head of the last on_receive answer were delayed ones
@@ -226,19 +276,22 @@ class FrameFaults:
         out = [msg]
         for i, f in rules:
             if f.at_ns:
-                pos = self.next_at[i]
+                pos = draw = self.next_at[i]
                 hit = pos < len(f.at_ns) and t_ns >= f.at_ns[pos]
                 if hit:
                     while pos < len(f.at_ns) and t_ns >= f.at_ns[pos]:
                         pos += 1  # instants already passed fire once, at this frame
                     self.next_at[i] = pos
             else:
+                draw = self.draws[i]
+                self.draws[i] = draw + 1
                 hit = self.rngs[i].random() < f.probability
             if not hit or not out:
                 continue
             key = (f.kind, msg.arbitration_id)
             self.counts[key] = self.counts.get(key, 0) + 1
-            self.events.append((t_ns, f.kind, msg.arbitration_id))
+            self.events.append(fault_event(t_ns, self.node, f.kind, msg.arbitration_id, i, draw,
+                                           **({"by_ns": f.delay_ns} if f.kind == "delay" else {})))  # fmt: skip
             if f.kind == "drop":
                 out = []
             elif f.kind == "delay":
@@ -267,6 +320,11 @@ class FrameFaults:
             n += 1
         out = [m for _due, _o, m in held[:n]]
         del held[:n]
+        return out
+
+    def take_events(self) -> list[dict[str, Any]]:
+        """The fault events since the last call (the node streams them to the trace)."""
+        out, self.events = self.events, []
         return out
 
     def anomaly_counts(self) -> dict[str, int]:

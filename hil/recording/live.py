@@ -22,6 +22,10 @@ lower-loop period by default; the trace's metadata ``plant_stream`` says the tot
 per-cycle lateness, overrun count, missed feedback and compute time; the per-tick sensor-to-actuation
 latency needs the plant's stamps and is in the summary's `timing` section only).
 
+Events: both nodes stream their /run/event records (each injected fault, `hil.faults.fault_event`) with
+the next flush, or at once (`send_events(flush=True)`) before a fault that kills the node; without a
+recorder they are kept in `kept_events` (the in-process runner sends them at the end).
+
 The recorder's socket comes from the environment (`SIDE_ENV`, set by `hil run` for its nodes); without it
 the node only spools (a node started by hand, an untraced run).
 """
@@ -99,6 +103,28 @@ class _Stream:
         self.flush_ns = int(flush_ns)
         self.next_ns = 0
         self.closed = False
+        self.events: list[dict[str, Any]] = []  # /run/event payloads (with t_ns) to go out with the next flush
+        self.kept_events: list[dict[str, Any]] = []  # without a recorder: kept for the caller (in-process runs)
+
+    def event(self, payload: dict[str, Any]) -> None:
+        """A /run/event of this node (e.g. `hil.faults.fault_event`), with its `t_ns` (run time); it goes
+        to the recorder with the next flush (`send_events`), ahead of that flush's samples."""
+        self.events.append(payload)
+
+    def send_events(self, flush: bool = False) -> None:
+        """Send the queued events now (flush: hand them to the kernel too, e.g. before the node kills itself)."""
+        if not self.events:
+            return
+        events, self.events = self.events, []
+        side = self.side
+        if side is None:
+            self.kept_events.extend(events)
+            return
+        for e in events:
+            e = dict(e)
+            side.send(sc.EVENT, max(0, int(e.pop("t_ns", 0))), e)
+        if flush:
+            side.flush()
 
     def maybe_flush(self, t_ns: int) -> None:
         if t_ns >= self.next_ns:
@@ -159,6 +185,7 @@ class PlantStream(_Stream):
             self.next_ns = t_ns + self.flush_ns
 
     def flush(self) -> None:
+        self.send_events(flush=True)
         t, q, dq, u = self.truth.drain()
         n, sp = self.n, self.spool
         t = np.asarray(t, dtype=np.int64)
@@ -207,6 +234,7 @@ class FirmwareStream(_Stream):
         self.prev_k = -1
 
     def flush(self) -> None:
+        self.send_events(flush=True)
         core, node, sp, n = self.core, self.node, self.spool, self.n
         ks, ts, tel = core.log_k, core.log_t, core.log_telemetry
         pos, vel, cmd = core.log_pos, core.log_vel, core.log_cmd

@@ -37,7 +37,7 @@ import can
 from .. import compose
 from ..config import RunConfig
 from ..errors import HilError
-from ..faults import FrameFaults
+from ..faults import FrameFaults, NodeFaultEvents
 from ..protocol.codec import COB_EMCY_BASE, COB_NMT, NMT_STOP, NMT_STOPPED
 from ..protocol.layout import Collector
 from ..results import FirmwareLog
@@ -103,6 +103,7 @@ class FirmwareNode:
         self.bus_off = cfg.faults.node_fault("firmware", "bus_off")
         self.quiet = [(f.at_ns[0], f.at_ns[0] + f.for_ns, f.kind) for f in cfg.faults.sync_losses()]
         self.skipped_by_fault = 0
+        self.fault_events = NodeFaultEvents(cfg.faults, "firmware")  # each node fault / SYNC loss: one event
         d, lim = cfg.drives, cfg.arm.limits
         # plausibility: the largest encoder step per period the joint's speed limit allows (4x, as the layout's)
         self.jump_counts = [math.ceil(4.0 * v * c / (2 * math.pi) * self.schedule.period_ns * 1e-9) + 2
@@ -218,6 +219,9 @@ class FirmwareNode:
             if msg is None:
                 return None
             got = list(self.faults.on_receive(self.t_bus, msg))
+            if self.faults.events:
+                for e in self.faults.take_events():
+                    self.stream.event(e)
             late, got = got[:self.faults.late], got[self.faults.late:]
             for m in late:  # a delayed frame released now: a TPDO's SYNC is gone (it missed its tick, as lost)
                 if m.arbitration_id in self.fb_ids and self.delayed.get(m.arbitration_id, 0) > 0:
@@ -336,7 +340,12 @@ class FirmwareNode:
         self.last_pos = (k, tuple(pos))
 
     def _quiet(self, t: int) -> str | None:
-        """The injected fault that keeps the firmware from commanding at t (kill, stall, SYNC loss), or None."""
+        """The injected fault that keeps the firmware from commanding at t (kill, stall, SYNC loss), or None;
+        a fault starting now is an event of the trace (sent at once: a killed process sends nothing later)."""
+        if self.fault_events.pending and self.fault_events.pending[0][0] <= t:
+            for e in self.fault_events.due(t):
+                self.stream.event(e)
+            self.stream.send_events(flush=True)
         if self.kill is not None and t >= self.kill.at_ns[0]:
             return "kill"
         if self.bus_off is not None and t >= self.bus_off.at_ns[0]:

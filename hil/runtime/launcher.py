@@ -582,7 +582,8 @@ def _run_in_process(cfg, design, mode: str, channel: str, out: Path, layout, loa
         if rec is not None:
             with SideChannel(str(work / "side.sock"), "launcher", blocking=True) as side:
                 send_run_channels(side, cfg, ts, summary, timing=report.timing_rows(cfg, P, F) if mode == "realtime" else None)
-                for e in results.anomaly_events(P, F):
+                kept = plant.stream.kept_events + fw.stream.kept_events  # injected faults (no live side channel here)
+                for e in sorted(results.anomaly_events(P, F) + kept, key=lambda e: e["t_ns"]):
                     e = dict(e)
                     side.send(EVENT, max(0, e.pop("t_ns")), e)
     finally:

@@ -40,7 +40,7 @@ from .. import compose
 from ..config import RunConfig
 from ..drive import DriveSet
 from ..errors import HilError
-from ..faults import FrameFaults
+from ..faults import FrameFaults, NodeFaultEvents
 from ..nodes import GroundTruth
 from ..protocol.codec import (
     COB_NMT,
@@ -107,6 +107,7 @@ class PlantNode:
         self.bus_off_at = (f.at_ns[0] if (f := cfg.faults.node_fault("plant", "bus_off")) else None)
         self.kill_at = (f.at_ns[0] if (f := cfg.faults.node_fault("plant", "kill")) else None)
         self.dead = False  # bus off: neither sends nor receives
+        self.fault_events = NodeFaultEvents(cfg.faults, "plant")
         # live: truth to the recorder and the log's arrays to a spool as the run goes (flat memory)
         from ..recording.live import PLANT_SPOOL, PlantStream, side_of, truth_decimation_for
 
@@ -158,6 +159,10 @@ class PlantNode:
         self._actuate(t)
 
     def _check_node_faults(self, t: int) -> None:
+        if self.fault_events.pending and self.fault_events.pending[0][0] <= t:
+            for e in self.fault_events.due(t):
+                self.stream.event(e)
+            self.stream.send_events(flush=True)  # in the trace even if the next line kills this process
         if self.kill_at is not None and t >= self.kill_at:
             import os
             import signal
@@ -206,6 +211,9 @@ class PlantNode:
         if self.faults:
             for m in self.faults.on_receive(self._drive_t(msg), msg):
                 self._on_frame(m)
+            if self.faults.events:
+                for e in self.faults.take_events():
+                    self.stream.event(e)
             return
         self._on_frame(msg)
 

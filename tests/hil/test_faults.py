@@ -12,8 +12,10 @@ import pytest
 
 from hil import config
 from hil.errors import ConfigError
-from hil.faults import FrameFaults
+from hil.faults import FrameFaults, NodeFaultEvents
 from hil.faults import parse as parse_faults
+from hil.recording import schemas as sc
+from hil.recording.reader import read_trace
 from hil.runtime import launcher
 
 T = 1_000_000  # the examples' period (ch5_fig5_4), ns
@@ -38,6 +40,11 @@ def zero_torque_instant(out) -> tuple[int, np.ndarray]:
     return int(t[nonzero[-1]]), u
 
 
+def injected_events(out) -> list[tuple[int, dict]]:
+    """The trace's /run/event records of injected faults, as (log time, payload)."""
+    return [(t, e) for t, e in read_trace(out / "trace.mcap").topic(sc.EVENT) if str(e.get("kind", "")).startswith("injected_")]
+
+
 def test_killed_firmware_every_drive_torque_zero_within_two_sync_periods(tmp_path):
     cfg = example("firmware_dies", duration_s=0.3, **{"bus.channel": "f1",
                   "faults.inject": [{"kind": "kill", "node": "firmware", "at_s": 0.15}]})  # fmt: skip
@@ -53,6 +60,9 @@ def test_killed_firmware_every_drive_torque_zero_within_two_sync_periods(tmp_pat
     frames = s["bus"]["frames_per_id"]
     assert frames.get("0x081", 0) >= 1 and frames.get("0x082", 0) >= 1  # the drives' EMCYs are on the bus
     assert frames["0x080"] == 150
+    # the kill is one event of the trace, at the first tick it silenced (150 ms), from the firmware
+    (t, e), = injected_events(tmp_path / "out")
+    assert (t, e["source"], e["kind"], e["fault"], e["level"]) == (150 * T, "firmware", "injected_kill", 0, "fault")
 
 
 def test_lossy_feedback_counts_are_the_seeded_draws(tmp_path):
@@ -70,6 +80,15 @@ def test_lossy_feedback_counts_are_the_seeded_draws(tmp_path):
     assert got["injected_drop_0x182"] == sum(d182) > 0
     assert s["timing"]["lower"]["missed_feedback"] == sum(a or b for a, b in zip(d181, d182))
     assert s["bus"]["frames_per_id"]["0x182"] == ticks  # every TPDO was on the bus: lost at the receiver
+    # every injected drop is an event of the trace: its id, the index of the draw that fired it, and the
+    # bus time of that draw (the k-th TPDO of an id answers the SYNC at k T), exactly the seeded sequence
+    events = injected_events(tmp_path / "out")
+    assert len(events) == got.get("injected_drop_0x181", 0) + got["injected_drop_0x182"]
+    for cid, fault, draws in ((0x181, 0, d181), (0x182, 1, d182)):
+        mine = [(t, e) for t, e in events if e["cob_id"] == cid]
+        assert [e["draw"] for _t, e in mine] == [k for k, hit in enumerate(draws) if hit]
+        assert all(t == e["draw"] * T and e["fault"] == fault for t, e in mine)
+        assert {(e["source"], e["kind"], e["level"]) for _t, e in mine} <= {("firmware", "injected_drop", "fault")}
 
 
 def test_drive_emcy_stops_the_firmware_with_one_line(tmp_path):
@@ -114,6 +133,38 @@ def test_frame_faults_schedule_duplicate_and_corrupt():
     assert [x is m for x in fw.on_receive(0, m)] == [True]  # a plant-side fault: the firmware reads it as sent
     plant = FrameFaults(sec, "plant")
     assert len(plant.on_receive(0, msg(0x201))) == 2 and len(plant.on_receive(0, msg(0x181))) == 1
+
+
+def test_fault_events_name_time_node_id_kind_and_draw():
+    sec = parse_faults({"seed": 3, "inject": [
+        {"kind": "drop", "id": 0x181, "at_s": [0.002, 0.0025, 0.010]},
+        {"kind": "delay", "id": 0x182, "probability": 0.5, "by_s": 0.001},
+        {"kind": "stall", "node": "firmware", "at_s": 0.004, "for_s": 0.002},
+        {"kind": "sync_loss", "at_s": 0.0035, "for_s": 0.001},
+        {"kind": "bus_off", "node": "plant", "at_s": 0.001},
+    ]}, "faults")  # fmt: skip
+    fw = FrameFaults(sec, "firmware")
+    for k in range(12):
+        fw.on_receive(k * T, msg(0x181))
+    ev = fw.take_events()
+    # schedule: the draw is the instant's position in at_s (2 and 2.5 ms both fire at 3 ms: one frame, one event)
+    assert [(e["t_ns"], e["cob_id"], e["kind"], e["fault"], e["draw"]) for e in ev] == [
+        (2 * T, 0x181, "injected_drop", 0, 0), (3 * T, 0x181, "injected_drop", 0, 1), (10 * T, 0x181, "injected_drop", 0, 2)]
+    assert fw.take_events() == []  # taken once
+    r = random.Random("3/1")
+    hits = [k for k in range(40) if r.random() < 0.5]
+    for k in range(40):
+        fw.on_receive(k * T, msg(0x182))
+    ev = [e for e in fw.take_events() if e["cob_id"] == 0x182]
+    assert [e["draw"] for e in ev] == hits and all(e["by_ns"] == T and e["source"] == "firmware" for e in ev)
+    # node faults: one event each, at the first instant the node reached at or after its start
+    nf = NodeFaultEvents(sec, "firmware")
+    assert nf.due(3 * T) == []
+    assert [(e["t_ns"], e["kind"], e["fault"], e["for_ns"]) for e in nf.due(4 * T)] == [
+        (4 * T, "injected_sync_loss", 3, T), (4 * T, "injected_stall", 2, 2 * T)]
+    assert nf.due(100 * T) == []
+    (e,) = NodeFaultEvents(sec, "plant").due(T)
+    assert (e["source"], e["kind"], e["cob_id"], e["fault"]) == ("plant", "injected_bus_off", 0, 4)
 
 
 def test_frame_fault_draws_are_seeded_and_independent_per_spec():
@@ -250,6 +301,9 @@ def test_killed_plant_is_reported_by_the_launcher(tmp_path):
                   "faults.inject": [{"kind": "kill", "node": "plant", "at_s": 0.05}]})  # fmt: skip
     with pytest.raises(launcher.ChildFailed, match=r"the plant process (died|failed) \(killed by SIGKILL\)"):
         launcher.run(cfg, "lockstep", "local", tmp_path / "out")
+    # the plant sent its kill event to the recorder before it died (the trace has it, no log does)
+    (t, e), = injected_events(tmp_path / "out")
+    assert (e["source"], e["kind"]) == ("plant", "injected_kill") and 50 * T <= t <= 51 * T
 
 
 def test_delayed_tpdos_miss_their_tick_and_are_discarded_as_stale(tmp_path):
