@@ -15,7 +15,7 @@
         - {kind: delay, id: 0x181, probability: 0.05, by_s: 0.0015}   # read that much later
         - {kind: kill, node: firmware, at_s: 1.0}             # the node dies (no frame from it again)
         - {kind: sync_loss, at_s: 0.5, for_s: 0.01}           # the firmware sends no SYNC / RPDO
-        - {kind: stall, node: firmware, at_s: 0.5, for_s: 0.01}
+        - {kind: stall, node: firmware, at_s: 0.5, for_s: 0.01}     # or node: plant (cia402 layout)
         - {kind: bus_off, node: plant, at_s: 0.5}             # the node neither sends nor receives
 
 Frame faults act on the receive path of one node (`to`: firmware (default) or plant): the frame is on
@@ -26,7 +26,11 @@ the bus time in lockstep (exact and deterministic: draws are made per received f
 in bus order), the run clock in real time (best effort). A killed or stalled firmware in lockstep stops
 its CANopen traffic (SYNC, RPDOs, heartbeat) while the run's clock (the TIME frames) goes on to the
 duration, so the drives' watchdogs run on exact bus time; in real time the process really stops
-(killed: SIGKILL; stalled: it sleeps).
+(killed: SIGKILL; stalled: it sleeps). A stalled plant (the drives' process) in lockstep reads only the
+TIME frames (the arm's physics goes on, with the torque it had) and ignores every other frame, answers
+nothing and runs no watchdog or heartbeat until the stall ends; the firmware, which waits for the TPDOs
+of its SYNC, then stops the run (`run.lockstep_timeout_s`, naming the missing TPDOs). In real time the
+plant process sleeps, like a SIGSTOPped one.
 
 The watchdog defaults are lenient on purpose (a killed firmware is caught in real time within 250 SYNC
 periods or 1 s without its heartbeat): a real-time run on a shared, loaded VM has stalls of a few hundred
@@ -189,8 +193,6 @@ def _spec(f: Any, where: str) -> FaultSpec:
     node = f.get("node", "firmware")
     if node not in NODES:
         raise ConfigError(f"{where}.node: {node!r} is not firmware or plant")
-    if kind == "stall" and node == "plant":
-        raise ConfigError(f"{where}.node: a stall of the plant is not modelled (stall the firmware, or kill / bus_off the plant)")
     return FaultSpec(kind, (), 0.0, 0, at, length, node)
 
 

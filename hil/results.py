@@ -219,9 +219,12 @@ class Spool:
         DIR/header.json   {"format": 1, "kind": "PlantLog", "fields": {name: {"dtype": "<i8", "width": 0}}}
         DIR/<name>.bin    the rows of one field, raw little-endian, appended (width 0: scalars per row)
 
-    Plain data only (no pickle). A field may be declared late (`append` declares it); a reader takes whole
-    rows only, so a file cut by a killed writer loses at most its last partial row. `append` is one
-    os.write per field (page cache: tens of microseconds for a chunk), never a flush to disk."""
+    Plain data only (no pickle). A field may be declared late (`append` declares it, `sync` writes the
+    header: once per chunk, not once per new field: a header rewrite costs 1-4 ms on a loaded VM, and a
+    node's first chunk declares some twenty fields inside its control loop); a reader takes whole rows
+    only, so a file cut by a killed writer loses at most its last partial row (and a field declared after
+    the last `sync`). `append` is one os.write per field (page cache: tens of microseconds for a chunk),
+    never a flush to disk."""
 
     def __init__(self, directory: str | Path, kind: str) -> None:
         self.dir = Path(directory)
@@ -234,6 +237,7 @@ class Spool:
         self._fds: dict[str, int] = {}
         self.rows: dict[str, int] = {}
         self.closed = False
+        self._dirty = False
         self._write_header()
 
     def _write_header(self) -> None:
@@ -248,14 +252,21 @@ class Spool:
         fd = self._fds.get(name)
         if fd is None:
             self.fields[name] = {"dtype": a.dtype.str, "width": int(a.shape[1]) if a.ndim == 2 else 0}
-            self._write_header()
+            self._dirty = True  # the header is written by sync() (the end of the chunk) or close()
             fd = self._fds[name] = os.open(self.dir / f"{name}.bin", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
             self.rows[name] = 0
         if a.size:
             os.write(fd, a.tobytes())
         self.rows[name] += a.shape[0] if a.ndim else 1
 
+    def sync(self) -> None:
+        """Write the header if fields were declared since the last time (the end of each chunk)."""
+        if self._dirty:
+            self._dirty = False
+            self._write_header()
+
     def close(self) -> None:
+        self.sync()
         for fd in self._fds.values():
             os.close(fd)
         self._fds.clear()

@@ -198,6 +198,7 @@ class PlantStream(_Stream):
         sp.append("u", u, float)
         sp.append("sync_rx_mono", _take(self.sync_rx), np.int64)
         sp.append("apply_mono", _take(self.apply_wall), np.int64)
+        sp.sync()
         if self.applied_t is not None:
             self.applied_t.clear()
         side = self.side
@@ -263,6 +264,7 @@ class FirmwareStream(_Stream):
         sp.append("computed_k", computed, np.int64)
         sp.append("compute_lower_ns", compute, np.int64)
         sp.append("compute_upper_ns", _take(node.compute_upper), np.int64)
+        sp.sync()
         side = self.side
         if side is None:
             return

@@ -471,6 +471,7 @@ class FirmwareNode:
         ticker = RealtimeTicker(s.period_ns, start, spin_ns=spin_ns, policy=lambda k, nominal: start + s.sample_instant(k))
         timeout = int(s.period_ns * timeout_fraction)
         self.spin = common.spin_allowed()
+        self.stream.flush()  # empty: declares the log's fields before the loop (a file and a header write each)
         while not self.stop_requested:
             k, deadline, woke = ticker.next()
             if k >= self.n_ticks:

@@ -11,7 +11,10 @@ the output directory), so nothing is recomputed and every process runs exactly t
 uses explicit handshakes (a ready byte on a pipe, then the drives' heartbeats), never sleeps.
 
 Supervision: the launcher polls its children every SUPERVISE_S. Any child that dies (a node with a
-non-zero status, the hub, the recorder, a node killed by a signal) stops the others within a second;
+non-zero status, the hub, the recorder, a node killed by a signal) stops the others within a second,
+except a firmware killed by a signal in the cia402 layout: then the plant, the hub and the recorder run on
+for the drives' watchdog time (`quick_stop_wait_s`), so the drives do their fault reaction (quick stop,
+EMCY, FAULT) on the bus and in the trace, as real drives do when their master dies;
 the run then fails with one line naming the process and its cause, after writing what the surviving
 logs allow and finalizing the trace with an event. SIGINT, SIGTERM and SIGHUP all stop the run the
 same way (exit status 130 / 143 / 129) with the summary of what ran. The children die with the
@@ -46,6 +49,8 @@ REALTIME_SLACK_S = 60.0  # real time: budget = duration + this, then the run is 
 FIFO_HUB_BELOW = 10  # SCHED_FIFO priority offsets below the nodes' (hub above the recorder, both below the loops)
 FIFO_RECORDER_BELOW = 20
 LISTEN_BEFORE_S = 0.3  # shared channels: how long to listen for another run's frames before starting
+QUICK_STOP_MARGIN_S = 0.25  # a dead firmware: the plant runs this much past the drives' first watchdog ...
+QUICK_STOP_CAP_S = 5.0  # ... (twice its time plus this margin), at most this long
 
 
 class Interrupted(HilError):
@@ -437,6 +442,8 @@ class Supervisor:
         while True:
             failure = self._first_failure()
             if failure:
+                if (fw.returncode or 0) < 0 and plant.alive():
+                    return self._let_drives_react(failure)
                 return failure
             if fw.returncode == 0:
                 break
@@ -453,6 +460,30 @@ class Supervisor:
                 return failure
             time.sleep(SUPERVISE_S)
         return None
+
+    def _let_drives_react(self, failure: str) -> str:
+        """The firmware was killed (by a signal: no NMT stop, no last word): keep the plant, hub and recorder
+        up for the drives' watchdog time, so their fault reaction happens (quick stop, EMCY, FAULT) and is
+        recorded; then the failure line, saying which drives answered with an EMCY."""
+        wait = quick_stop_wait_s(self.cfg)
+        if wait <= 0:
+            return failure
+        from ..protocol.codec import COB_EMCY_BASE
+
+        print(f"hil: {failure}: the plant runs on for {wait:g} s (the drives' watchdogs: "
+              f"quick stop, EMCY, FAULT)", file=sys.stderr, flush=True)  # fmt: skip
+        plant = self.nodes[0]
+        deadline = time.monotonic() + wait
+        while time.monotonic() < deadline and plant.alive():
+            if any(p.poll() is not None for name, p in self._processes() if not isinstance(p, Child)):
+                break  # the hub or the recorder died: reported by _finish / the next check
+            time.sleep(SUPERVISE_S)
+        counts = self.counter.counts if self.counter is not None else {}
+        emcy = [n for n in self.layout.nodes if counts.get((COB_EMCY_BASE + n, False), 0)]
+        silent = [n for n in self.layout.nodes if n not in emcy]
+        said = (f"drives {', '.join(map(str, emcy))} sent EMCY" if emcy else "no drive sent an EMCY") + (
+            f", drives {', '.join(map(str, silent))} did not" if emcy and silent else "")
+        return f"{failure}; the plant ran on {wait:g} s for the drives' fault reaction: {said}"
 
     # --- the end
 
@@ -510,6 +541,20 @@ class Supervisor:
         if interrupted is not None and summary is None:
             raise Interrupted(interrupted.signum)
         return summary
+
+
+def quick_stop_wait_s(cfg: RunConfig) -> float:
+    """How long the plant runs on after the firmware was killed (cia402 layout; 0 otherwise): twice the
+    first of the drives' watchdogs to fire (SYNC watchdog, heartbeat consumer, RPDO timeout of
+    `faults.watchdogs`) plus QUICK_STOP_MARGIN_S, at most QUICK_STOP_CAP_S; 0 with every watchdog off."""
+    if not common.has_drives(cfg):
+        return 0.0
+    wd = cfg.faults.watchdogs
+    times = [wd.sync_watchdog_periods * cfg.lower_period_ns * 1e-9, wd.heartbeat_timeout_ms * 1e-3, wd.rpdo_timeout_ms * 1e-3]
+    first = min((t for t in times if t > 0), default=None)
+    if first is None:
+        return 0.0
+    return round(min(QUICK_STOP_CAP_S, 2 * first + QUICK_STOP_MARGIN_S), 3)
 
 
 def _how(rc: int | None) -> str:

@@ -43,6 +43,7 @@ from ..errors import HilError
 from ..faults import FrameFaults, NodeFaultEvents
 from ..nodes import GroundTruth
 from ..protocol.codec import (
+    COB_EMCY_BASE,
     COB_NMT,
     COB_SDO_RX_BASE,
     COB_SYNC,
@@ -108,6 +109,13 @@ class PlantNode:
         self.kill_at = (f.at_ns[0] if (f := cfg.faults.node_fault("plant", "kill")) else None)
         self.dead = False  # bus off: neither sends nor receives
         self.fault_events = NodeFaultEvents(cfg.faults, "plant")
+        f = cfg.faults.node_fault("plant", "stall")
+        self.stall_window = (f.at_ns[0], f.at_ns[0] + f.for_ns) if f is not None else None
+        self.stalled = False  # lockstep: inside the stall window (only TIME frames are read)
+        if self.drives is None and any(cfg.faults.node_fault("plant", k) for k in ("stall", "kill", "bus_off")):
+            raise HilError(f"{cfg.path}: faults.inject: stall, kill and bus_off of the plant act on its CiA 402 drives "
+                           f"(bus.layout cia402), not on layout {self.layout.name}")  # fmt: skip
+        self._emcy_lo, self._emcy_hi = COB_EMCY_BASE + 1, COB_EMCY_BASE + max(self.layout.nodes, default=0)
         # live: truth to the recorder and the log's arrays to a spool as the run goes (flat memory)
         from ..recording.live import PLANT_SPOOL, PlantStream, side_of, truth_decimation_for
 
@@ -133,6 +141,25 @@ class PlantNode:
     def _send_all(self, msgs) -> None:
         for m in msgs:
             self.send(m)
+            if self._emcy_lo <= m.arbitration_id <= self._emcy_hi and self.drives is not None:
+                self._emcy_event(m)
+
+    def _emcy_event(self, m: can.Message) -> None:
+        """A drive's EMCY (its fault reaction, or a PDO it ignored) as an event of the trace, with the
+        drive's statusword and error code (0x6041 / 0x603F) right after it: the fault reaction on record."""
+        from ..drive.drive import STATUSWORD
+
+        node = m.arbitration_id - COB_EMCY_BASE
+        d = self.drives.drives[node - 1]
+        code = int.from_bytes(bytes(m.data[0:2]), "little")
+        sw = d.statusword
+        state = next((name for name, bits in STATUSWORD.items() if bits and sw & 0x6F == bits & 0x6F), f"0x{sw:04X}")
+        why = common.FAULT_EMCY.get(code)
+        t = self._drive_t(None)
+        self.stream.event({"t_ns": t, "level": "fault" if why else "warning", "source": "plant", "kind": "drive_emcy",
+                           "node": node, "cob_id": m.arbitration_id, "error_code": code, "statusword": sw,
+                           "text": f"drive {node}: EMCY 0x{code:04X}{f' ({why})' if why else ''} at t = {t * 1e-9:.6f} s, "
+                                   f"statusword 0x{sw:04X} ({state}), torque {d.target_torque_counts}"})  # fmt: skip
 
     def _drive_t(self, msg: can.Message | None) -> int:
         """The drives' time of an event: the bus time (lockstep), the run clock (real time); 0 before the start."""
@@ -153,7 +180,7 @@ class PlantNode:
     def _on_time(self, t: int) -> None:
         """The drives' heartbeats and watchdogs at t; a fault reaction changes the torque now."""
         self._check_node_faults(t)
-        if self.dead:
+        if self.dead or self.stalled:
             return
         self._send_all(self.drives.on_time(t))
         self._actuate(t)
@@ -168,6 +195,15 @@ class PlantNode:
             import signal
 
             os.kill(os.getpid(), signal.SIGKILL)  # injected: the plant process dies here
+        if self.stall_window is not None and t >= self.stall_window[0]:
+            a, b = self.stall_window
+            if self.mode == "realtime":  # best effort: the process sleeps, its frames queue up (as SIGSTOP)
+                self.stall_window = None
+                time.sleep(max(0, b - t) * 1e-9)
+            else:
+                self.stalled = t < b
+                if not self.stalled:
+                    self.stall_window = None
         if self.bus_off_at is not None and t >= self.bus_off_at and not self.dead:
             self.dead = True
             self.anomalies.add("injected_bus_off", 0, t)
@@ -208,6 +244,9 @@ class PlantNode:
     # --- event handler
 
     def on_frame(self, msg: can.Message) -> None:
+        if self.stalled and msg.arbitration_id != COB_TIME:  # lockstep, injected stall: only the clock is read
+            self.anomalies.add("stall_frames_ignored", msg.arbitration_id, self._drive_t(msg))
+            return
         if self.faults:
             for m in self.faults.on_receive(self._drive_t(msg), msg):
                 self._on_frame(m)
@@ -420,7 +459,8 @@ class PlantNode:
                 if msg is None:
                     if self.bus_time is None and self.start_mono is None:
                         self.heartbeat()  # still waiting for the firmware: keep announcing ourselves
-                    elif self.mode == "lockstep" and not self.dead and time.monotonic() - last_frame > lockstep_timeout:
+                    elif (self.mode == "lockstep" and not self.dead and not self.stalled  # stalled: it judges nothing
+                          and time.monotonic() - last_frame > lockstep_timeout):
                         raise HilError(f"lockstep: no frame from the firmware for {lockstep_timeout:g} s "
                                        f"(at t = {self.core.t_ns * 1e-9:.6f} s): it stopped or died")  # fmt: skip
             if msg is not None:

@@ -185,7 +185,7 @@ def test_frame_fault_draws_are_seeded_and_independent_per_spec():
     ({"inject": [{"kind": "drop", "id": 0x181}]}, "faults.inject[0]: give either probability or at_s"),
     ({"inject": [{"kind": "drop", "id": 0x181, "probability": 2}]}, "faults.inject[0].probability"),
     ({"inject": [{"kind": "drop", "id": 0x181, "probability": 0.1, "node": "plant"}]}, "faults.inject[0].node"),
-    ({"inject": [{"kind": "stall", "node": "plant", "at_s": 1, "for_s": 1}]}, "faults.inject[0].node"),
+    ({"inject": [{"kind": "stall", "node": "plant", "at_s": 1}]}, "faults.inject[0].for_s"),
     ({"inject": [{"kind": "sync_loss", "at_s": 1}]}, "faults.inject[0].for_s"),
     ({"inject": [{"kind": "kill", "at_s": 1}, {"kind": "kill", "at_s": 2}]}, "faults.inject: kill of the firmware given twice"),
     ({"inject": {"kind": "kill"}}, "faults.inject: expected a list"),
@@ -336,3 +336,45 @@ def test_simulate_refuses_injected_faults_with_one_line(capsys):
     assert main(["simulate", "examples/faults/lossy_feedback.yaml", "--out", "/nonexistent/never"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "faults.inject" in err and "hil run --mode lockstep" in err
+
+
+# --- the issue's rows "SIGSTOP the firmware / the plant for 0.5 s", in lockstep (the `stall` injection) ----
+
+
+def test_firmware_stalled_half_a_second_faults_the_drives_and_fails_the_run(tmp_path):
+    cfg = example("lossy_feedback", duration_s=0.7, **{"bus.channel": "f11",
+                  "faults.inject": [{"kind": "stall", "node": "firmware", "at_s": 0.1, "for_s": 0.5}]})  # fmt: skip
+    with pytest.raises(launcher.ChildFailed) as e:
+        launcher.run(cfg, "lockstep", "local", tmp_path / "out")
+    # the drives' SYNC watchdog (250 periods by default) fired during the stall; the firmware reads their
+    # EMCY at its first tick after it (t = 0.6 s) and stops: exit status 1, never a run that ends ok
+    msg = str(e.value)
+    assert "\n" not in msg and "drive 1: EMCY 0x8100 (SYNC watchdog) at t = 0.600000 s" in msg and "NMT stop" in msg
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert "EMCY 0x8100" in summary["run"]["failure"] and summary["verdict"] != "ok"
+    # quick stop: torque zero from the first TIME frame after 250 periods without SYNC (last SYNC: 99 ms)
+    t_zero, _u = zero_torque_instant(tmp_path / "out")
+    assert t_zero == 99 * T + 250 * T + T // 4
+    events = injected_events(tmp_path / "out")
+    assert [(t, e["source"], e["kind"], e["for_ns"]) for t, e in events] == [(100 * T, "firmware", "injected_stall", 500 * T)]
+    emcys = [(t, e) for t, e in read_trace(tmp_path / "out" / "trace.mcap").topic(sc.EVENT) if e.get("kind") == "drive_emcy"]
+    # every drive's fault reaction is on record: EMCY 0x8100, statusword FAULT (0x6041 bits 0-6: 0x08)
+    assert {e["node"] for _t, e in emcys} == {1, 2}
+    assert all(e["error_code"] == 0x8100 and e["statusword"] & 0x4F == 0x08 and t == t_zero for t, e in emcys)
+
+
+def test_plant_stalled_half_a_second_stops_the_lockstep_run_naming_the_missing_tpdos(tmp_path):
+    cfg = example("lossy_feedback", duration_s=0.3, **{"bus.channel": "f12", "run.lockstep_timeout_s": 1.0,
+                  "faults.inject": [{"kind": "stall", "node": "plant", "at_s": 0.05, "for_s": 0.5}]})  # fmt: skip
+    with pytest.raises(launcher.ChildFailed) as e:
+        launcher.run(cfg, "lockstep", "local", tmp_path / "out")
+    # the drives answer nothing from 50 ms on: the firmware's TPDO timeout (lockstep: run.lockstep_timeout_s)
+    # stops it, naming the missing TPDOs; NMT stop, exit status 1
+    assert "the firmware process failed (exit status 1: lockstep: no complete TPDO set from the drives within 1 s " \
+           "(missing TPDO1_1, TPDO1_2)" in str(e.value)
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["run"]["ticks_executed"] == 51 and summary["verdict"] != "ok"
+    # the stalled plant read the SYNC at 50 ms and the NMT stop without acting on them
+    assert summary["bus"]["ignored_frames"]["plant"] == {"stall_frames_ignored": 2}
+    (t, ev), = injected_events(tmp_path / "out")
+    assert (t, ev["source"], ev["kind"], ev["for_ns"]) == (50 * T, "plant", "injected_stall", 500 * T)

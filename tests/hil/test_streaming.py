@@ -68,6 +68,23 @@ def test_spool_cut_mid_row_keeps_whole_rows_and_refuses_another_kind(tmp_path):
     assert results.read_spool(tmp_path / "s") == {}
 
 
+def test_spool_declares_new_fields_in_one_header_write_per_chunk(tmp_path, monkeypatch):
+    sp = results.Spool(tmp_path / "s", "FirmwareLog")
+    writes = []
+    monkeypatch.setattr(sp, "_write_header", lambda orig=sp._write_header: (writes.append(1), orig()))
+    sp.append("k", np.arange(3, dtype=np.int64), np.int64)
+    sp.sync()
+    for name in ("a", "b", "c"):  # a chunk declaring three fields: one header write at its end
+        sp.append(name, np.ones(3), float)
+    assert results.read_spool(tmp_path / "s").keys() == {"k"}  # a writer killed here: the new fields not yet read
+    sp.sync()
+    sp.sync()  # nothing new: no write
+    assert len(writes) == 2 and results.read_spool(tmp_path / "s").keys() == {"k", "a", "b", "c"}
+    sp.append("d", np.ones(1), float)
+    sp.close()  # close writes what is pending
+    assert "d" in results.read_spool(tmp_path / "s")
+
+
 def test_spooled_log_footer_loads_like_a_whole_log(tmp_path):
     sp = results.Spool(tmp_path / "plant.log.d", "PlantLog")
     t = np.arange(5, dtype=np.int64) * 100
