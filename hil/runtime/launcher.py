@@ -12,7 +12,7 @@ uses explicit handshakes (a ready byte on a pipe, then the drives' heartbeats), 
 
 Supervision: the launcher polls its children every SUPERVISE_S. Any child that dies (a node with a
 non-zero status, the hub, the recorder, a node killed by a signal) stops the others within a second,
-except a firmware killed by a signal in the cia402 layout: then the plant, the hub and the recorder run on
+except a firmware killed by a signal in a real-time run in the cia402 layout: then the plant, the hub and the recorder run on
 for the drives' watchdog time (`quick_stop_wait_s`), so the drives do their fault reaction (quick stop,
 EMCY, FAULT) on the bus and in the trace, as real drives do when their master dies;
 the run then fails with one line naming the process and its cause, after writing what the surviving
@@ -442,7 +442,7 @@ class Supervisor:
         while True:
             failure = self._first_failure()
             if failure:
-                if (fw.returncode or 0) < 0 and plant.alive():
+                if self.mode == "realtime" and (fw.returncode or 0) < 0 and plant.alive():  # lockstep: no bus time
                     return self._let_drives_react(failure)
                 return failure
             if fw.returncode == 0:

@@ -138,13 +138,14 @@ class PlantNode:
         if not self.dead:
             self.bus.send(msg)
 
-    def _send_all(self, msgs) -> None:
+    def _send_all(self, msgs, t: int | None = None) -> None:
+        """Send the drives' frames; t: the drives' time they were made at (an EMCY's event time)."""
         for m in msgs:
             self.send(m)
             if self._emcy_lo <= m.arbitration_id <= self._emcy_hi and self.drives is not None:
-                self._emcy_event(m)
+                self._emcy_event(m, self._drive_t(None) if t is None else t)
 
-    def _emcy_event(self, m: can.Message) -> None:
+    def _emcy_event(self, m: can.Message, t: int) -> None:
         """A drive's EMCY (its fault reaction, or a PDO it ignored) as an event of the trace, with the
         drive's statusword and error code (0x6041 / 0x603F) right after it: the fault reaction on record."""
         from ..drive.drive import STATUSWORD
@@ -155,7 +156,6 @@ class PlantNode:
         sw = d.statusword
         state = next((name for name, bits in STATUSWORD.items() if bits and sw & 0x6F == bits & 0x6F), f"0x{sw:04X}")
         why = common.FAULT_EMCY.get(code)
-        t = self._drive_t(None)
         self.stream.event({"t_ns": t, "level": "fault" if why else "warning", "source": "plant", "kind": "drive_emcy",
                            "node": node, "cob_id": m.arbitration_id, "error_code": code, "statusword": sw,
                            "text": f"drive {node}: EMCY 0x{code:04X}{f' ({why})' if why else ''} at t = {t * 1e-9:.6f} s, "
@@ -182,7 +182,7 @@ class PlantNode:
         self._check_node_faults(t)
         if self.dead or self.stalled:
             return
-        self._send_all(self.drives.on_time(t))
+        self._send_all(self.drives.on_time(t), t)
         self._actuate(t)
 
     def _check_node_faults(self, t: int) -> None:
@@ -378,7 +378,7 @@ class PlantNode:
                 self.apply_wall.append(time.monotonic_ns())
             else:
                 self._actuate(t)
-            self._send_all(out)
+            self._send_all(out, t)
             return
         length = self.command_ids.get(cid)
         if length is not None:
@@ -387,13 +387,13 @@ class PlantNode:
                 self.anomalies.add("command_out_of_run", cid, tnow)
                 return
             if len(msg.data) != length:  # malformed whenever it comes: the drive ignores it with EMCY 0x8210 / 0x8220
-                self._send_all(self.drives.on_frame(t, msg))
+                self._send_all(self.drives.on_frame(t, msg), t)
                 self.anomalies.add("wrong_length", cid, tnow)
                 return
             if cid in self.rpdo_period:  # a second RPDO of one id in one SYNC period: not for the drive
                 self.anomalies.add("duplicate_pdo", cid, tnow)
                 return
-            self._send_all(self.drives.on_frame(t, msg))
+            self._send_all(self.drives.on_frame(t, msg), t)
             self.rpdo_period.add(cid)
             self.cmd_seen.add(cid)
             if self.cmd.add(msg):
@@ -410,7 +410,7 @@ class PlantNode:
         if cid == COB_NMT or cid == self.master_hb or cid - COB_SDO_RX_BASE in self.layout.nodes:
             t = self._drive_t(msg)
             stop = cid == COB_NMT and len(msg.data) == 2 and msg.data[0] == NMT_STOP and msg.data[1] in (NMT_ALL_NODES, *self.layout.nodes)
-            self._send_all(self.drives.on_frame(t, msg))
+            self._send_all(self.drives.on_frame(t, msg), t)
             if stop:
                 self.stopped = True
                 if t < self.last_release:  # stopped before the end: the drives' torque is off from now on

@@ -4,19 +4,28 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
 
 import can
 import numpy as np
 import pytest
 
-from hil import config
+from hil import config, results
 from hil.errors import ConfigError
 from hil.faults import FrameFaults, NodeFaultEvents
 from hil.faults import parse as parse_faults
 from hil.recording import schemas as sc
+from hil.recording.live import PLANT_SPOOL
 from hil.recording.reader import read_trace
 from hil.runtime import launcher
+from tools.bench.bench_rss import children
 
 T = 1_000_000  # the examples' period (ch5_fig5_4), ns
 
@@ -378,3 +387,126 @@ def test_plant_stalled_half_a_second_stops_the_lockstep_run_naming_the_missing_t
     assert summary["bus"]["ignored_frames"]["plant"] == {"stall_frames_ignored": 2}
     (t, ev), = injected_events(tmp_path / "out")
     assert (t, ev["source"], ev["kind"], ev["for_ns"]) == (50 * T, "plant", "injected_stall", 500 * T)
+
+
+# --- real time (smoke: no timing thresholds): a killed firmware, SIGSTOPped nodes -------------------------
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _spooled_ns(out: Path) -> int:
+    """How far the plant's live spool got (plant time, ns), 0 before its first chunk."""
+    try:
+        t = results.read_spool(out / PLANT_SPOOL)["t_ns"]
+    except (OSError, ValueError, KeyError):
+        return 0
+    return int(t[-1]) if t.size else 0
+
+
+def run_realtime_and(cfg: config.RunConfig, tmp_path: Path, victim: str | None = None, sig=None, at_ns: int = 0,
+                     stop_for_s: float = 0.0) -> tuple[int, str, Path]:  # fmt: skip
+    """`hil run CFG --mode realtime` as a process; once the plant has run `at_ns` of plant time, send the
+    launcher's `victim` child `sig` (SIGSTOP: SIGCONT after stop_for_s). Returns (exit status, stderr, out)."""
+    path = tmp_path / "cfg.yaml"
+    path.write_text(config.dump(cfg))
+    out = tmp_path / "out"
+    err = (tmp_path / "stderr").open("wb")
+    proc = subprocess.Popen([sys.executable, "-m", "hil", "run", str(path), "--mode", "realtime", "--transport", "local",
+                             "--out", str(out)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err)  # fmt: skip
+    try:
+        if victim is not None:
+            deadline = time.monotonic() + 120
+            while _spooled_ns(out) < at_ns and proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.01)  # polling the spool (a condition), not a delay
+            pid = next((p for p, r in children(proc.pid).items() if r == victim), None)
+            assert pid is not None and proc.poll() is None, (tmp_path / "stderr").read_text()
+            os.kill(pid, sig)
+            if sig == signal.SIGSTOP:
+                threading.Event().wait(stop_for_s)  # the fault itself: the node stays stopped this long
+                os.kill(pid, signal.SIGCONT)
+        proc.wait(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        err.close()
+    return proc.returncode, (tmp_path / "stderr").read_text(), out
+
+
+def _trace_events(out: Path, kind: str) -> list[tuple[int, dict]]:
+    return [(t, e) for t, e in read_trace(out / "trace.mcap").topic(sc.EVENT) if e.get("kind") == kind]
+
+
+def _assert_drives_quick_stopped(out: Path, stderr: str) -> None:
+    """Every drive stopped its torque (the plant's log ends with zero on every joint), sent a fault EMCY,
+    and its statusword showed FAULT (the trace's drive_emcy events)."""
+    P = results.load(out / "plant.log.npz", results.PlantLog)
+    assert np.all(P.u[-1] == 0.0) and np.any(P.u != 0.0), stderr
+    emcys = _trace_events(out, "drive_emcy")
+    faulted = {e["node"] for _t, e in emcys if e["error_code"] in (0x8100, 0x8130, 0x8250) and e["statusword"] & 0x4F == 0x08}
+    assert faulted == {1, 2}, (emcys, stderr)
+    assert "drives 1, 2 sent EMCY" in stderr
+
+
+@pytest.mark.realtime
+def test_realtime_injected_kill_lets_the_drives_quick_stop_smoke(tmp_path):
+    # real-time watchdogs a loaded VM survives (the example's 1 ms RPDO timeout trips on every real-time run)
+    cfg = example("firmware_dies", duration_s=0.8, **{"faults.watchdogs.rpdo_timeout_ms": 0,
+                  "faults.watchdogs.sync_watchdog_periods": 50,
+                  "faults.inject": [{"kind": "kill", "node": "firmware", "at_s": 0.3}]})  # fmt: skip
+    rc, stderr, out = run_realtime_and(cfg, tmp_path)
+    assert rc == 1 and "the firmware process failed (killed by SIGKILL)" in stderr, stderr
+    assert "the plant ran on 0.35 s for the drives' fault reaction" in stderr  # 2 x 50 periods + 0.25 s
+    _assert_drives_quick_stopped(out, stderr)
+    (t, e), = [(t, e) for t, e in _trace_events(out, "injected_kill")]  # sent before the process killed itself
+    assert e["source"] == "firmware" and t > 0
+
+
+@pytest.mark.realtime
+def test_realtime_sigkill_of_the_firmware_process_lets_the_drives_quick_stop_smoke(tmp_path):
+    cfg = example("firmware_dies", duration_s=2.0, **{"faults.watchdogs.rpdo_timeout_ms": 0,
+                  "faults.watchdogs.sync_watchdog_periods": 50, "faults.inject": []})  # fmt: skip
+    rc, stderr, out = run_realtime_and(cfg, tmp_path, "firmware", signal.SIGKILL, at_ns=300 * T)
+    assert rc == 1 and "the firmware process failed (killed by SIGKILL)" in stderr, stderr
+    _assert_drives_quick_stopped(out, stderr)
+
+
+@pytest.mark.realtime
+def test_realtime_sigstop_of_the_firmware_faults_the_drives_and_fails_the_run_smoke(tmp_path):
+    # the issue's row: 0.5 s of SIGSTOP gave a broken bound and exit status 0. Now the drives' SYNC watchdog
+    # (default 250 periods) faults them during the stop; the firmware reads their EMCY when it runs again
+    cfg = example("lossy_feedback", duration_s=1.5, **{"faults.inject": []})
+    rc, stderr, out = run_realtime_and(cfg, tmp_path, "firmware", signal.SIGSTOP, at_ns=300 * T, stop_for_s=0.5)
+    assert rc == 1 and "EMCY 0x81" in stderr and "the firmware stopped commanding and sent NMT stop" in stderr, stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert "EMCY 0x81" in summary["run"]["failure"] and summary["verdict"] != "ok"
+
+
+@pytest.mark.realtime
+def test_realtime_sigstop_of_the_plant_never_ends_ok_smoke(tmp_path):
+    # the issue's other row: the plant stopped 0.5 s (the drives with it). The firmware gets no TPDOs (feedback
+    # timeouts, no commands from stale samples) and the drives' heartbeats stop (1 s consumer time by default)
+    cfg = example("lossy_feedback", duration_s=1.5, **{"faults.inject": []})
+    rc, stderr, out = run_realtime_and(cfg, tmp_path, "plant", signal.SIGSTOP, at_ns=300 * T, stop_for_s=0.5)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["verdict"] != "ok", stderr
+    if summary.get("bound_holds") is False:
+        assert summary["verdict"] == "bound_violated"
+    if rc == 0:  # the run completed: the summary says why it is not ok (the lost feedback of the stop)
+        assert summary["timing"]["lower"]["missed_feedback"] >= 100
+        assert "feedback timeouts" in summary["verdict_reason"], summary["verdict_reason"]
+    else:  # or a watchdog stopped it: one line saying why, in the summary too
+        assert summary["run"].get("failure"), stderr
+
+
+@pytest.mark.parametrize("overrides, wait", [
+    ({}, 0.75),  # defaults: SYNC watchdog 250 periods first (0.25 s; heartbeat 1 s): 2 x 0.25 + 0.25
+    ({"faults.watchdogs.rpdo_timeout_ms": 1}, 0.252),  # the RPDO timeout fires first
+    ({"faults.watchdogs.sync_watchdog_periods": 0, "faults.watchdogs.heartbeat_timeout_ms": 0}, 0.0),  # all off
+    ({"faults.watchdogs.sync_watchdog_periods": 0, "faults.watchdogs.heartbeat_ms": 1000,
+      "faults.watchdogs.heartbeat_timeout_ms": 60000}, launcher.QUICK_STOP_CAP_S),  # capped
+    ({"bus.layout": "packed"}, 0.0),  # no drives: nothing to wait for
+])  # fmt: skip
+def test_quick_stop_wait_follows_the_first_watchdog_to_fire(overrides, wait):
+    cfg = config.load("ch5_fig5_4").with_overrides(overrides)
+    assert launcher.quick_stop_wait_s(cfg) == pytest.approx(wait)

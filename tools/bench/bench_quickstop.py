@@ -1,15 +1,15 @@
 """The drives' quick stop after the firmware dies, in real time: last SYNC -> every drive's torque zero.
 
-    python -m tools.bench.bench_quickstop [--runs 5] [--how inject|sigkill] [--set KEY=JSON ...] [--json]
+    python -m tools.bench.bench_quickstop [--config YAML] [--runs 5] [--how inject|sigkill] [--set KEY=JSON ...] [--json]
 
-Each run is `hil run examples/faults/firmware_dies.yaml --mode realtime` (through the launcher's API, so
-`--set` overrides apply: e.g. --set faults.watchdogs.rpdo_timeout_ms=10). --how inject: the config's
+Each run is `hil run CONFIG --mode realtime` (default examples/faults/firmware_dies.yaml; through the
+launcher's API, so `--set` overrides apply: e.g. --set faults.watchdogs.sync_watchdog_periods=5). --how inject: the config's
 `kill` injection (the firmware SIGKILLs itself at its at_s); --how sigkill: no injection, this process
 SIGKILLs the firmware child of the launcher (found in /proc) once the plant has sampled `--kill-after-s`
 of run time. Measured from the plant's own log (it saves it when the supervisor stops it, after the
 drives' watchdog time): the plant time of the last SYNC it sampled, and the instant from which it
-applied zero torque on every joint to the end of its log; also whether every drive sent an EMCY (the
-failure line says so). A run whose drives faulted before the kill (a watchdog tripped by a stall of a
+applied zero torque on every joint to the end of its log, and each drive's first EMCY after the last SYNC
+(its drive_emcy event in the trace). A run whose drives faulted before the kill (a watchdog tripped by a stall of a
 loaded machine: a false trip) is counted as such and left out of the latencies.
 
 Prints one line per run and p50 / max of the latency; --json prints one JSON document instead.
@@ -87,11 +87,11 @@ def one_run(cfg, how: str, kill_after_s: float, out: Path) -> dict:
         stop.set()
     wall = time.monotonic() - t0
     P = results.load(out / "plant.log.npz", results.PlantLog)
-    last_sync, emcy = sync_and_emcys(out / "trace.mcap", len(cfg.arm.limits.dtheta_max))
+    last_sync, emcy = sync_and_emcys(out / "trace.mcap", cfg, P)
     zero = zero_from(P)
     killed_by_signal = failure is not None and "killed by SIGKILL" in failure
     row = {"failure": failure, "wall_s": round(wall, 2), "last_sync_s": None if last_sync is None else last_sync * 1e-9,
-           "killed": killed_by_signal, "every_drive_emcy": len(emcy) == len(cfg.arm.limits.dtheta_max),
+           "killed": killed_by_signal, "every_drive_emcy": len(emcy) == cfg.n,
            "emcy_codes": {n: f"0x{c:04X}" for n, (_t, c) in emcy.items()}}  # fmt: skip
     if killed_by_signal and last_sync is not None and zero is not None:
         row["latency_ns"] = zero - last_sync
@@ -103,28 +103,34 @@ def one_run(cfg, how: str, kill_after_s: float, out: Path) -> dict:
     return row
 
 
-def sync_and_emcys(trace: Path, n: int) -> tuple[int | None, dict[int, tuple[int, int]]]:
-    """From the trace: the log time of the last SYNC, and per drive its first EMCY after it (time, code).
-    Real time: log time is CLOCK_MONOTONIC since the run's origin, the plant's time base too."""
+def sync_and_emcys(trace: Path, cfg, P) -> tuple[int | None, dict[int, tuple[int, int]]]:
+    """On the plant's time base (CLOCK_MONOTONIC minus the run's origin, which the firmware's TIME frame
+    carries): the last SYNC the plant received (its log's sync_rx_mono), and per drive its first EMCY at or
+    after it (the plant's drive_emcy events: time, code). Not the frames' stamps: the local bus stamps a
+    frame when the reader takes it, and a recorder behind on a loaded machine takes them late, in batches."""
+    import can
+
+    from hil.protocol.from_config import layout_of
     from hil.recording import schemas as sc
     from hil.recording.reader import read_trace
 
-    frames = [(t, p) for t, p in read_trace(trace, {sc.FRAMES}).topic(sc.FRAMES) if not p["is_extended"]]
-    syncs = [t for t, p in frames if p["id"] == 0x080]
-    if not syncs:
+    tr = read_trace(trace, {sc.FRAMES, sc.EVENT})
+    lay = layout_of(cfg)
+    start = next((lay.decode(can.Message(arbitration_id=0x100, data=base64.b64decode(p["data"]), is_extended_id=False)).values["t_ns"]
+                  for _t, p in tr.topic(sc.FRAMES) if p["id"] == 0x100 and not p["is_extended"]), None)  # fmt: skip
+    if start is None or not len(P.sync_rx_mono):
         return None, {}
-    last = syncs[-1]
+    last = int(P.sync_rx_mono[-1]) - start
     emcy: dict[int, tuple[int, int]] = {}
-    for t, p in frames:
-        node = p["id"] - 0x080
-        if t >= last and 1 <= node <= n and node not in emcy:
-            data = base64.b64decode(p["data"])
-            emcy[node] = (t, int.from_bytes(data[0:2], "little"))
+    for t, e in tr.topic(sc.EVENT):
+        if e.get("kind") == "drive_emcy" and t >= last and e["node"] not in emcy:
+            emcy[e["node"]] = (t, e["error_code"])
     return last, emcy
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.bench.bench_quickstop", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", default=EXAMPLE, help=f"a config with drives (default {EXAMPLE})")
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--how", choices=("inject", "sigkill"), default="inject")
     ap.add_argument("--kill-after-s", type=float, default=0.5, help="sigkill: after this much plant time")
@@ -138,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         overrides[k] = json.loads(v)
     if a.how == "sigkill":
         overrides["faults.inject"] = []
-    cfg = config.load(EXAMPLE).with_overrides(overrides)
+    cfg = config.load(a.config).with_overrides(overrides)
     rows = []
     for i in range(a.runs):
         with tempfile.TemporaryDirectory(prefix="hil-qs-") as d:
@@ -146,6 +152,8 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(row)
         if not a.json:
             lat = f"{row['latency_ns'] / 1e6:.3f} ms ({row['latency_periods']:.2f} T)" if "latency_ns" in row else "-"
+            if "emcy_latency_ns" in row:
+                lat += f", last EMCY after {row['emcy_latency_ns'] / 1e6:.3f} ms"
             print(f"run {i}: last SYNC {row['last_sync_s']} s, torque zero after {lat}, every drive EMCY "
                   f"{row['every_drive_emcy']}; {row['failure']}", file=sys.stderr, flush=True)  # fmt: skip
     lats = [r["latency_ns"] for r in rows if "latency_ns" in r]
