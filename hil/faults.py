@@ -35,7 +35,10 @@ plant process sleeps, like a SIGSTOPped one.
 The watchdog defaults are lenient on purpose (a killed firmware is caught in real time within 250 SYNC
 periods or 1 s without its heartbeat): a real-time run on a shared, loaded VM has stalls of a few hundred
 ms that tighter values would turn into faults. On a quiet machine, or in lockstep (bus time: no stalls),
-tighten them; examples/faults/firmware_dies.yaml uses the RPDO timeout of 1 ms.
+tighten them; examples/faults/firmware_dies.yaml uses the RPDO timeout of 1 ms (lockstep: exact), which a
+real-time run trips within its first milliseconds; examples/faults/firmware_dies_realtime.yaml uses a SYNC
+watchdog of 5 periods (measured in real time, loaded VM: torque zero 5.2-5.9 ms after the last SYNC,
+`python -m tools.bench.bench_quickstop`; README "Drives ... fault reactions").
 
 Every injected fault is an event of the run (`fault_event`: the trace's /run/event, level "fault"): its
 time (ns, the run's time), the node it acts on, the CAN id (0 for node faults and SYNC loss), the kind,

@@ -4,6 +4,8 @@
 # goes on after the death, so the drives act on exact bus time: every drive's torque is zero 1.25 ms after
 # the last SYNC (first TIME frame after the 1 ms timeout, TIME frames T/4 apart), within 2 SYNC periods.
 #   hil run examples/faults/firmware_dies.yaml      (the arm then coasts: the verdict is bound_violated)
+# In real time (--mode realtime) the 1 ms RPDO timeout (one period) trips on the first late RPDO: use
+# examples/faults/firmware_dies_realtime.yaml there.
 # Based on ch5_fig5_4 (the thesis's Fig. 5.4 loop), 1 s.
 name: firmware_dies
 duration_s: 1.0
