@@ -160,6 +160,7 @@ class PlantNode:
                            "node": node, "cob_id": m.arbitration_id, "error_code": code, "statusword": sw,
                            "text": f"drive {node}: EMCY 0x{code:04X}{f' ({why})' if why else ''} at t = {t * 1e-9:.6f} s, "
                                    f"statusword 0x{sw:04X} ({state}), torque {d.target_torque_counts}"})  # fmt: skip
+        self.stream.send_events(flush=True)  # now: rare, and a plant killed next must not lose it
 
     def _drive_t(self, msg: can.Message | None) -> int:
         """The drives' time of an event: the bus time (lockstep), the run clock (real time); 0 before the start."""
