@@ -510,3 +510,14 @@ def test_realtime_sigstop_of_the_plant_never_ends_ok_smoke(tmp_path):
 def test_quick_stop_wait_follows_the_first_watchdog_to_fire(overrides, wait):
     cfg = config.load("ch5_fig5_4").with_overrides(overrides)
     assert launcher.quick_stop_wait_s(cfg) == pytest.approx(wait)
+
+
+def test_in_process_virtual_run_records_the_injected_faults_too(tmp_path):
+    # python-can `virtual`: the nodes are threads with no live side channel; their fault events are sent at the end
+    cfg = example("lossy_feedback", duration_s=0.2, **{"bus.channel": "f13"})
+    s = launcher.run(cfg, "lockstep", "virtual", tmp_path / "out")
+    got = s["bus"]["ignored_frames"]["firmware"]
+    events = injected_events(tmp_path / "out")
+    assert len(events) == sum(got.values()) > 0
+    r = random.Random("7/1")
+    assert [e["draw"] for _t, e in events if e["cob_id"] == 0x182] == [k for k in range(cfg.ticks) if r.random() < 0.1]
