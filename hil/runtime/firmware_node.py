@@ -263,8 +263,13 @@ class FirmwareNode:
                     if self.stop_requested:
                         return None
                     if give_up is not None and time.monotonic() > give_up:
+                        missing = fb.missing()
+                        nodes = sorted({f.node for f in self.layout.feedback_frames if f.name in missing and f.node})
+                        who = f"drive{'s' if len(nodes) > 1 else ''} {', '.join(map(str, nodes))}" if nodes else "the plant"
                         raise HilError(f"lockstep: no complete TPDO set from the drives within {lockstep_timeout_s:g} s "
-                                       f"(missing {', '.join(fb.missing())}): the plant stopped or died")  # fmt: skip
+                                       f"(missing {', '.join(missing)}): {who} did not answer the SYNC at t = "
+                                       f"{self.t_bus * 1e-9:.6f} s (the plant stopped, stalled or died); the firmware "
+                                       f"stopped commanding and sent NMT stop")  # fmt: skip
                     continue
             else:
                 if end - time.monotonic_ns() <= 0:

@@ -380,7 +380,8 @@ def test_plant_stalled_half_a_second_stops_the_lockstep_run_naming_the_missing_t
     # the drives answer nothing from 50 ms on: the firmware's TPDO timeout (lockstep: run.lockstep_timeout_s)
     # stops it, naming the missing TPDOs; NMT stop, exit status 1
     assert "the firmware process failed (exit status 1: lockstep: no complete TPDO set from the drives within 1 s " \
-           "(missing TPDO1_1, TPDO1_2)" in str(e.value)
+           "(missing TPDO1_1, TPDO1_2): drives 1, 2 did not answer the SYNC at t = 0.050000 s" in str(e.value)
+    assert "NMT stop" in str(e.value)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["run"]["ticks_executed"] == 51 and summary["verdict"] != "ok"
     # the stalled plant read the SYNC at 50 ms and the NMT stop without acting on them
