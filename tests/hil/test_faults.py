@@ -451,13 +451,14 @@ def _assert_drives_quick_stopped(out: Path, stderr: str) -> None:
 
 @pytest.mark.realtime
 def test_realtime_injected_kill_lets_the_drives_quick_stop_smoke(tmp_path):
-    # real-time watchdogs a loaded VM survives (the example's 1 ms RPDO timeout trips on every real-time run)
+    # real-time watchdogs a loaded VM survives (the example's 1 ms RPDO timeout trips on every real-time run;
+    # a smoke test must not depend on the VM's stalls: 200 periods)
     cfg = example("firmware_dies", duration_s=0.8, **{"faults.watchdogs.rpdo_timeout_ms": 0,
-                  "faults.watchdogs.sync_watchdog_periods": 50,
+                  "faults.watchdogs.sync_watchdog_periods": 200,
                   "faults.inject": [{"kind": "kill", "node": "firmware", "at_s": 0.3}]})  # fmt: skip
     rc, stderr, out = run_realtime_and(cfg, tmp_path)
     assert rc == 1 and "the firmware process failed (killed by SIGKILL)" in stderr, stderr
-    assert "the plant ran on 0.35 s for the drives' fault reaction" in stderr  # 2 x 50 periods + 0.25 s
+    assert "the plant ran on 0.65 s for the drives' fault reaction" in stderr  # 2 x 200 periods + 0.25 s
     _assert_drives_quick_stopped(out, stderr)
     (t, e), = [(t, e) for t, e in _trace_events(out, "injected_kill")]  # sent before the process killed itself
     assert e["source"] == "firmware" and t > 0
@@ -466,7 +467,7 @@ def test_realtime_injected_kill_lets_the_drives_quick_stop_smoke(tmp_path):
 @pytest.mark.realtime
 def test_realtime_sigkill_of_the_firmware_process_lets_the_drives_quick_stop_smoke(tmp_path):
     cfg = example("firmware_dies", duration_s=2.0, **{"faults.watchdogs.rpdo_timeout_ms": 0,
-                  "faults.watchdogs.sync_watchdog_periods": 50, "faults.inject": []})  # fmt: skip
+                  "faults.watchdogs.sync_watchdog_periods": 200, "faults.inject": []})  # fmt: skip
     rc, stderr, out = run_realtime_and(cfg, tmp_path, "firmware", signal.SIGKILL, at_ns=300 * T)
     assert rc == 1 and "the firmware process failed (killed by SIGKILL)" in stderr, stderr
     _assert_drives_quick_stopped(out, stderr)
