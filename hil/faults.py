@@ -15,7 +15,7 @@
         - {kind: delay, id: 0x181, probability: 0.05, by_s: 0.0015}   # read that much later
         - {kind: kill, node: firmware, at_s: 1.0}             # the node dies (no frame from it again)
         - {kind: sync_loss, at_s: 0.5, for_s: 0.01}           # the firmware sends no SYNC / RPDO
-        - {kind: stall, node: firmware, at_s: 0.5, for_s: 0.01}
+        - {kind: stall, node: firmware, at_s: 0.5, for_s: 0.01}     # or node: plant (a layout with emulated drives)
         - {kind: bus_off, node: plant, at_s: 0.5}             # the node neither sends nor receives
 
 Frame faults act on the receive path of one node (`to`: firmware (default) or plant): the frame is on
@@ -26,12 +26,25 @@ the bus time in lockstep (exact and deterministic: draws are made per received f
 in bus order), the run clock in real time (best effort). A killed or stalled firmware in lockstep stops
 its CANopen traffic (SYNC, RPDOs, heartbeat) while the run's clock (the TIME frames) goes on to the
 duration, so the drives' watchdogs run on exact bus time; in real time the process really stops
-(killed: SIGKILL; stalled: it sleeps).
+(killed: SIGKILL; stalled: it sleeps). A stalled plant (the drives' process) in lockstep reads only the
+TIME frames (the arm's physics goes on, with the torque it had) and ignores every other frame, answers
+nothing and runs no watchdog or heartbeat until the stall ends; the firmware, which waits for the TPDOs
+of its SYNC, then stops the run (`run.lockstep_timeout_s`, naming the missing TPDOs). In real time the
+plant process sleeps, like a SIGSTOPped one.
 
 The watchdog defaults are lenient on purpose (a killed firmware is caught in real time within 250 SYNC
 periods or 1 s without its heartbeat): a real-time run on a shared, loaded VM has stalls of a few hundred
 ms that tighter values would turn into faults. On a quiet machine, or in lockstep (bus time: no stalls),
-tighten them; examples/faults/firmware_dies.yaml uses the RPDO timeout of 1 ms.
+tighten them; examples/faults/firmware_dies.yaml uses the RPDO timeout of 1 ms (lockstep: exact), which a
+real-time run trips within its first milliseconds; examples/faults/firmware_dies_realtime.yaml uses a SYNC
+watchdog of 5 periods (measured in real time, loaded VM: torque zero 5.2-5.9 ms after the last SYNC,
+`python -m tools.bench.bench_quickstop`; README "Drives ... fault reactions").
+
+Every injected fault is an event of the run (`fault_event`: the trace's /run/event, level "fault"): its
+time (ns, the run's time), the node it acts on, the CAN id (0 for node faults and SYNC loss), the kind,
+which fault of `faults.inject` it is and the index of the seeded draw that fired it (the n-th frame of a
+matching id drawn by that fault's generator, 0-based; for a schedule, the instant's position in `at_s`).
+The nodes stream them live to the recorder (hil.recording.live), so a killed node's faults are in the trace.
 
 Pure: no bus, no clock; the nodes ask `FrameFaults.on_receive(t_ns, msg)` for what to deliver.
 """
@@ -183,12 +196,51 @@ def _spec(f: Any, where: str) -> FaultSpec:
     node = f.get("node", "firmware")
     if node not in NODES:
         raise ConfigError(f"{where}.node: {node!r} is not firmware or plant")
-    if kind == "stall" and node == "plant":
-        raise ConfigError(f"{where}.node: a stall of the plant is not modelled (stall the firmware, or kill / bus_off the plant)")
     return FaultSpec(kind, (), 0.0, 0, at, length, node)
 
 
 NONE = FaultsSection(1, Watchdogs(), ())
+
+EVENT_KIND_PREFIX = "injected_"  # /run/event kind of an injected fault: injected_drop, injected_kill, ...
+
+
+def fault_event(t_ns: int, node: str, kind: str, cob_id: int = 0, fault: int = 0, draw: int = 0,
+                **extra: Any) -> dict[str, Any]:  # fmt: skip
+    """One injected fault as a /run/event payload (with its `t_ns`, the run's time).
+    node: the node it acts on (frame faults: the receiving node); fault: its index in faults.inject; draw:
+    the index of the seeded draw (or schedule instant) that fired it."""
+    what = f"frame 0x{cob_id:03X}" if kind in FRAME_KINDS else f"the {node}" if kind in NODE_KINDS else "SYNC"
+    text = f"{node}: injected {kind.replace('_', ' ')} of {what} at t = {t_ns * 1e-9:.6f} s (faults.inject[{fault}], draw {draw})"
+    if extra.get("for_ns"):
+        text += f" for {extra['for_ns'] * 1e-9:g} s"
+    return {"t_ns": int(t_ns), "level": "fault", "source": node, "kind": EVENT_KIND_PREFIX + kind,
+            "cob_id": int(cob_id), "fault": int(fault), "draw": int(draw), "text": text, **extra}  # fmt: skip
+
+
+def node_fault_events(section: FaultsSection, node: str) -> list[tuple[int, str, int, int]]:
+    """The node faults and SYNC losses that act on `node` (SYNC loss: the firmware), as (at_ns, kind, fault
+    index, for_ns), in time order: each is one event, at the first instant the node is at or past at_ns."""
+    out = []
+    for i, f in enumerate(section.inject):
+        if f.kind in NODE_KINDS and f.node == node or (f.kind == "sync_loss" and node == "firmware"):
+            out.append((f.at_ns[0], f.kind, i, f.for_ns))
+    return sorted(out)
+
+
+class NodeFaultEvents:
+    """The node's scheduled node faults, each reported once: `due(t_ns)` returns the events of those whose
+    instant the node reached at t_ns (stamped with t_ns, when the node acted on it)."""
+
+    def __init__(self, section: FaultsSection, node: str) -> None:
+        self.node = node
+        self.pending = node_fault_events(section, node)
+
+    def due(self, t_ns: int) -> list[dict[str, Any]]:
+        out = []
+        while self.pending and self.pending[0][0] <= t_ns:
+            _at, kind, i, length = self.pending.pop(0)
+            out.append(fault_event(t_ns, self.node, kind, 0, i, 0, **({"for_ns": length} if length else {})))
+        return out
 
 
 class FrameFaults:
@@ -196,19 +248,22 @@ class FrameFaults:
 
     One random generator per fault spec (seeded from the section's seed and the spec's index), drawn
     once per received frame of a matching id, so adding a fault for one id never changes the draws of
-    another. `counts[(kind, id)]` counts the injected faults; `events` keeps (t_ns, kind, id).
+    another. `counts[(kind, id)]` counts the injected faults; `events` holds the `fault_event`s not yet
+    taken (`take_events`).
     """
 
     def __init__(self, section: FaultsSection, node: str) -> None:
+        self.node = node
         self.specs = [(i, f) for i, f in enumerate(section.inject) if f.kind in FRAME_KINDS and f.node == node]
         self.rngs = {i: random.Random(f"{section.seed}/{i}") for i, _ in self.specs}
         self.next_at = {i: 0 for i, _ in self.specs}  # schedule position
+        self.draws = {i: 0 for i, _ in self.specs}  # draws made so far by each fault's generator
         self.by_id: dict[int, list[tuple[int, FaultSpec]]] = {}
         for i, f in self.specs:
             for cid in f.ids:
                 self.by_id.setdefault(cid, []).append((i, f))
         self.counts: dict[tuple[str, int], int] = {}
-        self.events: list[tuple[int, str, int]] = []
+        self.events: list[dict[str, Any]] = []
         self.held: list[tuple[int, int, can.Message]] = []  # (due ns, order, frame) of delayed frames
         self._order = 0
         self.late = 0  # how many frames at the head of the last on_receive answer were delayed ones
@@ -226,19 +281,22 @@ class FrameFaults:
         out = [msg]
         for i, f in rules:
             if f.at_ns:
-                pos = self.next_at[i]
+                pos = draw = self.next_at[i]
                 hit = pos < len(f.at_ns) and t_ns >= f.at_ns[pos]
                 if hit:
                     while pos < len(f.at_ns) and t_ns >= f.at_ns[pos]:
                         pos += 1  # instants already passed fire once, at this frame
                     self.next_at[i] = pos
             else:
+                draw = self.draws[i]
+                self.draws[i] = draw + 1
                 hit = self.rngs[i].random() < f.probability
             if not hit or not out:
                 continue
             key = (f.kind, msg.arbitration_id)
             self.counts[key] = self.counts.get(key, 0) + 1
-            self.events.append((t_ns, f.kind, msg.arbitration_id))
+            self.events.append(fault_event(t_ns, self.node, f.kind, msg.arbitration_id, i, draw,
+                                           **({"by_ns": f.delay_ns} if f.kind == "delay" else {})))  # fmt: skip
             if f.kind == "drop":
                 out = []
             elif f.kind == "delay":
@@ -267,6 +325,11 @@ class FrameFaults:
             n += 1
         out = [m for _due, _o, m in held[:n]]
         del held[:n]
+        return out
+
+    def take_events(self) -> list[dict[str, Any]]:
+        """The fault events since the last call (the node streams them to the trace)."""
+        out, self.events = self.events, []
         return out
 
     def anomaly_counts(self) -> dict[str, int]:

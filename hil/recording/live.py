@@ -25,6 +25,10 @@ streams the instant each SYNC's torque took effect (`APPLY_TOPIC`, an internal m
 and the recorder joins the two (`LatencyJoin`) with the rule of `hil.runtime.report.latency_by_tick`,
 so a live row's latency_ns equals the end-of-run one).
 
+Events: both nodes stream their /run/event records (each injected fault, `hil.faults.fault_event`) with
+the next flush, or at once (`send_events(flush=True)`) before a fault that kills the node; without a
+recorder they are kept in `kept_events` (the in-process runner sends them at the end).
+
 The recorder's socket comes from the environment (`SIDE_ENV`, set by `hil run` for its nodes); without it
 the node only spools (a node started by hand, an untraced run).
 """
@@ -106,6 +110,28 @@ class _Stream:
         self.flush_ns = int(flush_ns)
         self.next_ns = 0
         self.closed = False
+        self.events: list[dict[str, Any]] = []  # /run/event payloads (with t_ns) to go out with the next flush
+        self.kept_events: list[dict[str, Any]] = []  # without a recorder: kept for the caller (in-process runs)
+
+    def event(self, payload: dict[str, Any]) -> None:
+        """A /run/event of this node (e.g. `hil.faults.fault_event`), with its `t_ns` (run time); it goes
+        to the recorder with the next flush (`send_events`), ahead of that flush's samples."""
+        self.events.append(payload)
+
+    def send_events(self, flush: bool = False) -> None:
+        """Send the queued events now (flush: hand them to the kernel too, e.g. before the node kills itself)."""
+        if not self.events:
+            return
+        events, self.events = self.events, []
+        side = self.side
+        if side is None:
+            self.kept_events.extend(events)
+            return
+        for e in events:
+            e = dict(e)
+            side.send(sc.EVENT, max(0, int(e.pop("t_ns", 0))), e)
+        if flush:
+            side.flush()
 
     def maybe_flush(self, t_ns: int) -> None:
         if t_ns >= self.next_ns:
@@ -200,6 +226,7 @@ class PlantStream(_Stream):
             self.next_ns = t_ns + self.flush_ns
 
     def flush(self) -> None:
+        self.send_events(flush=True)
         t, q, dq, u = self.truth.drain()
         n, sp = self.n, self.spool
         t = np.asarray(t, dtype=np.int64)
@@ -213,6 +240,7 @@ class PlantStream(_Stream):
         rx, ap = _take(self.sync_rx), _take(self.apply_wall)
         sp.append("sync_rx_mono", rx, np.int64)
         sp.append("apply_mono", ap, np.int64)
+        sp.sync()
         if self.applied_t is not None:
             self.applied_t.clear()
         side = self.side
@@ -253,6 +281,7 @@ class FirmwareStream(_Stream):
         self.prev_k = -1
 
     def flush(self) -> None:
+        self.send_events(flush=True)
         core, node, sp, n = self.core, self.node, self.spool, self.n
         ks, ts, tel = core.log_k, core.log_t, core.log_telemetry
         pos, vel, cmd = core.log_pos, core.log_vel, core.log_cmd
@@ -282,6 +311,7 @@ class FirmwareStream(_Stream):
         sp.append("computed_k", computed, np.int64)
         sp.append("compute_lower_ns", compute, np.int64)
         sp.append("compute_upper_ns", _take(node.compute_upper), np.int64)
+        sp.sync()
         side = self.side
         if side is None:
             return

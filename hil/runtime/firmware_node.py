@@ -38,7 +38,7 @@ import can
 from .. import compose
 from ..config import RunConfig
 from ..errors import HilError
-from ..faults import FrameFaults
+from ..faults import FrameFaults, NodeFaultEvents
 from ..protocol.codec import COB_EMCY_BASE, COB_NMT, NMT_STOP, NMT_STOPPED
 from ..protocol.layout import Collector
 from ..results import FirmwareLog
@@ -104,6 +104,7 @@ class FirmwareNode:
         self.bus_off = cfg.faults.node_fault("firmware", "bus_off")
         self.quiet = [(f.at_ns[0], f.at_ns[0] + f.for_ns, f.kind) for f in cfg.faults.sync_losses()]
         self.skipped_by_fault = 0
+        self.fault_events = NodeFaultEvents(cfg.faults, "firmware")  # each node fault / SYNC loss: one event
         d, lim = cfg.drives, cfg.arm.limits
         # plausibility: the largest encoder step per period the joint's speed limit allows (4x, as the layout's)
         self.jump_counts = [math.ceil(4.0 * v * c / (2 * math.pi) * self.schedule.period_ns * 1e-9) + 2
@@ -195,9 +196,9 @@ class FirmwareNode:
             return
         hb = self.wd.heartbeat_ms * 1_000_000
         if t >= self.hb_next:
-            from ..protocol import NMT_OPERATIONAL
+            from ..protocol import NMT_OPERATIONAL, encode_master_heartbeat
 
-            self.bus.send(common.master_heartbeat(NMT_OPERATIONAL))
+            self.bus.send(encode_master_heartbeat(NMT_OPERATIONAL))
             self.hb_next = t - t % hb + hb
         timeout = self.wd.heartbeat_timeout_ms * 1_000_000
         if timeout:
@@ -225,6 +226,9 @@ class FirmwareNode:
             if msg is None:
                 return None
             got = list(self.faults.on_receive(self.t_bus, msg))
+            if self.faults.events:
+                for e in self.faults.take_events():
+                    self.stream.event(e)
             late, got = got[:self.faults.late], got[self.faults.late:]
             for m in late:  # a delayed frame released now: a TPDO's SYNC is gone (it missed its tick, as lost)
                 if m.arbitration_id in self.fb_ids and self.delayed.get(m.arbitration_id, 0) > 0:
@@ -266,8 +270,13 @@ class FirmwareNode:
                     if self.stop_requested:
                         return None
                     if give_up is not None and time.monotonic() > give_up:
+                        missing = fb.missing()
+                        nodes = sorted({f.node for f in self.layout.feedback_frames if f.name in missing and f.node})
+                        who = f"drive{'s' if len(nodes) > 1 else ''} {', '.join(map(str, nodes))}" if nodes else "the plant"
                         raise HilError(f"lockstep: no complete TPDO set from the drives within {lockstep_timeout_s:g} s "
-                                       f"(missing {', '.join(fb.missing())}): the plant stopped or died")  # fmt: skip
+                                       f"(missing {', '.join(missing)}): {who} did not answer the SYNC at t = "
+                                       f"{self.t_bus * 1e-9:.6f} s (the plant stopped, stalled or died); the firmware "
+                                       f"stopped commanding and sent NMT stop")  # fmt: skip
                     continue
             else:
                 if end - time.monotonic_ns() <= 0:
@@ -343,7 +352,12 @@ class FirmwareNode:
         self.last_pos = (k, tuple(pos))
 
     def _quiet(self, t: int) -> str | None:
-        """The injected fault that keeps the firmware from commanding at t (kill, stall, SYNC loss), or None."""
+        """The injected fault that keeps the firmware from commanding at t (kill, stall, SYNC loss), or None;
+        a fault starting now is an event of the trace (sent at once: a killed process sends nothing later)."""
+        if self.fault_events.pending and self.fault_events.pending[0][0] <= t:
+            for e in self.fault_events.due(t):
+                self.stream.event(e)
+            self.stream.send_events(flush=True)
         if self.kill is not None and t >= self.kill.at_ns[0]:
             return "kill"
         if self.bus_off is not None and t >= self.bus_off.at_ns[0]:
@@ -469,6 +483,7 @@ class FirmwareNode:
         ticker = RealtimeTicker(s.period_ns, start, spin_ns=spin_ns, policy=lambda k, nominal: start + s.sample_instant(k))
         timeout = int(s.period_ns * timeout_fraction)
         self.spin = common.spin_allowed()
+        self.stream.flush()  # empty: declares the log's fields before the loop (a file and a header write each)
         while not self.stop_requested:
             k, deadline, woke = ticker.next()
             if k >= self.n_ticks:

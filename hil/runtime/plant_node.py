@@ -42,9 +42,10 @@ from .. import compose
 from ..config import RunConfig
 from ..drive import DriveSet
 from ..errors import HilError
-from ..faults import FrameFaults
+from ..faults import FrameFaults, NodeFaultEvents
 from ..nodes import GroundTruth
 from ..protocol.codec import (
+    COB_EMCY_BASE,
     COB_NMT,
     COB_SDO_RX_BASE,
     COB_SYNC,
@@ -110,6 +111,14 @@ class PlantNode:
         self.bus_off_at = (f.at_ns[0] if (f := cfg.faults.node_fault("plant", "bus_off")) else None)
         self.kill_at = (f.at_ns[0] if (f := cfg.faults.node_fault("plant", "kill")) else None)
         self.dead = False  # bus off: neither sends nor receives
+        self.fault_events = NodeFaultEvents(cfg.faults, "plant")
+        f = cfg.faults.node_fault("plant", "stall")
+        self.stall_window = (f.at_ns[0], f.at_ns[0] + f.for_ns) if f is not None else None
+        self.stalled = False  # lockstep: inside the stall window (only TIME frames are read)
+        if self.drives is None and any(cfg.faults.node_fault("plant", k) for k in ("stall", "kill", "bus_off")):
+            raise HilError(f"{cfg.path}: faults.inject: stall, kill and bus_off of the plant act on its emulated CiA 402 drives "
+                           f"(none in layout {self.layout.name} here: see hil.drive.can_emulate)")  # fmt: skip
+        self._emcy_lo, self._emcy_hi = COB_EMCY_BASE + 1, COB_EMCY_BASE + max(self.layout.nodes, default=0)
         # live: truth to the recorder and the log's arrays to a spool as the run goes (flat memory)
         from ..recording.live import PLANT_SPOOL, PlantStream, side_of, truth_decimation_for
 
@@ -133,9 +142,29 @@ class PlantNode:
         if not self.dead:
             self.bus.send(msg)
 
-    def _send_all(self, msgs) -> None:
+    def _send_all(self, msgs, t: int | None = None) -> None:
+        """Send the drives' frames; t: the drives' time they were made at (an EMCY's event time)."""
         for m in msgs:
             self.send(m)
+            if self._emcy_lo <= m.arbitration_id <= self._emcy_hi and self.drives is not None:
+                self._emcy_event(m, self._drive_t(None) if t is None else t)
+
+    def _emcy_event(self, m: can.Message, t: int) -> None:
+        """A drive's EMCY (its fault reaction, or a PDO it ignored) as an event of the trace, with the
+        drive's statusword and error code (0x6041 / 0x603F) right after it: the fault reaction on record."""
+        from ..drive.drive import STATUSWORD
+
+        node = m.arbitration_id - COB_EMCY_BASE
+        d = self.drives.drives[node - 1]
+        code = int.from_bytes(bytes(m.data[0:2]), "little")
+        sw = d.statusword
+        state = next((name for name, bits in STATUSWORD.items() if bits and sw & 0x6F == bits & 0x6F), f"0x{sw:04X}")
+        why = common.FAULT_EMCY.get(code)
+        self.stream.event({"t_ns": t, "level": "fault" if why else "warning", "source": "plant", "kind": "drive_emcy",
+                           "node": node, "cob_id": m.arbitration_id, "error_code": code, "statusword": sw,
+                           "text": f"drive {node}: EMCY 0x{code:04X}{f' ({why})' if why else ''} at t = {t * 1e-9:.6f} s, "
+                                   f"statusword 0x{sw:04X} ({state}), torque {d.target_torque_counts}"})  # fmt: skip
+        self.stream.send_events(flush=True)  # now: rare, and a plant killed next must not lose it
 
     def _drive_t(self, msg: can.Message | None) -> int:
         """The drives' time of an event: the bus time (lockstep), the run clock (real time); 0 before the start."""
@@ -156,17 +185,30 @@ class PlantNode:
     def _on_time(self, t: int) -> None:
         """The drives' heartbeats and watchdogs at t; a fault reaction changes the torque now."""
         self._check_node_faults(t)
-        if self.dead:
+        if self.dead or self.stalled:
             return
-        self._send_all(self.drives.on_time(t))
+        self._send_all(self.drives.on_time(t), t)
         self._actuate(t)
 
     def _check_node_faults(self, t: int) -> None:
+        if self.fault_events.pending and self.fault_events.pending[0][0] <= t:
+            for e in self.fault_events.due(t):
+                self.stream.event(e)
+            self.stream.send_events(flush=True)  # in the trace even if the next line kills this process
         if self.kill_at is not None and t >= self.kill_at:
             import os
             import signal
 
             os.kill(os.getpid(), signal.SIGKILL)  # injected: the plant process dies here
+        if self.stall_window is not None and t >= self.stall_window[0]:
+            a, b = self.stall_window
+            if self.mode == "realtime":  # best effort: the process sleeps, its frames queue up (as SIGSTOP)
+                self.stall_window = None
+                time.sleep(max(0, b - t) * 1e-9)
+            else:
+                self.stalled = t < b
+                if not self.stalled:
+                    self.stall_window = None
         if self.bus_off_at is not None and t >= self.bus_off_at and not self.dead:
             self.dead = True
             self.anomalies.add("injected_bus_off", 0, t)
@@ -207,9 +249,15 @@ class PlantNode:
     # --- event handler
 
     def on_frame(self, msg: can.Message) -> None:
+        if self.stalled and msg.arbitration_id != COB_TIME:  # lockstep, injected stall: only the clock is read
+            self.anomalies.add("stall_frames_ignored", msg.arbitration_id, self._drive_t(msg))
+            return
         if self.faults:
             for m in self.faults.on_receive(self._drive_t(msg), msg):
                 self._on_frame(m)
+            if self.faults.events:
+                for e in self.faults.take_events():
+                    self.stream.event(e)
             return
         self._on_frame(msg)
 
@@ -336,7 +384,7 @@ class PlantNode:
                 self.apply_wall.append(time.monotonic_ns())
             else:
                 self._actuate(t)
-            self._send_all(out)
+            self._send_all(out, t)
             return
         length = self.command_ids.get(cid)
         if length is not None:
@@ -345,7 +393,7 @@ class PlantNode:
                 self.anomalies.add("command_out_of_run", cid, tnow)
                 return
             if len(msg.data) != length:  # malformed whenever it comes: the drive ignores it with EMCY 0x8210 / 0x8220
-                self._send_all(self.drives.on_frame(t, msg))
+                self._send_all(self.drives.on_frame(t, msg), t)
                 self.anomalies.add("wrong_length", cid, tnow)
                 return
             if cid in self.rpdo_period:
@@ -354,7 +402,7 @@ class PlantNode:
                 # last frame received before the SYNC (hil.schedule.Timeline holds the last set too)
                 self.anomalies.add("duplicate_pdo", cid, tnow)
                 self.rpdo_again.add(cid)
-            self._send_all(self.drives.on_frame(t, msg))
+            self._send_all(self.drives.on_frame(t, msg), t)
             self.rpdo_period.add(cid)
             if cid in self.cmd_seen:
                 return  # a repeat within an unfinished set: the drive holds the newer value, the set waits on
@@ -373,7 +421,7 @@ class PlantNode:
         if cid == COB_NMT or cid == self.master_hb or cid - COB_SDO_RX_BASE in self.layout.nodes:
             t = self._drive_t(msg)
             stop = cid == COB_NMT and len(msg.data) == 2 and msg.data[0] == NMT_STOP and msg.data[1] in (NMT_ALL_NODES, *self.layout.nodes)
-            self._send_all(self.drives.on_frame(t, msg))
+            self._send_all(self.drives.on_frame(t, msg), t)
             if stop:
                 self.stopped = True
                 if t < self.last_release:  # stopped before the end: the drives' torque is off from now on
@@ -422,7 +470,8 @@ class PlantNode:
                 if msg is None:
                     if self.bus_time is None and self.start_mono is None:
                         self.heartbeat()  # still waiting for the firmware: keep announcing ourselves
-                    elif self.mode == "lockstep" and not self.dead and time.monotonic() - last_frame > lockstep_timeout:
+                    elif (self.mode == "lockstep" and not self.dead and not self.stalled  # stalled: it judges nothing
+                          and time.monotonic() - last_frame > lockstep_timeout):
                         raise HilError(f"lockstep: no frame from the firmware for {lockstep_timeout:g} s "
                                        f"(at t = {self.core.t_ns * 1e-9:.6f} s): it stopped or died")  # fmt: skip
             if msg is not None:
