@@ -508,11 +508,18 @@ def test_realtime_sigstop_of_the_plant_never_ends_ok_smoke(tmp_path):
     ({"faults.watchdogs.sync_watchdog_periods": 0, "faults.watchdogs.heartbeat_timeout_ms": 0}, 0.0),  # all off
     ({"faults.watchdogs.sync_watchdog_periods": 0, "faults.watchdogs.heartbeat_ms": 1000,
       "faults.watchdogs.heartbeat_timeout_ms": 60000}, launcher.QUICK_STOP_CAP_S),  # capped
-    ({"bus.layout": "packed"}, 0.0),  # no drives: nothing to wait for
+    ({"bus.layout": "packed"}, 0.75),  # the multi-axis drive of the packed layout reacts the same way
 ])  # fmt: skip
 def test_quick_stop_wait_follows_the_first_watchdog_to_fire(overrides, wait):
     cfg = config.load("ch5_fig5_4").with_overrides(overrides)
     assert launcher.quick_stop_wait_s(cfg) == pytest.approx(wait)
+
+
+def test_quick_stop_wait_is_zero_without_emulated_drives(monkeypatch):
+    # a layout no drive emulation carries (hil.drive.can_emulate false): nothing reacts, nothing to wait for
+    cfg = config.load("ch5_fig5_4").with_overrides({"bus.layout": "packed"})
+    monkeypatch.setattr(launcher.common, "has_drives", lambda c: False)
+    assert launcher.quick_stop_wait_s(cfg) == 0.0
 
 
 def test_in_process_virtual_run_records_the_injected_faults_too(tmp_path):
