@@ -1,6 +1,7 @@
 """`hil twin RUN_DIR_OR_TRACE`: the timing twin of a real-time run, rerun in virtual time.
 
-A real-time run's trace records, per lower-loop tick (/timing/firmware, from `report.timing_rows`):
+A real-time run's trace records, per lower-loop tick (/timing/plant, from `report.timing_rows`, written
+by the launcher at the end; in older traces /timing/firmware):
 the SYNC's wake-up lateness, whether the feedback set arrived in time (`missed_feedback`), and the
 plant's own instants: the plant time it sampled that SYNC at (`sample_ns`: the frame's kernel arrival
 time, which the real-time plant integrates to) and the plant time the tick's torque took effect
@@ -44,6 +45,7 @@ from .nodes import GroundTruth
 from .results import FirmwareLog, PlantLog, finalize, summary_of, timeseries, write_outputs
 
 TIMING_TOPIC = "/timing/firmware"
+PLANT_TIMING_TOPIC = "/timing/plant"
 
 
 @dataclasses.dataclass
@@ -69,7 +71,7 @@ def load_recorded(src: str | Path) -> Recorded:
     from .recording.reader import read_trace
 
     path = _trace_path(src)
-    tr = read_trace(path, topics={TIMING_TOPIC, "/run/summary"})
+    tr = read_trace(path, topics={TIMING_TOPIC, PLANT_TIMING_TOPIC, "/run/summary"})
     att = tr.attachments.get("config.resolved.yaml")
     if att is None:
         raise HilError(f"{path}: the trace has no config.resolved.yaml attachment")
@@ -78,10 +80,12 @@ def load_recorded(src: str | Path) -> Recorded:
     if mode != "realtime":
         raise HilError(f"{path}: a {mode or 'unknown'} run; hil twin reruns real-time runs (a virtual-time run is "
                        f"its own twin)")  # fmt: skip
-    rows = [p for _t, p in tr.topic(TIMING_TOPIC)]
+    # a bus run's nodes stream /timing/firmware live without the plant's instants; the launcher adds the
+    # complete rows (with them) as /timing/plant at the end. Older traces have them in /timing/firmware.
+    rows = [p for _t, p in tr.topic(PLANT_TIMING_TOPIC)] or [p for _t, p in tr.topic(TIMING_TOPIC)]
     if not rows or not any("sample_ns" in r for r in rows):
-        raise HilError(f"{path}: {TIMING_TOPIC} has no plant instants (sample_ns / applied_ns): record the run "
-                       f"with this version's `hil run --mode realtime`")  # fmt: skip
+        raise HilError(f"{path}: neither {PLANT_TIMING_TOPIC} nor {TIMING_TOPIC} has plant instants (sample_ns / "
+                       f"applied_ns): record the run with this version's `hil run --mode realtime`")  # fmt: skip
     summary = tr.summary()
     if summary is None:
         raise HilError(f"{path}: the trace has no run summary")

@@ -64,7 +64,7 @@ class BusRunRecording:
         return cls(proc, cfg, work, t0, out)
 
     def finish(self, ts: dict[str, Any], summary: dict[str, Any], *, timing: Iterable[dict[str, Any]] | None = None,
-               origin_monotonic_ns: int | None = None, truth_decimation: int = 1,
+               timing_loop: str = "firmware", origin_monotonic_ns: int | None = None, truth_decimation: int = 1,
                events: Iterable[dict[str, Any]] = (), live: bool = False,
                also: Iterable[str] = ()) -> Path:  # fmt: skip
         """Send the run's channels, attachments and events, then finalize the trace; returns its path.
@@ -73,7 +73,7 @@ class BusRunRecording:
         offset = 0 if origin_monotonic_ns is None else int(origin_monotonic_ns) - self.t0_ns
         try:
             with SideChannel(self.side_path, "launcher", blocking=True) as side:
-                send_run_channels(side, self.cfg, ts, summary, timing=timing, time_offset_ns=offset,
+                send_run_channels(side, self.cfg, ts, summary, timing=timing, timing_loop=timing_loop, time_offset_ns=offset,
                                   truth_decimation=truth_decimation,
                                   topics={sc.SUMMARY, *also} if live else None)  # fmt: skip
                 end = _end_ns(self.cfg, summary) + offset

@@ -329,8 +329,10 @@ class PlantNode:
                 self.rpdo_held = False
                 self._actuate(t, force=True)
                 self.apply_wall.append(time.monotonic_ns())
+                self._event(self.applied_t, self.applied_seq, t)  # the plant's instants, as the plain path
             else:
                 self._actuate(t)
+            self._event(self.sample_t, self.sample_seq, t)  # (what `hil twin` replays)
             self._send_all(out)
             return
         length = self.command_ids.get(cid)
@@ -357,6 +359,7 @@ class PlantNode:
                 else:
                     self._actuate(t, force=True)
                     self.apply_wall.append(time.monotonic_ns())
+                    self._event(self.applied_t, self.applied_seq, self.core.t_ns)
             return
         if cid - common.heartbeat_id(0) in self.layout.nodes:
             return  # our own heartbeats echoed by a bus that does that

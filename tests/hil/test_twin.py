@@ -74,3 +74,39 @@ def test_cli_json_is_one_document_and_bad_sources_are_one_line(tmp_path, capsys)
         load_recorded(tmp_path / "nope")
     with pytest.raises(HilError, match="a simulate run; hil twin reruns real-time runs"):
         load_recorded(GOLDEN_SIM)
+
+
+@pytest.fixture
+def _bus(bus_dir):
+    # hubs of these runs live in the session's own socket directory (tests/conftest.py)
+    return bus_dir
+
+
+@pytest.mark.realtime
+@pytest.mark.parametrize("name, duration", [("ch5_fig5_4", 0.4), ("ch6_case_ii", 0.3)])
+def test_twin_of_a_fresh_real_time_run(name, duration, tmp_path, _bus):
+    """A run recorded now by `hil run --mode realtime` (the nodes stream /timing/firmware live, without the
+    plant's instants; the launcher adds /timing/plant): the twin replays it bit for bit. ch5_fig5_4 runs the
+    cia402 layout with the emulated CiA 402 drives, ch6_case_ii the fd layout (the plain PDO path)."""
+    import yaml
+
+    from hil.runtime import launcher
+    from hil.twin import PLANT_TIMING_TOPIC
+
+    doc = yaml.safe_load((Path(__file__).resolve().parents[2] / "hil" / "examples" / f"{name}.yaml").read_text())
+    doc["duration_s"] = duration
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(yaml.safe_dump(doc))
+    cfg = config.load(p)
+    run = launcher.run(cfg, "realtime", "local", tmp_path / "run")
+    rec = load_recorded(tmp_path / "run")
+    assert len(rec.rows) == run["run"]["ticks_executed"] > 0
+    assert all("sample_ns" in r for r in rec.rows)  # every executed tick has the plant's sample instant
+    from hil.recording.reader import read_trace
+
+    assert read_trace(tmp_path / "run" / "trace.mcap", topics={PLANT_TIMING_TOPIC}).topic(PLANT_TIMING_TOPIC)
+    s, _ = twin(tmp_path / "run", None)
+    t = s["twin"]
+    assert t["events_unmatched"] == 0 and t["limits"]["ticks_without_plant_instants"] == 0
+    assert s["torque_sequence_sha256"] == run["torque_sequence_sha256"]
+    assert t["twin"]["max_error_norm"] == run["max_error_norm"]
