@@ -181,6 +181,9 @@ SCHEMA = F(
                 "actuation": F("enum", choices=("on_receipt", "next_sync"), default="on_receipt",
                                doc="torque takes effect when the RPDO arrives, or at the next SYNC (CiA 402 sync mode)"),
                 "options": F("map", default={}, open_keys=True, values=F("any"), doc="passed to can.Bus"),
+                "wire_accurate": F("bool", default=False,
+                                   doc="real time on the local bus: the hub delivers each frame at its modelled end of "
+                                       "frame (CAN wire model at bitrate / data_bitrate, arbitration by id)"),
             },
         ),
         "faults": F(
@@ -323,6 +326,7 @@ class BusSection:
     layout: str
     actuation: str  # on_receipt | next_sync
     options: dict[str, Any]
+    wire_accurate: bool = False  # real time, local bus: the hub runs the CAN wire model (hil.transports.localbus.wiresched)
 
     @property
     def fd(self) -> bool:
@@ -608,7 +612,8 @@ def from_mapping(doc: Any, path: str = "<config>", *, base_dir: str | Path | Non
         raise ConfigError(f"{where('metrics.bound_after_s')}: {m['bound_after_s']} s leaves no samples to evaluate "
                           f"(duration_s is {raw['duration_s']} s)")  # fmt: skip
     b = raw["bus"]
-    bus = BusSection(b["transport"], b["channel"], b["bitrate"], b["data_bitrate"], b["layout"], b["actuation"], dict(b["options"]))
+    bus = BusSection(b["transport"], b["channel"], b["bitrate"], b["data_bitrate"], b["layout"], b["actuation"], dict(b["options"]),
+                     b["wire_accurate"])
     r = raw["run"]
     run = RunSection(r["mode"], r["trace"], r["fifo_priority"], tuple(r["cpus"]) if r["cpus"] is not None else None,
                      round(r["spin_us"] * 1000), r["feedback_timeout_fraction"], r["handshake_timeout_s"],

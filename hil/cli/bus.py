@@ -14,7 +14,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("channel", nargs="?", default="hil0", help="channel name (default hil0)")
     p.add_argument("-v", "--verbose", action="store_true",
                    help="log nodes joining and leaving, with per-node frame counts (sent, delivered, dropped)")
+    p.add_argument("--wire-accurate", action="store_true",
+                   help="deliver each frame at its modelled end of frame: the CAN wire model (exact bit lengths, "
+                        "arbitration by identifier, one transmit queue per node) run online on the wall clock")
+    p.add_argument("--bitrate", type=int, default=1_000_000, help="with --wire-accurate: nominal bit rate (default 1000000)")
+    p.add_argument("--data-bitrate", type=int, default=None, help="with --wire-accurate: CAN FD data-phase bit rate")
     p.add_argument("--ready-fd", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--stats-fd", type=int, default=None, help=argparse.SUPPRESS)
 
 
 def add_parser(sub) -> None:
@@ -27,4 +33,11 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from ..transports.localbus.hub import run_cli
 
-    return run_cli(args.channel, args.ready_fd, args.verbose)
+    return run_cli(args.channel, args.ready_fd, args.verbose, wire_of(args), args.stats_fd)
+
+
+def wire_of(args) -> dict | None:
+    """The wire-accurate bus's parameters from the arguments (None: the ideal bus)."""
+    if not args.wire_accurate:
+        return None
+    return {"bitrate": args.bitrate, "data_bitrate": args.data_bitrate}

@@ -76,8 +76,9 @@ def open_bus(transport: str, channel: str, cfg: RunConfig, fd: bool, *, name: st
 
 def direct_option(mode: str, cfg: RunConfig) -> dict[str, bool]:
     """The control nodes' delivery on the local bus: direct (sender -> receiver, one hop) in real time, the
-    hub's total order in lockstep (where the wall clock does not matter); `bus.options.direct` overrides."""
-    return {} if "direct" in cfg.bus.options else {"direct": mode == "realtime"}
+    hub's total order in lockstep (where the wall clock does not matter) and on the wire-accurate bus (the
+    hub delivers every frame at its modelled end of frame); `bus.options.direct` overrides."""
+    return {} if "direct" in cfg.bus.options else {"direct": mode == "realtime" and not cfg.bus.wire_accurate}
 
 
 def start_node(role: str, cfg: RunConfig, transport: str, channel: str, mode: str, out: Path, make,

@@ -376,7 +376,10 @@ class Supervisor:
 
         if not self.private and hub_running(self.channel):
             return contextlib.nullcontext()  # joining a hub somebody started (`hil bus`): not ours to stop
-        hub = HubProcess(self.channel)
+        wire = None  # the wire-accurate local bus: real time only (virtual time has timing.wire)
+        if self.cfg.bus.wire_accurate and self.mode == "realtime":
+            wire = {"bitrate": self.cfg.bus.bitrate, "data_bitrate": self.cfg.bus.data_bitrate}
+        hub = HubProcess(self.channel, wire_accurate=wire)
         hub.start()
         if self.mode == "realtime" and fifo and hub.pid:
             _fifo(hub.pid, max(1, fifo - FIFO_HUB_BELOW), "bus hub")
@@ -481,7 +484,11 @@ class Supervisor:
                 extra["failure"] = failure
             if interrupted is not None:
                 extra.update(interrupted_by=signal.Signals(interrupted.signum).name, exit_status=interrupted.exit_status)
-            summary, ts = collect(cfg, self.design, out, self.mode, self.transport, self.channel, self.load,
+            load = self.load
+            stats = self.hub.wire_stats() if hasattr(self.hub, "wire_stats") else None
+            if stats is not None:  # the wire-accurate bus: its load and queueing delays (hub statistics)
+                load = {**load, "wire_accurate": stats}
+            summary, ts = collect(cfg, self.design, out, self.mode, self.transport, self.channel, load,
                                   self.counter.drain().per_id() if self.counter else {}, P, F,
                                   stopped=interrupted is not None or failure is not None, run_extra=extra,
                                   listener_drops=self._listener_drops())  # fmt: skip

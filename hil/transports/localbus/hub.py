@@ -41,6 +41,7 @@ import collections
 import contextlib
 import errno
 import fcntl
+import json
 import os
 import select
 import signal
@@ -53,6 +54,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from ...errors import HilError
 from .. import TransportError, check_channel, hub_running, lock_path, runtime_dir, socket_path
 from . import wire
 
@@ -106,8 +108,10 @@ class _Node:
 class Hub:
     """The hub's state and loop; `run_hub` is the usual entry point."""
 
-    def __init__(self, channel: str, *, verbose: bool = False) -> None:
+    def __init__(self, channel: str, *, verbose: bool = False, wire_model=None) -> None:
         self.channel = check_channel(channel)
+        #: the wire-accurate local bus (a `wiresched.WireScheduler`): frames leave at their modelled end of frame
+        self.wire = wire_model
         self.verbose = verbose
         self.path = socket_path(channel, create_dir=True)
         self.seq = 0
@@ -189,8 +193,11 @@ class Hub:
         if stop_fd is not None:
             poller.register(stop_fd, select.POLLIN)
         nodes = self.nodes
+        timeout = None
         while True:
-            for fd, ev in poller.poll():
+            if self.wire is not None:
+                timeout = self._wire_step(srv_fd, stop_fd)
+            for fd, ev in poller.poll(timeout):
                 if fd == stop_fd:
                     return
                 if fd == srv_fd:
@@ -204,6 +211,23 @@ class Hub:
                         self._pump(node)
                     elif ev & _GONE:
                         self._remove(node, "hung up")
+
+    def _wire_step(self, srv_fd: int, stop_fd: int | None) -> int | None:
+        """Wire-accurate bus: hand out the frames whose modelled end of frame has come, sleep until shortly
+        before the next one (select: microsecond timeouts, woken by any input) and return the poll timeout:
+        0 (spin to the instant) while a frame is on the wire, None (block) when nothing is queued."""
+        sched, clock = self.wire, self.wire.clock
+        for pkt, src, t_eof in sched.due():
+            self._fanout(src, pkt)
+            sched.delivered_at(t_eof, clock())
+        nxt = sched.next_ns()
+        if nxt is None:
+            return None
+        left = nxt - clock()
+        if left > sched.spin_ns:
+            fds = [srv_fd, *self.nodes, *self.pending] + ([stop_fd] if stop_fd is not None else [])
+            select.select(fds, [], [], (left - sched.spin_ns) * 1e-9)
+        return 0
 
     def _accept(self) -> None:
         while True:
@@ -245,8 +269,9 @@ class Hub:
             if query:
                 s.send(wire.pack_nodes(self.node_infos()))
             elif status == wire.ST_OK and address:
+                # wire-accurate: no direct peers (every frame goes through the wire model, in one order)
                 s.send(wire.pack_peers([(n.number, n.address, n.fd_ok, n.cap) for n in self.nodes.values()
-                                        if n.address and n.cap > 0 and not n.closing]))
+                                        if n.address and n.cap > 0 and not n.closing and self.wire is None]))
         except OSError:
             status = wire.ST_MALFORMED  # gone already, or a node list too long for its socket
         if status != wire.ST_OK or query:
@@ -314,18 +339,24 @@ class Hub:
             if kind != wire.FRAME:
                 continue  # a later version's control packet: nothing to forward
             src.sent += 1
-            self.seq += 1
-            seq = self.seq
-            is_fd = flags & wire.F_FD
-            links = src.links
-            for node in list(self.nodes.values()):
-                if node is src:
-                    if node.own and not node.closing:
-                        self._deliver(node, wire.restamp(pkt, seq, node.dropped, echo=True))
-                    continue
-                if node.closing or (is_fd and not node.fd_ok) or node.cap == 0 or node.number in links:
-                    continue
-                self._deliver(node, wire.restamp(pkt, seq, node.dropped))
+            if self.wire is not None and self.wire.submit(src, pkt):
+                continue  # delivered at its end of frame (_wire_step)
+            self._fanout(src, pkt)
+
+    def _fanout(self, src: _Node, pkt: bytes) -> None:
+        """Hand one frame of src to every other node (its next seq), to src itself if it asked for echoes."""
+        self.seq += 1
+        seq = self.seq
+        is_fd = wire.peek(pkt)[1] & wire.F_FD
+        links = src.links
+        for node in list(self.nodes.values()):
+            if node is src:
+                if node.own and not node.closing:
+                    self._deliver(node, wire.restamp(pkt, seq, node.dropped, echo=True))
+                continue
+            if node.closing or (is_fd and not node.fd_ok) or node.cap == 0 or node.number in links:
+                continue
+            self._deliver(node, wire.restamp(pkt, seq, node.dropped))
 
     def _deliver(self, node: _Node, pkt: bytes) -> None:
         """Queue one packet for node, or drop it for node alone if its queue is full; never waits."""
@@ -364,18 +395,37 @@ class Hub:
         self._poller.modify(node.fd, _IN)
 
 
-def run_hub(channel: str, ready_fd: int | None = None, *, stop_fd: int | None = None, verbose: bool = False) -> int:
+def run_hub(channel: str, ready_fd: int | None = None, *, stop_fd: int | None = None, verbose: bool = False,
+            wire_accurate: dict | None = None, stats_fd: int | None = None) -> int:  # fmt: skip
     """Run the hub of `channel` until SIGTERM/SIGINT (main thread) or a byte on stop_fd. Returns 0.
 
     ready_fd: written with ``READY <path>\\n`` and closed once the socket listens.
+    wire_accurate: the wire-accurate bus ({"bitrate": .., "data_bitrate": ..}, `wiresched.WireScheduler`);
+    its statistics go to stats_fd as one JSON line on SIGUSR1 and at the stop (`HubProcess.wire_stats`).
     Raises TransportError (one line) if the hub cannot start.
     """
-    hub = Hub(channel, verbose=verbose)
+    model = None
+    if wire_accurate is not None:
+        from .wiresched import WireScheduler
+
+        try:
+            model = WireScheduler(**wire_accurate)
+        except HilError as e:
+            raise TransportError(f"wire-accurate bus: {e}") from None
+    hub = Hub(channel, verbose=verbose, wire_model=model)
     main_thread = threading.current_thread() is threading.main_thread()
     old = {}
+
+    def report(*_args) -> None:
+        if model is not None and stats_fd is not None:
+            with contextlib.suppress(OSError):
+                os.write(stats_fd, (json.dumps(model.stats()) + "\n").encode())
+
     if main_thread:
         for sig in (signal.SIGTERM, signal.SIGINT):
             old[sig] = signal.signal(sig, _raise_stop)
+        if model is not None:
+            old[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, report)
     try:
         hub.open()
         if ready_fd is not None:
@@ -392,18 +442,22 @@ def run_hub(channel: str, ready_fd: int | None = None, *, stop_fd: int | None = 
             for sig in old:
                 signal.signal(sig, signal.SIG_IGN)
         hub.close()
+        if model is not None:
+            hub.log(f"wire-accurate bus: {json.dumps(model.stats())}")
+            report()
         if main_thread:
             for sig, handler in old.items():
                 signal.signal(sig, handler)
     return 0
 
 
-def run_cli(channel: str, ready_fd: int | None = None, verbose: bool = False) -> int:
+def run_cli(channel: str, ready_fd: int | None = None, verbose: bool = False, wire_accurate: dict | None = None,
+            stats_fd: int | None = None) -> int:  # fmt: skip
     """`hil bus CHANNEL [-v]`: run a local bus hub in the foreground until Ctrl-C / SIGTERM; errors in one line."""
     try:
         if ready_fd is None and sys.stderr.isatty():
             print(f"hil bus: hub on channel '{channel}' at {socket_path(channel)} (Ctrl-C to stop)", file=sys.stderr)
-        return run_hub(channel, ready_fd, verbose=verbose)
+        return run_hub(channel, ready_fd, verbose=verbose, wire_accurate=wire_accurate, stats_fd=stats_fd)
     except TransportError as e:
         print(f"hil bus: error: {e}", file=sys.stderr)
         return 1
@@ -413,12 +467,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``python -m hil.transports.localbus CHANNEL [-v]``: the parser of `hil bus` (hil.cli.bus), then run_cli."""
     import argparse
 
-    from ...cli.bus import add_arguments
+    from ...cli.bus import add_arguments, wire_of
 
     p = argparse.ArgumentParser(prog="hil bus", description="run the local CAN bus hub of a channel")
     add_arguments(p)
     a = p.parse_args(argv)
-    return run_cli(a.channel, a.ready_fd, a.verbose)
+    return run_cli(a.channel, a.ready_fd, a.verbose, wire_of(a), a.stats_fd)
 
 
 class HubProcess:
@@ -426,8 +480,10 @@ class HubProcess:
     sends SIGTERM and waits; usable as a context manager."""
 
     def __init__(self, channel: str = "hil0", *, start_timeout: float = _START_TIMEOUT_S, verbose: bool = False,
-                 python: str = sys.executable) -> None:
+                 python: str = sys.executable, wire_accurate: dict | None = None) -> None:  # fmt: skip
         self.channel = check_channel(channel)
+        self.wire_accurate = wire_accurate  # {"bitrate": .., "data_bitrate": ..}: the wire-accurate bus
+        self._stats_r = -1
         self.path: Path = socket_path(channel)
         self.start_timeout = start_timeout
         self.verbose = verbose
@@ -446,11 +502,19 @@ class HubProcess:
         cmd = [self.python, "-m", "hil.transports.localbus", self.channel, "--ready-fd", str(w)]
         if self.verbose:
             cmd.append("-v")
+        fds = [w]
+        if self.wire_accurate is not None:
+            self._stats_r, sw = os.pipe()
+            fds.append(sw)
+            cmd += ["--wire-accurate", "--bitrate", str(self.wire_accurate["bitrate"]), "--stats-fd", str(sw)]
+            if self.wire_accurate.get("data_bitrate"):
+                cmd += ["--data-bitrate", str(self.wire_accurate["data_bitrate"])]
         try:
-            self.proc = subprocess.Popen(cmd, pass_fds=(w,), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+            self.proc = subprocess.Popen(cmd, pass_fds=tuple(fds), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                          stderr=err, env=env, start_new_session=True)
         finally:
-            os.close(w)
+            for fd in fds:
+                os.close(fd)
         try:
             line = _read_line(r, self.start_timeout)
         finally:
@@ -465,6 +529,18 @@ class HubProcess:
             raise TransportError(f"the local bus hub for '{self.channel}' did not start: {why}")
         err.close()
         return self
+
+    def wire_stats(self, timeout: float = 10.0) -> dict | None:
+        """The wire-accurate bus's statistics now (SIGUSR1 -> one JSON line on the stats pipe); None if this
+        hub has no wire model or does not answer within `timeout`."""
+        if self._stats_r < 0 or self.proc is None or self.proc.poll() is not None:
+            return None
+        self.proc.send_signal(signal.SIGUSR1)
+        line = _read_line(self._stats_r, timeout)
+        try:
+            return json.loads(line) if line else None
+        except ValueError:
+            return None
 
     def stop(self, timeout: float = 10.0) -> int | None:
         """SIGTERM, wait (SIGKILL after `timeout`), remove a leftover socket file. Returns the exit status."""
@@ -481,6 +557,9 @@ class HubProcess:
         if proc.returncode != 0 and not hub_running(self.channel):
             with contextlib.suppress(OSError):
                 self.path.unlink()
+        if self._stats_r >= 0:
+            os.close(self._stats_r)
+            self._stats_r = -1
         return proc.returncode
 
     def _kill(self) -> None:
