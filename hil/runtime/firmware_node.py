@@ -78,6 +78,7 @@ class FirmwareNode:
         self.lateness = array("q")
         self.compute_lower = array("q")
         self.compute_upper = array("q")
+        self.upper_ran = False  # the upper loop has had a sample (the lower loop needs its reference)
         self.computed_k = array("q")  # ticks whose update ran (a real-time tick may miss its feedback)
         self.missed_feedback = 0
         # TPDOs owed by the plant, per frame: one of each per SYNC sent. After a feedback timeout the
@@ -368,6 +369,7 @@ class FirmwareNode:
     def _step(self, k: int, t: int) -> list[int]:
         cmd, timing = self.core.step(k, t, self.fb.pos, self.fb.vel)
         if timing.upper_ns is not None:
+            self.upper_ran = True
             self.compute_upper.append(timing.upper_ns)
         self.compute_lower.append(timing.lower_ns)
         self.computed_k.append(k)
@@ -478,7 +480,9 @@ class FirmwareNode:
             self.sync_tx.append(time.monotonic_ns())
             self.bus.send(lay.encode_sync(s.sync_counter(k)))
             self._owe()
-            if not self._collect(timeout):
+            if not self._collect(timeout) or (k % self.core.ratio and not self.upper_ran):
+                # (a lower-loop tick before any upper-loop sample, e.g. tick 0's feedback missed: the lower
+                # loop has no reference yet, so this tick's feedback is as good as missed)
                 self.missed_feedback += 1
                 continue
             cmd = self._step(k, t)

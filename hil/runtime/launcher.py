@@ -382,7 +382,9 @@ class Supervisor:
         hub = HubProcess(self.channel, wire_accurate=wire)
         hub.start()
         if self.mode == "realtime" and fifo and hub.pid:
-            _fifo(hub.pid, max(1, fifo - FIFO_HUB_BELOW), "bus hub")
+            # the wire-accurate hub is the bus: it must run when a frame ends on the wire, even while both
+            # nodes poll (2 CPUs), so it runs above them (it sleeps between ends of frame, spins for microseconds)
+            _fifo(hub.pid, fifo + 1 if wire else max(1, fifo - FIFO_HUB_BELOW), "bus hub")
         return hub
 
     def _start_recorder(self, fifo):

@@ -112,6 +112,8 @@ class Hub:
         self.channel = check_channel(channel)
         #: the wire-accurate local bus (a `wiresched.WireScheduler`): frames leave at their modelled end of frame
         self.wire = wire_model
+        self.report_fd: int | None = None  # readable: call on_report (a signal handler wrote a byte)
+        self.on_report = lambda: None
         self.verbose = verbose
         self.path = socket_path(channel, create_dir=True)
         self.seq = 0
@@ -192,6 +194,8 @@ class Hub:
         poller.register(srv_fd, select.POLLIN)
         if stop_fd is not None:
             poller.register(stop_fd, select.POLLIN)
+        if self.report_fd is not None:
+            poller.register(self.report_fd, select.POLLIN)
         nodes = self.nodes
         timeout = None
         while True:
@@ -202,6 +206,9 @@ class Hub:
                     return
                 if fd == srv_fd:
                     self._accept()
+                elif fd == self.report_fd:
+                    os.read(fd, 64)
+                    self.on_report()  # between two frames' deliveries: the statistics of whole frames
                 elif fd in self.pending:
                     self._hello(fd)
                 elif (node := nodes.get(fd)) is not None:
@@ -217,17 +224,30 @@ class Hub:
         before the next one (select: microsecond timeouts, woken by any input) and return the poll timeout:
         0 (spin to the instant) while a frame is on the wire, None (block) when nothing is queued."""
         sched, clock = self.wire, self.wire.clock
-        for pkt, src, t_eof in sched.due():
-            self._fanout(src, pkt)
-            sched.delivered_at(t_eof, clock())
+        self._wire_deliver()
         nxt = sched.next_ns()
         if nxt is None:
             return None
         left = nxt - clock()
         if left > sched.spin_ns:
             fds = [srv_fd, *self.nodes, *self.pending] + ([stop_fd] if stop_fd is not None else [])
-            select.select(fds, [], [], (left - sched.spin_ns) * 1e-9)
+            target = nxt - sched.spin_ns
+            if not select.select(fds, [], [], (left - sched.spin_ns) * 1e-9)[0]:
+                sched.overslept(clock() - target)  # the spin window follows the host's wake-up delays
+            return 0  # input (read it: it may win the next arbitration) or the spin window
+        # the frame ending at nxt is on the wire until then: nothing else can start before it ends, so the
+        # model can be run to nxt now (a frame read meanwhile joins the arbitration after it, as on a bus)
+        ready = sched.due(nxt)
+        while clock() < nxt:
+            pass  # the last few microseconds
+        self._wire_deliver(ready)
         return 0
+
+    def _wire_deliver(self, ready=None) -> None:
+        sched, clock = self.wire, self.wire.clock
+        for pkt, src, t_eof in sched.due() if ready is None else ready:
+            self._fanout(src, pkt)
+            sched.delivered_at(t_eof, clock())
 
     def _accept(self) -> None:
         while True:
@@ -421,11 +441,21 @@ def run_hub(channel: str, ready_fd: int | None = None, *, stop_fd: int | None = 
             with contextlib.suppress(OSError):
                 os.write(stats_fd, (json.dumps(model.stats()) + "\n").encode())
 
+    wake = None
     if main_thread:
         for sig in (signal.SIGTERM, signal.SIGINT):
             old[sig] = signal.signal(sig, _raise_stop)
         if model is not None:
-            old[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, report)
+            # SIGUSR1 -> a byte on a pipe -> the loop reports between deliveries (never in the middle of one)
+            wake = os.pipe()
+            os.set_blocking(wake[1], False)
+            hub.report_fd, hub.on_report = wake[0], report
+
+            def on_usr1(*_args) -> None:
+                with contextlib.suppress(OSError):
+                    os.write(wake[1], b"!")
+
+            old[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, on_usr1)
     try:
         hub.open()
         if ready_fd is not None:
@@ -445,6 +475,8 @@ def run_hub(channel: str, ready_fd: int | None = None, *, stop_fd: int | None = 
         if model is not None:
             hub.log(f"wire-accurate bus: {json.dumps(model.stats())}")
             report()
+        for fd in wake or ():
+            os.close(fd)
         if main_thread:
             for sig, handler in old.items():
                 signal.signal(sig, handler)

@@ -38,9 +38,11 @@ from ...errors import HilError
 from ...timing.canbus import CanBusModel, frame_times_ns
 from . import wire
 
-#: the hub sleeps until this long before a frame's end of frame, then spins (select() wakes up to
-#: ~50 us late for a SCHED_OTHER process: the timer slack)
-SPIN_NS = 80_000
+#: the hub sleeps until `spin_ns` before a frame's end of frame, then spins; spin_ns starts here and follows
+#: twice the mean wake-up delay of the hub's sleeps (select() wakes ~20 us late for a SCHED_FIFO hub on the
+#: loaded development VM, ~70 us for SCHED_OTHER: the 50 us timer slack), within [SPIN_MIN_NS, SPIN_MAX_NS]
+SPIN_NS = 50_000
+SPIN_MIN_NS, SPIN_MAX_NS = 10_000, 500_000
 _STATS_CAP = 1 << 22  # per-frame samples kept for the percentiles (8 bytes each; a 1 Mbit/s bus: ~8000 frames/s)
 
 
@@ -85,6 +87,7 @@ class WireScheduler:
         self.model = _OnlineBus(bitrate, data_bitrate, queue=queue)
         self.clock = clock
         self.spin_ns = SPIN_NS
+        self._wake_mean = SPIN_NS / 2
         self._payload: dict[int, tuple[bytes, Any, int]] = {}  # id(model's snapshot) -> (pkt, src, submit_ns)
         self.first_ns: int | None = None
         self.last_end_ns = 0
@@ -108,10 +111,11 @@ class WireScheduler:
         """Queue a FRAME packet from node `src` at t_ns (default: now). False if the model cannot carry it
         (an error frame, a malformed frame): the caller delivers it at once."""
         t = self.clock() if t_ns is None else t_ns
-        t = max(t, self.model.now_ns)  # the clock is monotonic; a virtual one may repeat an instant
         try:
             msg = message_of(pkt)
-            fb = self.model.submit(t, src, msg)
+            # the model may already be run a little ahead (to the end of the frame on the wire, which nothing
+            # can preempt): a frame read meanwhile is queued there, the same arbitration as on a bus
+            fb = self.model.submit(max(t, self.model.now_ns), src, msg)
         except (HilError, ValueError, TypeError, wire.WireError):
             self.unmodelled += 1
             return False
@@ -161,6 +165,11 @@ class WireScheduler:
                 q = self._per_id[ident] = array("q")
             q.append(t_sof - t_submit)
 
+    def overslept(self, late_ns: int) -> None:
+        """A sleep of the hub ended late_ns after its target: adapt the spin window (2 x the running mean)."""
+        self._wake_mean += (max(0, late_ns) - self._wake_mean) / 32
+        self.spin_ns = int(min(SPIN_MAX_NS, max(SPIN_MIN_NS, 2 * self._wake_mean)))
+
     def delivered_at(self, t_eof: int, t_hub: int) -> None:
         """The hub handed a frame with modelled end of frame t_eof to its receivers at t_hub."""
         if len(self._late_ns) < _STATS_CAP:
@@ -175,12 +184,14 @@ class WireScheduler:
         return {
             **self.describe(),
             "frames": self.frames,
+            "busy_ns": self.busy_ns,
             "bus_load_percent": 100.0 * self.busy_ns / span if span > 0 else None,
             "queueing_delay_us": _pct(self._queue_ns),
             "submit_to_end_of_frame_us": _pct(self._wire_ns),
             "hub_delivery_late_us": _pct(self._late_ns),
             "queueing_delay_us_per_id": {f"0x{i:03X}": _pct(v) for i, v in sorted(self._per_id.items())},
             "max_backlog_frames": self.max_backlog,
+            "spin_window_us": self.spin_ns / 1e3,
             "queued_at_end": len(self._payload),
             "arbitration_ties": self.model.ties,
             "unmodelled_frames": self.unmodelled,
