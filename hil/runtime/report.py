@@ -111,6 +111,13 @@ def timing_text(summary: dict) -> str:
     if b:
         lines.append(f"  bus: {b.get('headline')}")
         lines.append("  frames per id: " + ", ".join(f"{k}:{v}" for k, v in b.get("frames_per_id", {}).items()))
+        w = b.get("wire_accurate")
+        if w:  # the wire-accurate local bus (hil.transports.localbus.wiresched)
+            q, late = w["queueing_delay_us"], w["hub_delivery_late_us"]
+            load = w.get("bus_load_percent_peak_100ms")
+            lines.append(f"  wire-accurate bus: {w['frames']} frames, load {_f(load)} % (busiest 100 ms), queueing delay "
+                         f"p50/p99/max {_f(q.get('p50'))}/{_f(q.get('p99'))}/{_f(q.get('max'))} us, hub delivery late "
+                         f"p50/p99 {_f(late.get('p50'))}/{_f(late.get('p99'))} us")  # fmt: skip
         for node, counts in (b.get("ignored_frames") or {}).items():
             if counts:
                 lines.append(f"  frames ignored by the {node}: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))

@@ -219,3 +219,18 @@ def test_hub_total_order_with_several_senders(bus_dir):
         finally:
             for b in senders + rx:
                 b.shutdown()
+
+
+def test_peak_load_window():
+    clock = Clock()
+    s = WireScheduler(1_000_000, clock=clock)
+    frames = [packet(0x181, bytes([i]) * 8) for i in range(20)]
+    for p in frames:
+        s.submit("A", p)  # back to back from t = 0: the bus is busy for the whole burst
+    while (t := s.next_ns()) is not None:
+        clock.t = t
+        s.due()
+    busy = sum(frame_times_ns(message_of(p), 1_000_000)[1] for p in frames)
+    st_ = s.stats()
+    assert st_["busy_ns"] == busy and st_["bus_load_percent"] == pytest.approx(100.0)
+    assert st_["bus_load_percent_peak_100ms"] == pytest.approx(100.0 * busy / 100_000_000)

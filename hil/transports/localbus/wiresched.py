@@ -43,6 +43,7 @@ from . import wire
 #: loaded development VM, ~70 us for SCHED_OTHER: the 50 us timer slack), within [SPIN_MIN_NS, SPIN_MAX_NS]
 SPIN_NS = 50_000
 SPIN_MIN_NS, SPIN_MAX_NS = 10_000, 500_000
+LOAD_WINDOW_NS = 100_000_000  # the peak load is taken over windows this long (the whole-life load includes bring-up)
 _STATS_CAP = 1 << 22  # per-frame samples kept for the percentiles (8 bytes each; a 1 Mbit/s bus: ~8000 frames/s)
 
 
@@ -95,6 +96,7 @@ class WireScheduler:
         self.frames = 0
         self.unmodelled = 0
         self.max_backlog = 0  # frames queued and not yet started, at most
+        self._window: dict[int, int] = {}  # busy ns per LOAD_WINDOW_NS of the clock (by start of frame)
         self._total: dict[int, int] = {}  # id(model's snapshot) -> SOF .. end of IFS
         self._durations: dict[tuple[int, int], int] = {}  # (nominal bits, data-phase bits) -> SOF .. end of IFS
         self._queue_ns = array("q")  # per frame: submit -> SOF (waiting for the bus: queueing delay)
@@ -150,6 +152,8 @@ class WireScheduler:
             self.frames += 1
             total = self._total.pop(id(d.msg))
             self.busy_ns += total
+            b = d.start_ns // LOAD_WINDOW_NS
+            self._window[b] = self._window.get(b, 0) + total
             self.last_end_ns = max(self.last_end_ns, d.start_ns + total)
             self._record(d.msg.arbitration_id, t_submit, d.start_ns, d.delivery_ns)
         if out:
@@ -186,6 +190,7 @@ class WireScheduler:
             "frames": self.frames,
             "busy_ns": self.busy_ns,
             "bus_load_percent": 100.0 * self.busy_ns / span if span > 0 else None,
+            "bus_load_percent_peak_100ms": 100.0 * max(self._window.values()) / LOAD_WINDOW_NS if self._window else None,
             "queueing_delay_us": _pct(self._queue_ns),
             "submit_to_end_of_frame_us": _pct(self._wire_ns),
             "hub_delivery_late_us": _pct(self._late_ns),
