@@ -30,3 +30,47 @@ def test_late_feedback_of_a_timed_out_sync_is_discarded(tmp_path):
     finally:
         fw_bus.shutdown()
         plant_bus.shutdown()
+
+
+def test_lower_loop_ticks_wait_for_the_first_upper_loop_sample(tmp_path):
+    """Real time, case (ii) (upper loop every 16th tick): the answer to the first SYNC comes after its
+    timeout (as on a saturated wire-accurate bus), the later lower-loop ticks' answers in time. The lower loop has no reference
+    before the upper loop's first sample, so those ticks count as missed feedback (they used to raise
+    RuntimeError in the controller and kill the firmware); the first computed tick is an upper-loop tick."""
+    import threading
+
+    cfg = config.load("ch6_case_ii").with_overrides({"duration_s": 0.05})
+    fw_bus = can.Bus(interface="virtual", channel="fwnode-upper")
+    plant_bus = can.Bus(interface="virtual", channel="fwnode-upper")
+    lay = common.layout_of(cfg)
+    done = threading.Event()
+
+    def plant() -> None:
+        syncs = 0
+        while not done.is_set():
+            m = plant_bus.recv(0.05)
+            if m is None or m.arbitration_id != 0x080:
+                continue
+            syncs += 1
+            if syncs == 1:
+                continue  # the answer to the first SYNC is late: it comes with the second one's
+            for _ in range(2 if syncs == 2 else 1):
+                for f in lay.encode_feedback([0] * cfg.n, [0] * cfg.n):
+                    plant_bus.send(f)
+
+    t = threading.Thread(target=plant, daemon=True)
+    t.start()
+    try:
+        node = FirmwareNode(cfg, fw_bus, "realtime", tmp_path)
+        ratio = node.core.ratio
+        assert ratio > 1
+        node.run_realtime(cfg.run.spin_ns, cfg.run.feedback_timeout_fraction)  # no RuntimeError
+        computed = list(node.computed_k)
+        assert 0 not in computed and node.missed_feedback >= 1
+        if computed:
+            assert computed[0] % ratio == 0  # the upper loop's first sample comes first
+    finally:
+        done.set()
+        t.join(timeout=5)
+        fw_bus.shutdown()
+        plant_bus.shutdown()
