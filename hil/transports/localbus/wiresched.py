@@ -44,7 +44,10 @@ from . import wire
 SPIN_NS = 50_000
 SPIN_MIN_NS, SPIN_MAX_NS = 10_000, 500_000
 LOAD_WINDOW_NS = 100_000_000  # the peak load is taken over windows this long (the whole-life load includes bring-up)
-_STATS_CAP = 1 << 22  # per-frame samples kept for the percentiles (8 bytes each; a 1 Mbit/s bus: ~8000 frames/s)
+#: per-frame samples kept for the percentiles (8 bytes each, four series: 32 MiB at most); a 1 Mbit/s bus
+#: carries ~8000 frames/s, so a run longer than ~2 min has percentiles of its first 2^20 frames
+#: (`stats()["sampled_frames"]`); the frame count, the load and the backlog cover every frame
+_STATS_CAP = 1 << 20
 
 
 class _OnlineBus(CanBusModel):
@@ -95,7 +98,7 @@ class WireScheduler:
         self.busy_ns = 0  # SOF .. end of IFS of every frame delivered
         self.frames = 0
         self.unmodelled = 0
-        self.max_backlog = 0  # frames queued and not yet started, at most
+        self.max_backlog = 0  # frames submitted and not yet delivered, at most
         self._window: dict[int, int] = {}  # busy ns per LOAD_WINDOW_NS of the clock (by start of frame)
         self._total: dict[int, int] = {}  # id(model's snapshot) -> SOF .. end of IFS
         self._durations: dict[tuple[int, int], int] = {}  # (nominal bits, data-phase bits) -> SOF .. end of IFS
@@ -188,6 +191,7 @@ class WireScheduler:
         return {
             **self.describe(),
             "frames": self.frames,
+            "sampled_frames": len(self._queue_ns),
             "busy_ns": self.busy_ns,
             "bus_load_percent": 100.0 * self.busy_ns / span if span > 0 else None,
             "bus_load_percent_peak_100ms": 100.0 * max(self._window.values()) / LOAD_WINDOW_NS if self._window else None,
