@@ -1,7 +1,8 @@
 """`hil twin RUN_DIR_OR_TRACE`: the timing twin of a real-time run, rerun in virtual time.
 
-A real-time run's trace records, per lower-loop tick (/timing/plant, from `report.timing_rows`, written
-by the launcher at the end; in older traces /timing/firmware):
+A real-time run's trace records, per lower-loop tick (/timing/firmware, streamed by the firmware, and
+/plant/instants, written by the launcher at the end from `report.timing_rows`; older traces have both in
+/timing/firmware):
 the SYNC's wake-up lateness, whether the feedback set arrived in time (`missed_feedback`), and the
 plant's own instants: the plant time it sampled that SYNC at (`sample_ns`: the frame's kernel arrival
 time, which the real-time plant integrates to) and the plant time the tick's torque took effect
@@ -45,7 +46,7 @@ from .nodes import GroundTruth
 from .results import FirmwareLog, PlantLog, finalize, summary_of, timeseries, write_outputs
 
 TIMING_TOPIC = "/timing/firmware"
-PLANT_TIMING_TOPIC = "/timing/plant"
+PLANT_INSTANTS = "/plant/instants"
 
 
 @dataclasses.dataclass
@@ -71,7 +72,7 @@ def load_recorded(src: str | Path) -> Recorded:
     from .recording.reader import read_trace
 
     path = _trace_path(src)
-    tr = read_trace(path, topics={TIMING_TOPIC, PLANT_TIMING_TOPIC, "/run/summary"})
+    tr = read_trace(path, topics={TIMING_TOPIC, PLANT_INSTANTS, "/run/summary"})
     att = tr.attachments.get("config.resolved.yaml")
     if att is None:
         raise HilError(f"{path}: the trace has no config.resolved.yaml attachment")
@@ -80,12 +81,15 @@ def load_recorded(src: str | Path) -> Recorded:
     if mode != "realtime":
         raise HilError(f"{path}: a {mode or 'unknown'} run; hil twin reruns real-time runs (a virtual-time run is "
                        f"its own twin)")  # fmt: skip
-    # a bus run's nodes stream /timing/firmware live without the plant's instants; the launcher adds the
-    # complete rows (with them) as /timing/plant at the end. Older traces have them in /timing/firmware.
-    rows = [p for _t, p in tr.topic(PLANT_TIMING_TOPIC)] or [p for _t, p in tr.topic(TIMING_TOPIC)]
+    # a bus run's nodes stream /timing/firmware live without the plant's instants; the launcher adds them per
+    # tick as /plant/instants at the end (older traces have them in /timing/firmware's rows)
+    rows = [dict(p) for _t, p in tr.topic(TIMING_TOPIC)]
+    instants = {int(p["k"]): p for _t, p in tr.topic(PLANT_INSTANTS)}
+    for r in rows:
+        r.update(instants.get(int(r["k"]), {}))
     if not rows or not any("sample_ns" in r for r in rows):
-        raise HilError(f"{path}: neither {PLANT_TIMING_TOPIC} nor {TIMING_TOPIC} has plant instants (sample_ns / "
-                       f"applied_ns): record the run with this version's `hil run --mode realtime`")  # fmt: skip
+        raise HilError(f"{path}: no plant instants (sample_ns / applied_ns) in {PLANT_INSTANTS} or {TIMING_TOPIC}: "
+                       f"record the run with this version's `hil run --mode realtime`")  # fmt: skip
     summary = tr.summary()
     if summary is None:
         raise HilError(f"{path}: the trace has no run summary")

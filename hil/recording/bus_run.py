@@ -64,18 +64,21 @@ class BusRunRecording:
         return cls(proc, cfg, work, t0, out)
 
     def finish(self, ts: dict[str, Any], summary: dict[str, Any], *, timing: Iterable[dict[str, Any]] | None = None,
-               timing_loop: str = "firmware", origin_monotonic_ns: int | None = None, truth_decimation: int = 1,
+               origin_monotonic_ns: int | None = None, truth_decimation: int = 1,
                events: Iterable[dict[str, Any]] = (), live: bool = False,
-               also: Iterable[str] = ()) -> Path:  # fmt: skip
+               also: Iterable[str] = (), messages: Iterable[tuple[str, int, dict[str, Any]]] = ()) -> Path:  # fmt: skip
         """Send the run's channels, attachments and events, then finalize the trace; returns its path.
         `live`: the nodes streamed /plant/truth, /firmware/internals and /timing/firmware while the run
-        went (`hil.recording.live`): only the summary, attachments and events are sent here."""
+        went (`hil.recording.live`): only the summary, attachments and events are sent here. `messages`:
+        (topic, log_time, payload) sent as they are (e.g. /plant/instants)."""
         offset = 0 if origin_monotonic_ns is None else int(origin_monotonic_ns) - self.t0_ns
         try:
             with SideChannel(self.side_path, "launcher", blocking=True) as side:
-                send_run_channels(side, self.cfg, ts, summary, timing=timing, timing_loop=timing_loop, time_offset_ns=offset,
+                send_run_channels(side, self.cfg, ts, summary, timing=timing, time_offset_ns=offset,
                                   truth_decimation=truth_decimation,
                                   topics={sc.SUMMARY, *also} if live else None)  # fmt: skip
+                for topic, t, payload in messages:
+                    side.send(topic, int(t) + offset, payload)
                 end = _end_ns(self.cfg, summary) + offset
                 for e in events:
                     e = dict(e)

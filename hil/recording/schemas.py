@@ -24,6 +24,10 @@ Topics
 /plant/truth            hil.plant.Truth: theta, dtheta, the torque actually applied (+ reference, errors)
 /firmware/internals     hil.firmware.Internals: controller internals at each lower-loop sample
 /timing/<loop>          hil.timing.Cycle: per-cycle scheduling telemetry of one loop (firmware, plant...)
+/plant/instants         real-time bus runs: per executed tick k, the plant time it sampled that SYNC at and the
+                        time the tick's torque took effect, with their numbers in the plant's events
+                        (sample_ns, sample_seq, applied_ns, applied_seq) and the SYNC -> actuation latency
+                        (latency_ns): written by the launcher at the end (what `hil twin` replays)
 /run/summary            hil.run.Summary: the run's summary metrics (one message, at the end)
 /run/event              hil.run.Event: notes, faults, warnings (free text + fields)
 """
@@ -46,6 +50,7 @@ DECODED_PREFIX = "/can/decoded/"
 TRUTH = "/plant/truth"
 INTERNALS = "/firmware/internals"
 TIMING_PREFIX = "/timing/"
+PLANT_INSTANTS = "/plant/instants"
 SUMMARY = "/run/summary"
 EVENT = "/run/event"
 

@@ -506,15 +506,11 @@ class Supervisor:
                         from ..recording import schemas as sc
 
                         # ... except the modelled instants of a lockstep run with timing models (known at the end)
-                        # and, in real time, the plant's instants per tick (/timing/plant: what `hil twin` replays;
+                        # and, in real time, the plant's instants per tick (/plant/instants: what `hil twin` replays;
                         # only the launcher has both logs to match the plant's samples to the firmware's ticks)
-                        also, rows, loop = set(), None, "firmware"
-                        if self.mode == "lockstep" and F.timing_model:
-                            also = {sc.timing_topic("firmware")}
-                        elif self.mode == "realtime":
-                            also, rows, loop = {sc.timing_topic("plant")}, report.timing_rows(cfg, P, F), "plant"
-                        self.rec.finish(ts, summary, events=events, live=True, also=also, timing=rows,
-                                        timing_loop=loop)  # fmt: skip
+                        also = {sc.timing_topic("firmware")} if self.mode == "lockstep" and F.timing_model else set()
+                        instants = report.plant_instant_messages(cfg, P, F) if self.mode == "realtime" else []
+                        self.rec.finish(ts, summary, events=events, live=True, also=also, messages=instants)
                     else:
                         self.rec.finish_events(events)
                 except (OSError, HilError) as e:

@@ -55,6 +55,17 @@ def timing_rows(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> list[dict[str, A
     return rows
 
 
+_INSTANT_KEYS = ("k", "sample_ns", "sample_seq", "applied_ns", "applied_seq", "latency_ns")
+
+
+def plant_instant_messages(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> list[tuple[str, int, dict[str, Any]]]:
+    """(/plant/instants, log time, payload) per executed tick whose plant instants are known (`timing_rows`)."""
+    from ..recording.schemas import PLANT_INSTANTS
+
+    return [(PLANT_INSTANTS, r["t_ns"], {key: r[key] for key in _INSTANT_KEYS if key in r})
+            for r in timing_rows(cfg, P, F) if "sample_ns" in r]
+
+
 def plant_instants_by_tick(P: PlantLog, F: FirmwareLog) -> tuple[dict[int, tuple[int, int]], dict[int, tuple[int, int]]]:
     """tick k -> (plant time, event number) of its sample and of its torque application.
 

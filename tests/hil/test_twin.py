@@ -86,12 +86,12 @@ def _bus(bus_dir):
 @pytest.mark.parametrize("name, duration", [("ch5_fig5_4", 0.4), ("ch6_case_ii", 0.3)])
 def test_twin_of_a_fresh_real_time_run(name, duration, tmp_path, _bus):
     """A run recorded now by `hil run --mode realtime` (the nodes stream /timing/firmware live, without the
-    plant's instants; the launcher adds /timing/plant): the twin replays it bit for bit. ch5_fig5_4 runs the
+    plant's instants; the launcher adds /plant/instants): the twin replays it bit for bit. ch5_fig5_4 runs the
     cia402 layout with the emulated CiA 402 drives, ch6_case_ii the fd layout (the plain PDO path)."""
     import yaml
 
     from hil.runtime import launcher
-    from hil.twin import PLANT_TIMING_TOPIC
+    from hil.twin import PLANT_INSTANTS
 
     doc = yaml.safe_load((Path(__file__).resolve().parents[2] / "hil" / "examples" / f"{name}.yaml").read_text())
     doc["duration_s"] = duration
@@ -104,7 +104,8 @@ def test_twin_of_a_fresh_real_time_run(name, duration, tmp_path, _bus):
     assert all("sample_ns" in r for r in rec.rows)  # every executed tick has the plant's sample instant
     from hil.recording.reader import read_trace
 
-    assert read_trace(tmp_path / "run" / "trace.mcap", topics={PLANT_TIMING_TOPIC}).topic(PLANT_TIMING_TOPIC)
+    tr = read_trace(tmp_path / "run" / "trace.mcap", topics={PLANT_INSTANTS, "/timing/firmware"})
+    assert len(tr.topic(PLANT_INSTANTS)) == len(tr.topic("/timing/firmware")) == len(rec.rows)
     s, _ = twin(tmp_path / "run", None)
     t = s["twin"]
     assert t["events_unmatched"] == 0 and t["limits"]["ticks_without_plant_instants"] == 0
