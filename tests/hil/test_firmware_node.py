@@ -65,7 +65,7 @@ def test_lower_loop_ticks_wait_for_the_first_upper_loop_sample(tmp_path):
         ratio = node.core.ratio
         assert ratio > 1
         node.run_realtime(cfg.run.spin_ns, cfg.run.feedback_timeout_fraction)  # no RuntimeError
-        computed = list(node.computed_k)
+        computed = node.log().computed_k.tolist()  # the whole log (the node spools its arrays as it runs)
         assert 0 not in computed and node.missed_feedback >= 1
         if computed:
             assert computed[0] % ratio == 0  # the upper loop's first sample comes first
