@@ -184,6 +184,9 @@ SCHEMA = F(
                 "recorder_rx_queue": F("int", default=None, nullable=True, minimum=1,
                                        doc="local bus: frames the hub holds for the recorder before it drops "
                                            "(counted) for it; default RECORDER_RX_QUEUE (2**17, ~11 MiB)"),
+                "wire_accurate": F("bool", default=False,
+                                   doc="real time on the local bus: the hub delivers each frame at its modelled end of "
+                                       "frame (CAN wire model at bitrate / data_bitrate, arbitration by id)"),
             },
         ),
         "faults": F(
@@ -327,6 +330,7 @@ class BusSection:
     actuation: str  # on_receipt | next_sync
     options: dict[str, Any]
     recorder_rx_queue: int | None = None  # None: hil.transports.localbus.RECORDER_RX_QUEUE
+    wire_accurate: bool = False  # real time, local bus: the hub runs the CAN wire model (hil.transports.localbus.wiresched)
 
     @property
     def fd(self) -> bool:
@@ -613,7 +617,7 @@ def from_mapping(doc: Any, path: str = "<config>", *, base_dir: str | Path | Non
                           f"(duration_s is {raw['duration_s']} s)")  # fmt: skip
     b = raw["bus"]
     bus = BusSection(b["transport"], b["channel"], b["bitrate"], b["data_bitrate"], b["layout"], b["actuation"], dict(b["options"]),
-                     b["recorder_rx_queue"])
+                     b["recorder_rx_queue"], b["wire_accurate"])
     r = raw["run"]
     run = RunSection(r["mode"], r["trace"], r["fifo_priority"], tuple(r["cpus"]) if r["cpus"] is not None else None,
                      round(r["spin_us"] * 1000), r["feedback_timeout_fraction"], r["handshake_timeout_s"],

@@ -381,10 +381,15 @@ class Supervisor:
 
         if not self.private and hub_running(self.channel):
             return contextlib.nullcontext()  # joining a hub somebody started (`hil bus`): not ours to stop
-        hub = HubProcess(self.channel)
+        wire = None  # the wire-accurate local bus: real time only (virtual time has timing.wire)
+        if self.cfg.bus.wire_accurate and self.mode == "realtime":
+            wire = {"bitrate": self.cfg.bus.bitrate, "data_bitrate": self.cfg.bus.data_bitrate}
+        hub = HubProcess(self.channel, wire_accurate=wire)
         hub.start()
         if self.mode == "realtime" and fifo and hub.pid:
-            _fifo(hub.pid, max(1, fifo - FIFO_HUB_BELOW), "bus hub")
+            # the wire-accurate hub is the bus: it must run when a frame ends on the wire, even while both
+            # nodes poll (2 CPUs), so it runs above them (it sleeps between ends of frame, spins for microseconds)
+            _fifo(hub.pid, fifo + 1 if wire else max(1, fifo - FIFO_HUB_BELOW), "bus hub")
         return hub
 
     def _start_recorder(self, fifo):
@@ -512,7 +517,11 @@ class Supervisor:
                 extra["failure"] = failure
             if interrupted is not None:
                 extra.update(interrupted_by=signal.Signals(interrupted.signum).name, exit_status=interrupted.exit_status)
-            summary, ts = collect(cfg, self.design, out, self.mode, self.transport, self.channel, self.load,
+            load = self.load
+            stats = self.hub.wire_stats() if hasattr(self.hub, "wire_stats") else None
+            if stats is not None:  # the wire-accurate bus: its load and queueing delays (hub statistics)
+                load = {**load, "wire_accurate": stats}
+            summary, ts = collect(cfg, self.design, out, self.mode, self.transport, self.channel, load,
                                   self.counter.drain().per_id() if self.counter else {}, P, F,
                                   stopped=interrupted is not None or failure is not None, run_extra=extra,
                                   listener_drops=self._listener_drops())  # fmt: skip
@@ -528,8 +537,11 @@ class Supervisor:
                         from ..recording import schemas as sc
 
                         # ... except the modelled instants of a lockstep run with timing models (known at the end)
+                        # and, in real time, the plant's instants per tick (/plant/instants: what `hil twin` replays;
+                        # only the launcher has both logs to match the plant's samples to the firmware's ticks)
                         also = {sc.timing_topic("firmware")} if self.mode == "lockstep" and F.timing_model else set()
-                        self.rec.finish(ts, summary, events=events, live=True, also=also)
+                        instants = report.plant_instant_messages(cfg, P, F) if self.mode == "realtime" else []
+                        self.rec.finish(ts, summary, events=events, live=True, also=also, messages=instants)
                     else:
                         self.rec.finish_events(events)
                 except (OSError, HilError) as e:

@@ -55,6 +55,17 @@ def timing_rows(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> list[dict[str, A
     return rows
 
 
+_INSTANT_KEYS = ("k", "sample_ns", "sample_seq", "applied_ns", "applied_seq", "latency_ns")
+
+
+def plant_instant_messages(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> list[tuple[str, int, dict[str, Any]]]:
+    """(/plant/instants, log time, payload) per executed tick whose plant instants are known (`timing_rows`)."""
+    from ..recording.schemas import PLANT_INSTANTS
+
+    return [(PLANT_INSTANTS, r["t_ns"], {key: r[key] for key in _INSTANT_KEYS if key in r})
+            for r in timing_rows(cfg, P, F) if "sample_ns" in r]
+
+
 def plant_instants_by_tick(P: PlantLog, F: FirmwareLog) -> tuple[dict[int, tuple[int, int]], dict[int, tuple[int, int]]]:
     """tick k -> (plant time, event number) of its sample and of its torque application.
 
@@ -111,6 +122,13 @@ def timing_text(summary: dict) -> str:
     if b:
         lines.append(f"  bus: {b.get('headline')}")
         lines.append("  frames per id: " + ", ".join(f"{k}:{v}" for k, v in b.get("frames_per_id", {}).items()))
+        w = b.get("wire_accurate")
+        if w:  # the wire-accurate local bus (hil.transports.localbus.wiresched)
+            q, late = w["queueing_delay_us"], w["hub_delivery_late_us"]
+            load = w.get("bus_load_percent_peak_100ms")
+            lines.append(f"  wire-accurate bus: {w['frames']} frames, load {_f(load)} % (busiest 100 ms), queueing delay "
+                         f"p50/p99/max {_f(q.get('p50'))}/{_f(q.get('p99'))}/{_f(q.get('max'))} us, hub delivery late "
+                         f"p50/p99 {_f(late.get('p50'))}/{_f(late.get('p99'))} us")  # fmt: skip
         for node, counts in (b.get("ignored_frames") or {}).items():
             if counts:
                 lines.append(f"  frames ignored by the {node}: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
