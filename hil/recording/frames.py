@@ -14,6 +14,7 @@ import can
 
 from ..protocol import CodecError, Layout, Record, Scaling
 from . import schemas as sc
+from .writer import encode_json
 
 
 def split_ns(t_ns: int) -> dict[str, int]:
@@ -88,6 +89,10 @@ def decoded_payload(rec: Record, scaling: Scaling | None) -> dict[str, Any]:
     return {"frame": spec.name, "cob_id": spec.cob_id, "node": spec.node, **values, "raw": dict(rec.values)}
 
 
+DECODED_CACHE = 4096
+_MISSING = object()
+
+
 class FrameRecorder:
     """Writes each frame to /can/frames and, if the layout knows it, its decoded values to /can/decoded/<kind>.
 
@@ -104,6 +109,7 @@ class FrameRecorder:
         self.undecoded = 0
         self._frame_id_json = json.dumps(frame_id)
         self._write_encoded = getattr(writer, "write_encoded", None)
+        self._decoded: dict[tuple, tuple[str, bytes] | None] = {}
 
     def record(self, msg: can.Message, log_time_ns: int, stamp_ns: int | None = None) -> None:
         """Record one frame at `log_time_ns`; `stamp_ns` (default: the message's timestamp) goes to header.stamp."""
@@ -111,9 +117,10 @@ class FrameRecorder:
             stamp_ns = round((msg.timestamp or 0.0) * 1e9)
         w = self.writer
         if self._write_encoded is not None and type(msg.arbitration_id) is int:
-            self._write_encoded(sc.FRAMES, log_time_ns, frame_json(msg, stamp_ns, self._frame_id_json))
-        else:
-            w.write(sc.FRAMES, log_time_ns, frame_payload(msg, stamp_ns, self.frame_id))
+            for topic, data in self.encoded(msg, stamp_ns):
+                self._write_encoded(topic, log_time_ns, data)
+            return
+        w.write(sc.FRAMES, log_time_ns, frame_payload(msg, stamp_ns, self.frame_id))
         self.frames += 1
         if self.layout is None:
             return
@@ -125,3 +132,27 @@ class FrameRecorder:
             self.undecoded += 1
             return
         w.write(sc.DECODED_PREFIX + rec.kind, log_time_ns, decoded_payload(rec, self.scaling))
+
+    def encoded(self, msg: can.Message, stamp_ns: int) -> tuple[tuple[str, bytes], ...]:
+        """The (topic, JSON) messages `record` writes for one frame (an int arbitration id): /can/frames and,
+        if the layout decodes it, /can/decoded/<kind>, whose JSON depends on the frame's id, flags and data
+        only and is kept for the last DECODED_CACHE distinct frames (SYNC counters, repeated commands)."""
+        self.frames += 1
+        frame = (sc.FRAMES, frame_json(msg, stamp_ns, self._frame_id_json))
+        if self.layout is None:
+            return (frame,)
+        key = (msg.arbitration_id, msg.is_extended_id, msg.is_error_frame, msg.is_remote_frame, bytes(msg.data))
+        dec = self._decoded.get(key, _MISSING)
+        if dec is _MISSING:
+            try:
+                rec = self.layout.try_decode(msg)
+            except CodecError:
+                rec = None
+            dec = None if rec is None else (sc.DECODED_PREFIX + rec.kind, encode_json(decoded_payload(rec, self.scaling)))
+            if len(self._decoded) >= DECODED_CACHE:
+                self._decoded.clear()
+            self._decoded[key] = dec
+        if dec is None:
+            self.undecoded += 1
+            return (frame,)
+        return frame, dec

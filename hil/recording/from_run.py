@@ -37,7 +37,7 @@ from . import schemas as sc
 from .frames import FrameRecorder
 from .layouts import bitrates_for_config, protocol_metadata, scaling_for_config
 from .meta import write_run_facts
-from .writer import DEFAULT_CHUNK_SIZE, TraceWriter, _finite
+from .writer import DEFAULT_CHUNK_SIZE, TraceWriter, _finite, encode_json
 
 FRAME_ID = "virtual"
 
@@ -243,11 +243,17 @@ def write_simulation_trace(path: str | Path, cfg, ts: dict[str, np.ndarray], sum
             channel_events(cfg, ts, summary, truth_decimation=truth_decimation),
             key=key,
         )
-        for t, _order, topic, obj in events:
-            if topic is None:
-                frames.record(obj, t, t)
-            else:
-                w.write(topic, t, obj)
+        encoded = frames.encoded
+
+        def messages():
+            for t, _order, topic, obj in events:
+                if topic is None:
+                    for frame_topic, data in encoded(obj, t):
+                        yield frame_topic, t, data
+                else:
+                    yield topic, t, encode_json(obj)
+
+        w.write_many(messages())
         w.attach("summary.json", "application/json", json.dumps(summary, indent=2, default=str), _end_ns(cfg, summary))
         return dict(w.counts)
 

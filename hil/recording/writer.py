@@ -199,6 +199,81 @@ class _ChunkAppender:
         if pos + 31 + len(data) > self._chunk_size:
             self._finalize()
 
+    def add_many(self, items, channels: dict[str, int], register, sequence: dict[int, int],
+                 topic_counts: dict[str, int]) -> None:  # fmt: skip
+        """`add` for each (topic, t, data) of `items` in turn, with the bookkeeping of `TraceWriter.write_encoded`
+        (`channels`: topic -> id, `register(topic)` for a new one, per-channel `sequence`, `topic_counts`): the
+        same bytes, but a chunk's records are joined and written once (before the chunk ends, before a new
+        channel's record, and at the end) and the file's statistics updated once at the end."""
+        cb = self._cb
+        chunk_size = self._chunk_size
+        pack = _MESSAGE_HEADER.pack
+        op = _MESSAGE_OPCODE
+        counts = self._counts
+        n = 0
+        lo = hi = None
+        parts: list[bytes] = []
+        put = parts.append
+        indices = cb.message_indices
+        rw = cb.record_writer
+        pos = rw._buffer.tell()  # noqa: SLF001
+        c_n, c_lo, c_hi = cb.num_messages, cb.message_start_time, cb.message_end_time
+        for topic, t, data in items:
+            cid = channels.get(topic)
+            if cid is None:  # its Channel record goes into the chunk here: write what is pending first
+                rw._buffer.write(b"".join(parts))  # noqa: SLF001
+                parts.clear()
+                cb.num_messages, cb.message_start_time, cb.message_end_time = c_n, c_lo, c_hi
+                cid = register(topic)
+                c_n, c_lo, c_hi = cb.num_messages, cb.message_start_time, cb.message_end_time
+                pos = rw._buffer.tell()  # noqa: SLF001
+            seq = sequence[cid] + 1
+            sequence[cid] = seq
+            topic_counts[topic] += 1
+            t = int(t)
+            if t < 0:
+                t = 0
+            n += 1
+            if lo is None:
+                lo = hi = t
+            elif t < lo:
+                lo = t
+            elif t > hi:
+                hi = t
+            counts[cid] += 1
+            if c_n == 0:
+                c_lo = t
+            elif t < c_lo:
+                c_lo = t
+            if t > c_hi:
+                c_hi = t
+            idx = indices.get(cid)
+            if not idx:
+                idx = indices[cid] = _MessageIndex(channel_id=cid, records=[])
+            idx.records.append((t, pos))
+            c_n += 1
+            size = len(data)
+            put(pack(op, 22 + size, cid, seq, t, t))
+            put(data)
+            pos += 31 + size
+            if pos > chunk_size:
+                rw._buffer.write(b"".join(parts))  # noqa: SLF001
+                parts.clear()
+                cb.num_messages, cb.message_start_time, cb.message_end_time = c_n, c_lo, c_hi
+                self._finalize()
+                c_n, c_lo, c_hi = cb.num_messages, cb.message_start_time, cb.message_end_time
+                pos = rw._buffer.tell()  # noqa: SLF001  (a new buffer)
+        if parts:
+            rw._buffer.write(b"".join(parts))  # noqa: SLF001
+        cb.num_messages, cb.message_start_time, cb.message_end_time = c_n, c_lo, c_hi
+        if n:
+            st = self._stats
+            if st.message_count == 0 or lo < st.message_start_time:
+                st.message_start_time = lo
+            if hi > st.message_end_time:
+                st.message_end_time = hi
+            st.message_count += n
+
 
 class TraceWriter:
     """An MCAP trace being written. `path` is created (parents too) and overwritten."""
@@ -215,12 +290,13 @@ class TraceWriter:
         # zstd (mcap's own dependency): a 6 s run's trace is ~10x smaller than uncompressed
         self._mcap = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._mcap.start(profile="", library=LIBRARY)
-        self._append = None
+        self._append = self._appender = None
         if fast_path:
             try:
-                self._append = _ChunkAppender(self._mcap).add
+                self._appender = _ChunkAppender(self._mcap)
+                self._append = self._appender.add
             except AttributeError:  # another mcap version's internals: the public path
-                self._append = None
+                self._append = self._appender = None
         self._schema_ids: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._sequence: dict[int, int] = {}
@@ -275,6 +351,15 @@ class TraceWriter:
             now = time.monotonic()
             if now - self._last_flush >= self._flush_interval:
                 self.flush()
+
+    def write_many(self, items) -> None:
+        """`write_encoded(topic, log_time_ns, data)` for each (topic, log_time_ns, data) of `items`, in order
+        (the same file), with the per-message work of a long run's trace batched."""
+        if self._append is None or self._flush_interval is not None:
+            for topic, t, data in items:
+                self.write_encoded(topic, t, data)
+            return
+        self._appender.add_many(items, self._channels, self.channel, self._sequence, self.counts)
 
     def metadata(self, name: str, values: dict[str, Any]) -> None:
         """An MCAP metadata record; non-string values are stored as JSON text."""

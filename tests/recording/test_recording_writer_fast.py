@@ -105,3 +105,81 @@ def test_top_level_none_members_are_dropped_nested_nulls_in_lists_stay():
     assert json.loads(encode_json(p)) == {"b": [1.0, None, None], "c": {}, "f": 2}
     assert json.loads(encode_json({"a": None, "k": 1})) == {"k": 1}
 
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(messages=st.lists(_message, max_size=120), chunk_size=st.sampled_from([64, 1000, 256 * 1024]))
+def test_write_many_writes_the_bytes_of_one_message_at_a_time(tmp_path, messages, chunk_size):
+    """Batches (split where `flush` is set, so flushes fall between batches) against write_encoded one by one
+    through mcap's public path; "/custom/topic" registers its channel in the middle of a batch."""
+    batches, cur = [], []
+    for topic, t, data, flush in messages:
+        cur.append((topic, t, b'{"x":' + json.dumps(data.hex()).encode() + b"}"))
+        if flush:
+            batches.append(cur)
+            cur = []
+    batches.append(cur)
+    a, b = tmp_path / "many.mcap", tmp_path / "public.mcap"
+    with TraceWriter(a, chunk_size=chunk_size) as wa:
+        assert wa._appender is not None  # the batched path is the one taken
+        wa.metadata("run", {"mode": "test", "n": 3})
+        for batch in batches:
+            wa.write_many(iter(batch))
+            wa.flush()
+    with TraceWriter(b, chunk_size=chunk_size, fast_path=False) as wb:
+        wb.metadata("run", {"mode": "test", "n": 3})
+        for batch in batches:
+            for topic, t, data in batch:
+                wb.write_encoded(topic, t, data)
+            wb.flush()
+    assert a.read_bytes() == b.read_bytes()
+    assert wa.counts == wb.counts
+
+
+class _Sink:
+    """A writer with only write() (FrameRecorder's plain path) or also write_encoded() (its fast path)."""
+
+    def __init__(self) -> None:
+        self.got: list[tuple[str, int, bytes]] = []
+
+    def write(self, topic, t, payload) -> None:
+        self.got.append((topic, t, encode_json(payload)))
+
+
+class _EncodedSink(_Sink):
+    def write_encoded(self, topic, t, data) -> None:
+        self.got.append((topic, t, data))
+
+
+@settings(max_examples=40, deadline=None)
+@given(frames=st.lists(st.tuples(st.integers(0, 3), st.integers(-2**20, 2**20), st.integers(0, 255), _bool),
+                       min_size=1, max_size=40))  # fmt: skip
+def test_frame_recorder_cache_gives_the_messages_of_the_plain_path(frames):
+    """Repeated frames (SYNC counters, equal commands) come from the decoded-JSON cache: the same messages
+    as decoding each frame, undecoded (foreign and wrong-length) frames counted alike."""
+    from hil import config
+    from hil.recording import frames as frmod
+    from hil.recording.layouts import layout_for_config, scaling_for_config
+
+    cfg = config.load("examples/ch6_case_ii.yaml")
+    layout, scaling = layout_for_config(cfg), scaling_for_config(cfg)
+    n = layout.n_joints
+    msgs = []
+    for kind, v, counter, short in frames:
+        if kind == 0:
+            m = layout.encode_sync(counter)
+        elif kind == 1:
+            m = layout.encode_command([v] * n)[0]
+        elif kind == 2:
+            m = layout.encode_feedback([v] * n, [-v] * n)[0]
+        else:
+            m = can.Message(arbitration_id=0x7E0 + counter % 8, data=bytes([counter]), is_extended_id=False)
+        if short and kind == 1:
+            m = can.Message(arbitration_id=m.arbitration_id, data=bytes(m.data[:-1]), is_extended_id=False)
+        msgs.append(m)
+    plain, fast = frmod.FrameRecorder(_Sink(), layout, scaling, "v"), frmod.FrameRecorder(_EncodedSink(), layout, scaling, "v")
+    for i, m in enumerate(msgs + msgs):
+        plain.record(m, i, 10 * i)
+        fast.record(m, i, 10 * i)
+    assert fast.writer.got == plain.writer.got
+    assert (fast.frames, fast.undecoded) == (plain.frames, plain.undecoded)
