@@ -407,7 +407,9 @@ def write_outputs(out_dir: Path, cfg: RunConfig, ts: dict[str, np.ndarray], summ
         written = []
         if fmt == "npz":
             p = out_dir / "timeseries.npz"
-            np.savez_compressed(p, **ts)
+            # uncompressed: deflate took 0.21 s of a 1.8 s `hil simulate ch6_case_ii` for 3.6 instead of 6.0 MB
+            # (the float columns hardly compress); np.load reads both
+            np.savez(p, **ts)
             written.append(p)
         else:
             written += write_csv(out_dir, ts)

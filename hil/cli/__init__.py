@@ -15,14 +15,16 @@ from ..errors import HilError
 SUBCOMMANDS = ("simulate", "design", "examples", "run", "node", "bus", "trace", "dbc", "busload", "recorder", "sweep", "twin")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The `hil` parser; `only`: just that subcommand's (its module alone is imported: `hil simulate` then
+    skips the imports of sweep, twin, the runtime, ...)."""
     from .. import __version__
 
     p = argparse.ArgumentParser(prog="hil", description="Hardware-in-the-loop emulator for digital robot-arm controllers.")
     p.add_argument("--version", action="version", version=f"hil-emulator {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name in SUBCOMMANDS:
+    for name in SUBCOMMANDS if only is None else (only,):
         mod = importlib.import_module(f".{name}", __name__)
         mod.add_parser(sub)
     return p
@@ -49,7 +51,9 @@ def writable_dir(path, option: str = "--out"):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # a subcommand first: only its parser (the same parse; `hil`, `hil --help`, `hil -x`: all of them)
+    parser = build_parser(argv[0] if argv and argv[0] in SUBCOMMANDS else None)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)

@@ -17,11 +17,24 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from .bus_run import BusRunRecording
 from .layouts import fit_layout, layout_for_config
-from .reader import Trace, TraceError, read_trace
-from .side import SideChannel
 from .writer import TraceWriter
+
+# imported on first use (PEP 562): `hil simulate` needs none of them (the recorder process, the bus
+# transports, the reader: ~40 ms of its start-up)
+_LAZY = {"BusRunRecording": "bus_run", "SideChannel": "side", "Trace": "reader", "TraceError": "reader",
+         "read_trace": "reader"}  # fmt: skip
+
+
+def __getattr__(name: str):
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import importlib  # noqa: PLC0415
+
+    value = getattr(importlib.import_module(f".{mod}", __name__), name)
+    globals()[name] = value
+    return value
 
 TRACE_NAME = "trace.mcap"
 

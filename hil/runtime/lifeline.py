@@ -9,8 +9,6 @@ SIGTERM, not SIGKILL: the nodes then save their logs and the recorder finalizes 
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import os
 import signal
 import sys
@@ -23,6 +21,9 @@ def hold() -> None:
     expected = os.environ.pop(ENV, None)  # popped: a grandchild must not check against our parent
     if not expected or not sys.platform.startswith("linux"):
         return
+    import ctypes  # noqa: PLC0415  (here: every `python -m hil` runs hold(), few of them under `hil run`)
+    import ctypes.util  # noqa: PLC0415
+
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
         libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
