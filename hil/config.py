@@ -208,6 +208,10 @@ SCHEMA = F(
             children={
                 "mode": F("enum", choices=("lockstep", "realtime"), default="lockstep"),
                 "trace": F("bool", default=True, doc="record trace.mcap through the recorder node"),
+                "trace_truth_decimation": F("int", default=None, nullable=True, minimum=1,
+                                            doc="/plant/truth in trace.mcap: every N-th ground-truth sample (null: "
+                                                "all of them in simulate and lockstep, one per lower-loop period in "
+                                                "real time); the time series keeps every sample"),  # fmt: skip
                 "fifo_priority": F("int", default=80, nullable=True, minimum=1),
                 "cpus": F("ints", default=None, nullable=True, doc="[plant CPU, firmware CPU]"),
                 "spin_us": F("float", default=150.0, minimum=0.0),
@@ -341,6 +345,7 @@ class RunSection:
     lockstep_timeout_s: float
     max_ticks: int
     max_log_mb: float
+    trace_truth_decimation: int | None = None
 
 
 @dataclass(frozen=True)
@@ -612,7 +617,7 @@ def from_mapping(doc: Any, path: str = "<config>", *, base_dir: str | Path | Non
     r = raw["run"]
     run = RunSection(r["mode"], r["trace"], r["fifo_priority"], tuple(r["cpus"]) if r["cpus"] is not None else None,
                      round(r["spin_us"] * 1000), r["feedback_timeout_fraction"], r["handshake_timeout_s"],
-                     r["lockstep_timeout_s"], r["max_ticks"], r["max_log_mb"])  # fmt: skip
+                     r["lockstep_timeout_s"], r["max_ticks"], r["max_log_mb"], r["trace_truth_decimation"])  # fmt: skip
     _check_physical(model, parameters, arm.limits, where)
     _check_representable(arm, drives, raw["bus"]["layout"], where)
     _check_reference_limits(raw["trajectory"], n, arm.limits, duration_ns, where)

@@ -45,7 +45,7 @@ from .side import SideChannel, SideChannelError
 from .writer import _finite
 
 SIDE_ENV = "HIL_SIDE_SOCKET"
-TRUTH_DECIMATION_ENV = "HIL_TRACE_TRUTH_DECIMATION"  # override of `truth_decimation_for` (until a config key exists)
+TRUTH_DECIMATION_ENV = "HIL_TRACE_TRUTH_DECIMATION"  # override of `truth_decimation_for` (and of run.trace_truth_decimation)
 PLANT_SPOOL = "plant.log.d"  # next to the footers plant.log.npz / firmware.log.npz (hil.runtime.common)
 FIRMWARE_SPOOL = "firmware.log.d"
 STALL_FLUSHES = 20  # the plant flushes without an actuation after this many flush intervals
@@ -60,7 +60,8 @@ def truth_decimation_for(cfg, mode: str) -> int:
     lockstep 1 (the trace equals `hil simulate`'s); real time one sample per lower-loop period (the
     sub-steps per period; at 0.1 ms sub-steps and 1 ms ticks, 10), because a recorder writing every
     sub-step live (10-12k messages/s, ~80 us each on a loaded 2-CPU VM) cannot keep up with the frames as
-    well. $HIL_TRACE_TRUTH_DECIMATION (an integer >= 1) overrides both."""
+    well. run.trace_truth_decimation sets both (as `hil simulate`'s trace takes it); $HIL_TRACE_TRUTH_DECIMATION
+    (an integer >= 1) overrides both."""
     env = os.environ.get(TRUTH_DECIMATION_ENV)
     if env:
         try:
@@ -70,6 +71,8 @@ def truth_decimation_for(cfg, mode: str) -> int:
         if d < 1:
             raise HilError(f"${TRUTH_DECIMATION_ENV}: an integer >= 1, got {env!r}")
         return d
+    if cfg.run.trace_truth_decimation is not None:
+        return cfg.run.trace_truth_decimation
     if mode == "lockstep":
         return 1
     return max(1, cfg.lower_period_ns // (cfg.plant.substep_ns * cfg.plant.record_decimation))

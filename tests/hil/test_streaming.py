@@ -227,8 +227,11 @@ def test_truth_decimation_defaults_and_override(monkeypatch):
     assert truth_decimation_for(cfg, "lockstep") == 1 and truth_decimation_for(cfg, "realtime") == 1
     cfg = cfg.with_overrides({"plant.record_decimation": 1})
     assert truth_decimation_for(cfg, "realtime") == 10
+    keyed = cfg.with_overrides({"run.trace_truth_decimation": 4})  # the config key sets both modes
+    assert truth_decimation_for(keyed, "lockstep") == truth_decimation_for(keyed, "realtime") == 4
     monkeypatch.setenv(TRUTH_DECIMATION_ENV, "3")
     assert truth_decimation_for(cfg, "lockstep") == truth_decimation_for(cfg, "realtime") == 3
+    assert truth_decimation_for(keyed, "lockstep") == 3  # the environment overrides the key
     monkeypatch.setenv(TRUTH_DECIMATION_ENV, "0")
     with pytest.raises(results.HilError, match=TRUTH_DECIMATION_ENV):
         truth_decimation_for(cfg, "realtime")

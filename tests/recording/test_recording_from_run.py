@@ -141,3 +141,19 @@ def test_channel_events_of_some_topics_are_those_of_all_filtered(sim):
         assert list(channel_events(sim.cfg, sim.ts, sim.summary, topics=topics)) == [e for e in every if e[2] in topics]
     # nothing but the summary is touched: time series without any column still give it
     assert [e[2] for e in channel_events(sim.cfg, {}, sim.summary, topics={sc.SUMMARY})] == [sc.SUMMARY]
+
+
+def test_run_trace_truth_decimation_thins_only_the_truth(sim, sim_trace, tmp_path):
+    """run.trace_truth_decimation = 3: /plant/truth is every third sample of the time series (the first
+    included), the metadata says so, and every other channel is the full trace's, message for message."""
+    from hil.recording import record_simulation
+
+    full = read_trace(sim_trace)
+    cfg = sim.cfg.with_overrides({"run.trace_truth_decimation": 3})
+    thin = read_trace(record_simulation(tmp_path, cfg, sim.ts, sim.summary))
+    truth = thin.topic(sc.TRUTH)
+    assert [t for t, _p in truth] == sim.ts["t_ns"][::3].tolist() and len(truth) < len(full.topic(sc.TRUTH))
+    assert np.array_equal(np.asarray([p["theta"] for _t, p in truth]), sim.ts["q"][::3])
+    assert thin.metadata["run"]["truth_decimation"] == str(3 * sim.cfg.plant.record_decimation)
+    for topic in (sc.FRAMES, sc.INTERNALS, "/timing/firmware"):
+        assert thin.topic(topic) == full.topic(topic)
