@@ -56,7 +56,13 @@ from .meta import write_run_facts
 from .side import decode_datagram
 from .writer import TraceWriter
 
-_FRAME, _SIDE = 0, 1
+_FRAME, _SIDE, _FRAMES = 0, 1, 2
+_BURST = 256  # frames the bus reader hands over at most at once
+#: after a frame, the bus reader lets this long of traffic gather (in the hub's queue for it, which is
+#: large: RECORDER_RX_QUEUE) before it reads it all: a few wake-ups per millisecond instead of one per
+#: frame, which on 2 CPUs took CPU from the control loops (lockstep ch5_fig5_4: the recorder was about
+#: half of the whole run's CPU). The trace only gets its frames up to this much later.
+BURST_WINDOW_S = 0.005
 RECV_SIZE = 1 << 18  # largest side datagram accepted
 
 
@@ -209,11 +215,19 @@ class Recorder:
     def _bus_loop(self) -> None:
         bus, put, stop = self.bus, self.q.put, self._threads_stop
         mono = time.monotonic_ns
+        window = BURST_WINDOW_S
         try:
             while not stop.is_set():
                 msg = bus.recv(0.1)
                 if msg is not None:
-                    put((_FRAME, msg, mono()))
+                    # the frames already waiting go with it, in one queue item: one wake-up of the writer
+                    # per burst instead of per frame (a lockstep tick sends its frames back to back)
+                    burst = [(msg, mono())]
+                    if window:
+                        time.sleep(window)
+                    while len(burst) < _BURST and (m := bus.recv(0.0)) is not None:
+                        burst.append((m, mono()))
+                    put((_FRAMES, burst, None) if len(burst) > 1 else (_FRAME, msg, burst[0][1]))
             while (msg := bus.recv(0.0)) is not None:  # drain what arrived before the stop
                 put((_FRAME, msg, mono()))
         except (can.CanError, OSError, ValueError) as e:
@@ -246,6 +260,9 @@ class Recorder:
         kind, obj, extra = item
         if kind == _FRAME:
             self._frame(obj, extra)
+        elif kind == _FRAMES:
+            for msg, mono_ns in obj:
+                self._frame(msg, mono_ns)
         elif obj is None:  # a reader thread failed
             self.writer.write(sc.EVENT, self._now_log_ns(), {"level": "error", "source": "recorder",
                                                              "text": f"bus reader stopped: {extra}"})
