@@ -18,7 +18,10 @@ Rows (value, baseline, ratio = value / baseline, and the target where the issue 
                      (closed loop + time series + summary + npz/json outputs, design excluded); target <= 30 %
   simulate_command   the whole `python -m hil simulate ch6_case_ii --out DIR` in a child process, wall s,
                      with its parts (import, design, loop, outputs, trace) from the in-process rows; target
-                     <= 1.5 s with the design cached (there is no design cache yet: the row says so)
+                     <= 1.5 s with the design cached (one warm-up run fills the cache)
+  lockstep_<ex>_default  `hil run ch5_fig5_4 --mode lockstep` on the local bus: the firmware's loop (first to
+                     last SYNC) as simulated s / wall s (target >= 2x), and that loop over the in-process
+                     one (`vs_in_process`); tools/bench/bench_lockstep.py has the variants (no trace, direct)
 
 Medians of the repetitions are the figures (min and max beside them): the machine may be shared. Uses only
 public APIs (hil.config, hil.compose, hil.simulate, hil.recording, plant_sim).
@@ -225,6 +228,9 @@ def bench_simulate_command(quick: bool) -> list[dict[str, Any]]:
     reps = 1 if quick else 3
     walls = []
     with tempfile.TemporaryDirectory(prefix="hil-bench-") as tmp:
+        # a warm-up run, not counted: it fills the design cache (and the OS's file cache)
+        subprocess.run([sys.executable, "-m", "hil", "simulate", "ch6_case_ii", "--out", tmp, "--json"], cwd=ROOT,
+                       check=True, capture_output=True)  # fmt: skip
         for _ in range(reps):
             t0 = time.perf_counter()
             subprocess.run([sys.executable, "-m", "hil", "simulate", "ch6_case_ii", "--out", tmp, "--json"], cwd=ROOT,
@@ -238,8 +244,15 @@ def bench_simulate_command(quick: bool) -> list[dict[str, Any]]:
         "name": "simulate_command_ch6_case_ii", "unit": "wall s", "value": w, "baseline": t_import,
         "baseline_is": "interpreter start + imports alone, s", "ratio": w / t_import,
         "target": "<= 1.5 s (design cached)", "met": w <= 1.5,
-        "detail": {"wall_s": _spread(walls), "note": "no design cache exists yet: the design (~3 s) is included"},
+        "detail": {"wall_s": _spread(walls), "note": "design cached (after one warm-up run)"},
     }]  # fmt: skip
+
+
+def bench_lockstep(quick: bool) -> list[dict[str, Any]]:
+    """ch5_fig5_4 in lockstep over the local bus against real time and the in-process loop (bench_lockstep)."""
+    from . import bench_lockstep as bl  # noqa: PLC0415
+
+    return bl.bench("ch5_fig5_4", 1 if quick else 3, ["default"])
 
 
 BENCHES = {
@@ -247,6 +260,7 @@ BENCHES = {
     "periodic_loop": bench_periodic_loop,
     "closed_loop": bench_closed_loop_and_recording,
     "simulate_command": bench_simulate_command,
+    "lockstep": bench_lockstep,
 }
 
 
