@@ -148,7 +148,9 @@ class FrameRecorder:
                 rec = self.layout.try_decode(msg)
             except CodecError:
                 rec = None
-            dec = None if rec is None else (sc.DECODED_PREFIX + rec.kind, encode_json(decoded_payload(rec, self.scaling)))
+            # a copy of the JSON: orjson's bytes keep a ~4 KiB buffer each (tracemalloc), 17 MB in a full cache
+            dec = None if rec is None else (sc.DECODED_PREFIX + rec.kind,
+                                            bytes(memoryview(encode_json(decoded_payload(rec, self.scaling)))))  # fmt: skip
             if len(self._decoded) >= DECODED_CACHE:
                 self._decoded.clear()
             self._decoded[key] = dec
