@@ -15,6 +15,7 @@ import pytest
 
 from hil.recording import read_trace
 from hil.recording import schemas as sc
+from hil.recording import recorder as recorder_mod
 from hil.recording.recorder import Recorder
 from hil.transports.localbus import HubProcess, LocalBus, channel_nodes, unique_channel
 
@@ -91,7 +92,7 @@ def test_hub_memory_stays_bounded_for_a_stopped_listener_and_counts_every_drop()
 
 
 def test_a_recorder_whose_writer_starves_holds_a_bounded_queue_and_records_or_counts_every_frame(tmp_path):
-    n, rx_queue, items = 5000, 300, 100
+    n, rx_queue, items = 5000, 300, 10  # items x _BURST < rx_queue: the hub's queue alone fills the recorder's
     channel = unique_channel("starve")
     with HubProcess(channel):
         rec = Recorder(tmp_path / "t.mcap", transport="local", channel=channel, rx_queue=rx_queue, queue_items=items)
@@ -103,9 +104,11 @@ def test_a_recorder_whose_writer_starves_holds_a_bounded_queue_and_records_or_co
             _until(lambda: _nodes(channel)["tx"].sent == n, "the hub to read every frame")
             _until(lambda: rec.q.full(), "the recorder's queue to fill")
             hub_side = _nodes(channel)["recorder"]
-            # bounded: the recorder took `items` (+ the one its reader holds), the hub holds at most rx_queue
+            # bounded: the recorder took `items` queue items of at most _BURST frames (+ the burst its reader
+            # holds), the hub holds at most rx_queue
             assert rec.q.qsize() == items and hub_side.dropped > 0
-            assert hub_side.delivered + hub_side.dropped == n and hub_side.delivered <= items + 1 + rx_queue
+            assert hub_side.delivered + hub_side.dropped == n
+            assert hub_side.delivered <= (items + 1) * recorder_mod._BURST + rx_queue
             tx.shutdown()
         finally:
             stats = rec.close()
