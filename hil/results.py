@@ -71,6 +71,7 @@ _KIND_TEXTS = {
     "nmt_stop_early": "obeyed an NMT stop before the run's last sample (not the firmware's end-of-run stop)",
     "drive_stopped": "a drive reported NMT state stopped during the run",
     "time_backwards": "ignored a TIME frame going backwards (another run's?)",
+    "unanswered_sync": "wrote off a TPDO that never answered its SYNC (periods of late-only answers: a frame lost on the way)",
 }
 
 

@@ -50,6 +50,7 @@ from . import common
 # reaches the plant (and the recorder) before the first SYNC
 START_OFFSET_PERIODS = 20
 POLL_S = 0.2  # longest blocking read while waiting on a flag
+RESYNC_PERIODS = 3  # periods of late-only answers of one TPDO id after which its oldest owed answer is written off
 
 
 class DriveStopped(HilError):
@@ -88,6 +89,14 @@ class FirmwareNode:
         # set: a timeout can fall between two frames of one set.
         self.owed = dict.fromkeys(self.fb_ids, 0)
         self.stale_feedback = 0  # frames dropped
+        # ... but an answer that never comes (a TPDO lost on the way: a receive queue full, a plant that
+        # skipped a SYNC) would leave its id owed forever, and every later answer would look late. That
+        # shows as periods in which every frame of the id read was "late": after RESYNC_PERIODS of them
+        # in a row the oldest owed answer is written off (`unanswered_sync`), so a lost frame costs a few
+        # samples, not the rest of the run. (A genuinely late answer repeated for that many periods is a
+        # lag the master cannot tell from a loss; it then uses the latest data, as a CANopen master does.)
+        self.fb_period = dict.fromkeys(self.fb_ids, 0)  # this period: 0 nothing read, 1 only late, 2 on time
+        self.late_run = dict.fromkeys(self.fb_ids, 0)
         self.overruns = 0
         self.anomalies = common.Anomalies()
         self.t_bus = 0  # the schedule time of the current tick (anomaly events)
@@ -305,7 +314,10 @@ class FirmwareNode:
             self.owed[cid] = owed
             if owed > 0:  # the late answer to an earlier SYNC
                 self.stale_feedback += 1
+                if not self.fb_period[cid]:
+                    self.fb_period[cid] = 1
                 continue
+            self.fb_period[cid] = 2
             if fb.add(msg):
                 if self.fb_lost:  # the set mixes this SYNC's answers with a lost one: not a sample
                     return False
@@ -380,8 +392,18 @@ class FirmwareNode:
             self.bus.send(self.layout.encode_time(t + i * step))
 
     def _owe(self) -> None:
-        for cid in self.owed:
-            self.owed[cid] += 1
+        owed, period, run = self.owed, self.fb_period, self.late_run
+        for cid in owed:
+            if period[cid] == 1:  # the last period read only late answers of this id
+                run[cid] += 1
+                if run[cid] >= RESYNC_PERIODS and owed[cid] > 0:
+                    owed[cid] -= 1  # the oldest owed answer never came
+                    run[cid] = 0
+                    self.anomalies.add("unanswered_sync", cid, self.t_bus)
+            else:
+                run[cid] = 0
+            period[cid] = 0
+            owed[cid] += 1
 
     def _send(self, msgs) -> None:
         for m in msgs:

@@ -74,3 +74,68 @@ def test_lower_loop_ticks_wait_for_the_first_upper_loop_sample(tmp_path):
         t.join(timeout=5)
         fw_bus.shutdown()
         plant_bus.shutdown()
+
+
+def test_a_tpdo_that_never_answers_its_sync_costs_a_few_samples_not_the_rest_of_the_run(tmp_path):
+    """Real time: one TPDO of one SYNC is lost on the way (a full receive queue, a plant that skipped the
+    SYNC: not an injected fault the node knows of). TPDOs carry no SYNC counter, so every later answer of
+    that id looks like the late answer to an earlier SYNC; after RESYNC_PERIODS periods of late-only
+    answers the lost one is written off (counted) and the samples are whole again."""
+    from hil.runtime.firmware_node import RESYNC_PERIODS
+
+    cfg = config.load("ch5_fig5_4")
+    fw_bus = can.Bus(interface="virtual", channel="fwnode-lost")
+    plant_bus = can.Bus(interface="virtual", channel="fwnode-lost")
+    try:
+        node = FirmwareNode(cfg, fw_bus, "realtime", tmp_path)
+        lay = common.layout_of(cfg)
+        got = []
+        for k in range(12):
+            node._owe()  # SYNC k sent
+            frames = lay.encode_feedback([100 + k, 200 + k], [k, -k])
+            for i, m in enumerate(frames):
+                if not (k == 2 and i == 1):  # the second TPDO of SYNC 2 never arrives
+                    plant_bus.send(m)
+            ok = node._collect(5_000_000)
+            got.append((k, node.fb.pos) if ok else (k, None))
+        # SYNC 2 and the RESYNC_PERIODS after it have no whole sample (their second TPDO is taken for the
+        # late answer of the SYNC before), then every sample is the answer to its own SYNC again
+        bad = [k for k, pos in got if pos is None]
+        assert bad == list(range(2, 3 + RESYNC_PERIODS))
+        assert all(pos == (100 + k, 200 + k) for k, pos in got if pos is not None)
+        assert node.anomalies.counts()["unanswered_sync"] == 1
+        assert set(node.owed.values()) == {0}
+    finally:
+        fw_bus.shutdown()
+        plant_bus.shutdown()
+
+
+def test_an_answer_late_for_one_period_is_still_discarded_not_written_off(tmp_path):
+    """The case the owed count exists for: a set late for one period (its first frame in time, the
+    second after the next SYNC) is dropped as stale, and nothing is written off."""
+    cfg = config.load("ch5_fig5_4")
+    fw_bus = can.Bus(interface="virtual", channel="fwnode-late1")
+    plant_bus = can.Bus(interface="virtual", channel="fwnode-late1")
+    try:
+        node = FirmwareNode(cfg, fw_bus, "realtime", tmp_path)
+        lay = common.layout_of(cfg)
+        results = []
+        held = None
+        for k in range(8):
+            node._owe()
+            frames = lay.encode_feedback([100 + k, 200 + k], [0, 0])
+            if held is not None:
+                plant_bus.send(held)  # the late second TPDO of the SYNC before, then this SYNC's answer
+                held = None
+            plant_bus.send(frames[0])
+            if k in (2, 5):
+                held = frames[1]
+            else:
+                plant_bus.send(frames[1])
+            results.append(node._collect(5_000_000) and node.fb.pos)
+        assert [k for k, r in enumerate(results) if not r] == [2, 5]
+        assert all(r == (100 + k, 200 + k) for k, r in enumerate(results) if r)
+        assert "unanswered_sync" not in node.anomalies.counts() and node.stale_feedback == 2
+    finally:
+        fw_bus.shutdown()
+        plant_bus.shutdown()

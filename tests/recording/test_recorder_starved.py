@@ -14,8 +14,8 @@ import can
 import pytest
 
 from hil.recording import read_trace
-from hil.recording import schemas as sc
 from hil.recording import recorder as recorder_mod
+from hil.recording import schemas as sc
 from hil.recording.recorder import Recorder
 from hil.transports.localbus import HubProcess, LocalBus, channel_nodes, unique_channel
 
