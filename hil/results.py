@@ -291,6 +291,74 @@ def read_spool(directory: str | Path, kind: str | None = None) -> dict[str, np.n
     return out
 
 
+# The fields a node appends to its spool together, once per chunk (hil.recording.live PlantStream.flush /
+# FirmwareStream.flush, filled by hil.runtime.plant_node / firmware_node): equal-length rows in every chunk,
+# so a spool cut by a killed writer is trimmed to each group's shortest member. "telemetry.*" joins the samples
+# group where a column is there (a key missing from some samples is no column, as FirmwareLog.of).
+_SAMPLES = ("k", "t_ns", "pos", "vel", "cmd")
+RECOVERY_GROUPS: dict[str, dict[str, tuple[tuple[str, ...], ...]]] = {
+    "PlantLog": {"any": (("t_ns", "q", "dq", "u"), ("sync_rx_mono",), ("apply_mono",))},
+    # ticks: real time appends tick_k and lateness_ns at every tick, sync_tx_mono unless the tick was silenced
+    # (a fault); lockstep appends tick_k and sync_tx_mono at every tick, never lateness_ns
+    "FirmwareLog": {"realtime": (_SAMPLES, ("tick_k", "lateness_ns"), ("sync_tx_mono",), ("computed_k", "compute_lower_ns"),
+                                 ("compute_upper_ns",)),
+                    "lockstep": (_SAMPLES, ("tick_k", "sync_tx_mono"), ("lateness_ns",), ("computed_k", "compute_lower_ns"),
+                                 ("compute_upper_ns",))},
+}  # fmt: skip
+# (field, bound): at most as many rows as bound (a SYNC is sent at an executed tick; the upper loop runs at a
+# computed tick)
+RECOVERY_BOUNDS = {"PlantLog": (), "FirmwareLog": (("sync_tx_mono", "tick_k"), ("compute_upper_ns", "computed_k"))}
+
+
+def footer_fields(kind: type) -> list[str]:
+    """The fields of a spooled log its footer holds (counts, anomalies, events, ...): what a log recovered
+    from its spool alone (`recover_spooled`) does not know, left at their defaults."""
+    spooled = {f for group in next(iter(RECOVERY_GROUPS[kind.__name__].values())) for f in group}
+    return [f.name for f in dataclasses.fields(kind) if f.name not in spooled and f.name != "telemetry"]
+
+
+def recover_spooled(directory: str | Path, kind: type, mode: str | None = None) -> Any:
+    """The log of a node that died before writing its footer, from its spool alone: whole rows only, each
+    group of fields appended together (RECOVERY_GROUPS) trimmed to its shortest member, so every field is a
+    prefix of what was appended and a group's fields have equal lengths; a telemetry column shorter than the
+    samples is left out. The footer's fields (`footer_fields`: counts, anomalies, events) are unknown and
+    stay at their defaults. mode: "realtime" or "lockstep" (which tick fields go together); None: real time
+    where the spool has lateness rows. HilError where the spool is missing or unreadable."""
+    d = Path(directory)
+    name = kind.__name__
+    try:
+        arrays = read_spool(d, name)
+    except (OSError, ValueError, KeyError, TypeError) as e:  # json errors are ValueErrors
+        raise HilError(f"{d}: no readable {name} spool ({e})") from None
+    groups = RECOVERY_GROUPS[name]
+    if mode is None:
+        mode = "realtime" if arrays.get("lateness_ns", np.zeros(0)).size else "lockstep"
+    if mode not in groups:
+        mode = "any"
+    required = [f.name for f in dataclasses.fields(kind)
+                if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING and f.name != "telemetry"]  # fmt: skip
+    missing = [f for f in required if f not in arrays]
+    if missing:
+        raise HilError(f"{d}: the {name} spool has no field {', '.join(missing)} (the node died before its first chunk)")
+    out: dict[str, np.ndarray] = {}
+    telemetry: dict[str, np.ndarray] = {}
+    for group in groups[mode]:
+        present = [f for f in group if f in arrays]
+        if not present:
+            continue
+        rows = min(len(arrays[f]) for f in present)
+        out.update({f: arrays[f][:rows] for f in present})
+        if group == _SAMPLES:
+            telemetry = {key.split(".", 1)[1]: a[:rows] for key, a in arrays.items()
+                         if key.startswith("telemetry.") and len(a) >= rows}  # fmt: skip
+    for f, bound in RECOVERY_BOUNDS[name]:
+        if f in out and bound in out:
+            out[f] = out[f][: len(out[bound])]
+    if name == "FirmwareLog":
+        return kind(**out, telemetry=telemetry)
+    return kind(**out)
+
+
 def save_spooled(path: Path, kind: type, spool: Spool, scalars: dict[str, Any]) -> None:
     """The footer of a spooled log: format, kind, the spool's name (relative to path) and the scalar fields
     (counts, anomalies). Atomic, like `save`."""

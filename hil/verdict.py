@@ -4,7 +4,8 @@
     bound_violated   ||e|| (or ||e'||) reached the bound the run is held to
     timing_degraded  the bound held, but overruns or feedback timeouts exceeded their configured
                      fraction of the ticks, or frames were dropped or ignored: the run did not execute
-                     the schedule it claims, so its numbers say little about the control law
+                     the schedule it claims, so its numbers say little about the control law; or a
+                     node died and its log was recovered from its spool (`run.recovered_logs`)
 
 A violated bound in a run with degraded timing is reported as bound_violated with the timing named
 in the reason (`hil twin` tells which of the two caused it).
@@ -35,6 +36,9 @@ def verdict_of(summary: dict[str, Any], max_overrun_fraction: float, max_missed_
 def _timing_problems(s: dict[str, Any], max_over: float, max_missed: float) -> list[str]:
     out = []
     run, timing = s.get("run") or {}, s.get("timing") or {}
+    recovered = run.get("recovered_logs") or []
+    if recovered:  # a node died before its footer (hil.results.recover_spooled): its counts are unknown
+        out.append(f"the {' and '.join(recovered)} log recovered from its spool (the node died; its counts unknown)")
     ticks = max(1, int(run.get("ticks_executed") or s.get("samples") or 0))
     lower = timing.get("lower") or {}
     for key, limit, what in (("overruns", max_over, "lower-loop overruns"),

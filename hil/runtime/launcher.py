@@ -503,18 +503,50 @@ class Supervisor:
         except Exception:  # noqa: BLE001 - the hub is gone (that failure is reported on its own)
             return {}
 
+    def _node_logs(self) -> tuple[Any, Any, list[str], list[str]]:
+        """The plant's and the firmware's logs: from their footers, or, for a node that died before writing
+        its footer (SIGKILL, the `kill` injection in real time), recovered from its spool (whole rows up to
+        the death; the footer's counts unknown). Returns (P, F, the recovered logs' names, a line per log
+        that could not be recovered)."""
+        from ..recording.live import FIRMWARE_SPOOL, PLANT_SPOOL
+
+        out = self.out
+        logs: dict[str, Any] = {}
+        recovered: list[str] = []
+        lost: list[str] = []
+        for name, footer, spool, kind in (("plant", common.PLANT_LOG, PLANT_SPOOL, results.PlantLog),
+                                          ("firmware", common.FIRMWARE_LOG, FIRMWARE_SPOOL, results.FirmwareLog)):  # fmt: skip
+            if (out / footer).exists():
+                logs[name] = results.load(out / footer, kind)
+                continue
+            try:
+                logs[name] = results.recover_spooled(out / spool, kind, self.mode)
+            except HilError as e:
+                lost.append(f"the {name} log could not be recovered ({out / footer} missing; {e})")
+                continue
+            if kind is results.FirmwareLog:
+                logs[name].ticks_planned = self.cfg.ticks  # the plan, known from the config (not a count)
+            recovered.append(name)
+        return logs.get("plant"), logs.get("firmware"), recovered, lost
+
     def _finish(self, failure: str | None, interrupted: Interrupted | None) -> dict[str, Any]:
         out, cfg = self.out, self.cfg
         if failure is None and self.rec is not None and self.rec.proc is not None and self.rec.proc.proc.poll() is not None:
             failure = f"the recorder process died ({_how(self.rec.proc.proc.returncode)})"
-        have_logs = (out / common.PLANT_LOG).exists() and (out / common.FIRMWARE_LOG).exists()
+        P, F, recovered, lost = self._node_logs()
+        have_logs = not lost
         summary = None
+        if failure and lost:
+            failure += "; " + "; ".join(lost)
         if have_logs:
-            P = results.load(out / common.PLANT_LOG, results.PlantLog)
-            F = results.load(out / common.FIRMWARE_LOG, results.FirmwareLog)
             extra: dict[str, Any] = {}
             if failure:
                 extra["failure"] = failure
+            if recovered:  # a node died before its footer: its log from its spool (results.recover_spooled)
+                extra["recovered_logs"] = sorted(recovered)
+                # the footer's fields it lacks (ticks_planned is the config's: _node_logs)
+                extra["recovered_unknown"] = {name: [f for f in results.footer_fields(type(log)) if f != "ticks_planned"]
+                                              for name, log in (("plant", P), ("firmware", F)) if name in recovered}  # fmt: skip
             if interrupted is not None:
                 extra.update(interrupted_by=signal.Signals(interrupted.signum).name, exit_status=interrupted.exit_status)
             load = self.load
