@@ -51,34 +51,39 @@ class ToyPlant:
 
 
 class Pump(threading.Thread):
-    """Feeds bus frames to the drives (the plant node's job), sends their answers."""
+    """Feeds bus frames to the drives (the plant node's job), sends their answers. `_step` is the one
+    place a frame meets the drives (the multi-axis test overrides it)."""
 
-    def __init__(self, channel: str, drives: list[Drive]) -> None:
+    def __init__(self, channel: str, drives: list[Drive], n_joints: int | None = None) -> None:
         super().__init__(daemon=True)
         self.bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
         self.drives = drives
-        self.plant = ToyPlant(len(drives))
+        self.plant = ToyPlant(n_joints if n_joints is not None else len(drives))
         self.lock = threading.Lock()
         self.halt = threading.Event()
         self.sync_truth: list[tuple[int, ...]] = []  # positions (counts) sampled at each SYNC
         self.applied: list[tuple[int, ...]] = []  # torques applied after each SYNC
         self.error: BaseException | None = None
 
+    def _step(self, t: int, msg: can.Message | None) -> list[can.Message]:
+        out: list[can.Message] = []
+        self.plant.advance(t, [d.target_torque_counts for d in self.drives])
+        for j, d in enumerate(self.drives):
+            pos, vel = self.plant.counts(j)
+            d.set_actuals(pos, vel, d.target_torque_counts)
+            out += d.on_time(t) if msg is None else d.on_frame(t, msg)
+        if msg is not None and msg.arbitration_id == 0x080:
+            self.sync_truth.append(tuple(self.plant.counts(j)[0] for j in range(len(self.drives))))
+            self.applied.append(tuple(d.target_torque_counts for d in self.drives))
+        return out
+
     def run(self) -> None:
         try:
             while not self.halt.is_set():
                 msg = self.bus.recv(timeout=0.002)
                 t = time.monotonic_ns()
-                out: list[can.Message] = []
                 with self.lock:
-                    self.plant.advance(t, [d.target_torque_counts for d in self.drives])
-                    for j, d in enumerate(self.drives):
-                        pos, vel = self.plant.counts(j)
-                        d.set_actuals(pos, vel, d.target_torque_counts)
-                        out += d.on_time(t) if msg is None else d.on_frame(t, msg)
-                    if msg is not None and msg.arbitration_id == 0x080:
-                        self.sync_truth.append(tuple(self.plant.counts(j)[0] for j in range(len(self.drives))))
-                        self.applied.append(tuple(d.target_torque_counts for d in self.drives))
+                    out = self._step(t, msg)
                 for m in out:
                     self.bus.send(m)
         except BaseException as e:  # noqa: BLE001  (reported by the test)

@@ -9,14 +9,13 @@ drive decodes it with the codec's packer. No timing thresholds: waits are on fra
 
 from __future__ import annotations
 
-import threading
 import time
 import uuid
 
 import can
 import canopen
 import pytest
-from test_canopen_master import WAIT_S, ToyPlant
+from test_canopen_master import WAIT_S, Pump
 
 from hil.drive import Drive, write_eds
 from hil.protocol import Layout
@@ -25,44 +24,24 @@ N = 3
 LAYOUT = Layout.build(N, "packed", pos_bits=32, vel_bits=32, torque_bits=12)
 
 
-class MultiAxisPump(threading.Thread):
+class MultiAxisPump(Pump):
+    """The pump of test_canopen_master with one drive carrying every axis."""
+
     def __init__(self, channel: str, drive: Drive) -> None:
-        super().__init__(daemon=True)
-        self.bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+        super().__init__(channel, [drive], n_joints=N)
         self.drive = drive
-        self.plant = ToyPlant(N)
-        self.lock = threading.Lock()
-        self.halt = threading.Event()
-        self.sync_truth: list[tuple[int, ...]] = []
-        self.applied: list[tuple[int, ...]] = []
-        self.error: BaseException | None = None
 
-    def run(self) -> None:
-        try:
-            while not self.halt.is_set():
-                msg = self.bus.recv(timeout=0.002)
-                t = time.monotonic_ns()
-                d = self.drive
-                with self.lock:
-                    tq = list(d.target_torques)
-                    self.plant.advance(t, tq)
-                    counts = [self.plant.counts(j) for j in range(N)]
-                    d.set_axes_actuals([c[0] for c in counts], [c[1] for c in counts], tq)
-                    out = d.on_time(t) if msg is None else d.on_frame(t, msg)
-                    if msg is not None and msg.arbitration_id == 0x080:
-                        self.sync_truth.append(tuple(c[0] for c in counts))
-                        self.applied.append(tuple(d.target_torques))
-                for m in out:
-                    self.bus.send(m)
-        except BaseException as e:  # noqa: BLE001  (reported by the test)
-            self.error = e
-
-    def stop(self) -> None:
-        self.halt.set()
-        self.join(timeout=WAIT_S)
-        self.bus.shutdown()
-        if self.error is not None:
-            raise self.error
+    def _step(self, t: int, msg: can.Message | None) -> list[can.Message]:
+        d = self.drive
+        tq = list(d.target_torques)
+        self.plant.advance(t, tq)
+        counts = [self.plant.counts(j) for j in range(N)]
+        d.set_axes_actuals([c[0] for c in counts], [c[1] for c in counts], tq)
+        out = d.on_time(t) if msg is None else d.on_frame(t, msg)
+        if msg is not None and msg.arbitration_id == 0x080:
+            self.sync_truth.append(tuple(c[0] for c in counts))
+            self.applied.append(tuple(d.target_torques))
+        return out
 
 
 def test_stock_master_drives_the_packed_multi_axis_drive(tmp_path):
