@@ -229,15 +229,10 @@ def test_duplicated_rpdos_at_the_plant_are_counted_and_harmless(tmp_path):
 def test_firmware_counts_encoder_jumps_and_second_answers(tmp_path):
     """Plausibility at the master: a position step beyond what dtheta_max allows in the elapsed periods, and a
     second TPDO of one id in one SYNC period, are counted as bus anomalies (CAN has no sender address)."""
-    from hil.runtime import common
-    from hil.runtime.firmware_node import FirmwareNode
+    from firmware_testlib import firmware_and_plant_bus
 
     cfg = config.load("ch5_fig5_4")
-    fw_bus = can.Bus(interface="virtual", channel="faults-plaus")
-    plant_bus = can.Bus(interface="virtual", channel="faults-plaus")
-    try:
-        node = FirmwareNode(cfg, fw_bus, "lockstep", tmp_path)
-        lay = common.layout_of(cfg)
+    with firmware_and_plant_bus(cfg, tmp_path, "lockstep") as (node, plant_bus, lay):
         cpr = cfg.drives.counts_per_rev[0]
         allowed = 4.0 * cfg.arm.limits.dtheta_max[0] * 1e-3 * cpr / (2 * math.pi)  # counts per 1 ms period
         for k, pos in enumerate([0, int(0.9 * allowed), int(0.9 * allowed) + int(1.2 * allowed) + 3]):
@@ -262,9 +257,6 @@ def test_firmware_counts_encoder_jumps_and_second_answers(tmp_path):
         # is flagged, and the drive's real answer, now a second one with that id, is counted and dropped
         assert node.fb.pos[0] == 0
         assert node.anomalies.counts() == {"encoder_jump": 2, "duplicate_pdo": 1}
-    finally:
-        fw_bus.shutdown()
-        plant_bus.shutdown()
 
 
 def test_missing_drive_heartbeat_stops_the_firmware_at_the_exact_bus_time(tmp_path):

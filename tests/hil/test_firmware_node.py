@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import can
+from firmware_testlib import firmware_and_plant_bus
 
 from hil import config
 from hil.runtime import common
@@ -11,11 +12,7 @@ from hil.runtime.firmware_node import FirmwareNode
 
 def test_late_feedback_of_a_timed_out_sync_is_discarded(tmp_path):
     cfg = config.load("ch5_fig5_4")
-    fw_bus = can.Bus(interface="virtual", channel="fwnode-test")
-    plant_bus = can.Bus(interface="virtual", channel="fwnode-test")
-    try:
-        node = FirmwareNode(cfg, fw_bus, "realtime", tmp_path)
-        lay = common.layout_of(cfg)
+    with firmware_and_plant_bus(cfg, tmp_path) as (node, plant_bus, lay):
         node._owe()  # SYNC k-1 sent ...
         late = lay.encode_feedback([111, 112], [0, 0])
         plant_bus.send(late[0])  # ... only its first TPDO came in time
@@ -27,9 +24,6 @@ def test_late_feedback_of_a_timed_out_sync_is_discarded(tmp_path):
         assert node._collect(None) is True
         assert node.fb.pos == (211, 212) and node.fb.vel == (5, 6)
         assert node.stale_feedback == 1 and set(node.owed.values()) == {0}
-    finally:
-        fw_bus.shutdown()
-        plant_bus.shutdown()
 
 
 def test_lower_loop_ticks_wait_for_the_first_upper_loop_sample(tmp_path):
@@ -84,11 +78,7 @@ def test_a_tpdo_that_never_answers_its_sync_costs_a_few_samples_not_the_rest_of_
     from hil.runtime.firmware_node import RESYNC_PERIODS
 
     cfg = config.load("ch5_fig5_4")
-    fw_bus = can.Bus(interface="virtual", channel="fwnode-lost")
-    plant_bus = can.Bus(interface="virtual", channel="fwnode-lost")
-    try:
-        node = FirmwareNode(cfg, fw_bus, "realtime", tmp_path)
-        lay = common.layout_of(cfg)
+    with firmware_and_plant_bus(cfg, tmp_path) as (node, plant_bus, lay):
         got = []
         for k in range(12):
             node._owe()  # SYNC k sent
@@ -105,20 +95,13 @@ def test_a_tpdo_that_never_answers_its_sync_costs_a_few_samples_not_the_rest_of_
         assert all(pos == (100 + k, 200 + k) for k, pos in got if pos is not None)
         assert node.anomalies.counts()["unanswered_sync"] == 1
         assert set(node.owed.values()) == {0}
-    finally:
-        fw_bus.shutdown()
-        plant_bus.shutdown()
 
 
 def test_an_answer_late_for_one_period_is_still_discarded_not_written_off(tmp_path):
     """The case the owed count exists for: a set late for one period (its first frame in time, the
     second after the next SYNC) is dropped as stale, and nothing is written off."""
     cfg = config.load("ch5_fig5_4")
-    fw_bus = can.Bus(interface="virtual", channel="fwnode-late1")
-    plant_bus = can.Bus(interface="virtual", channel="fwnode-late1")
-    try:
-        node = FirmwareNode(cfg, fw_bus, "realtime", tmp_path)
-        lay = common.layout_of(cfg)
+    with firmware_and_plant_bus(cfg, tmp_path) as (node, plant_bus, lay):
         results = []
         held = None
         for k in range(8):
@@ -136,6 +119,3 @@ def test_an_answer_late_for_one_period_is_still_discarded_not_written_off(tmp_pa
         assert [k for k, r in enumerate(results) if not r] == [2, 5]
         assert all(r == (100 + k, 200 + k) for k, r in enumerate(results) if r)
         assert "unanswered_sync" not in node.anomalies.counts() and node.stale_feedback == 2
-    finally:
-        fw_bus.shutdown()
-        plant_bus.shutdown()
