@@ -90,13 +90,21 @@ class FirmwareNode:
         self.owed = dict.fromkeys(self.fb_ids, 0)
         self.stale_feedback = 0  # frames dropped
         # ... but an answer that never comes (a TPDO lost on the way: a receive queue full, a plant that
-        # skipped a SYNC) would leave its id owed forever, and every later answer would look late. That
-        # shows as periods in which every frame of the id read was "late": after RESYNC_PERIODS of them
-        # in a row the oldest owed answer is written off (`unanswered_sync`), so a lost frame costs a few
-        # samples, not the rest of the run. (A genuinely late answer repeated for that many periods is a
-        # lag the master cannot tell from a loss; it then uses the latest data, as a CANopen master does.)
-        self.fb_period = dict.fromkeys(self.fb_ids, 0)  # this period: 0 nothing read, 1 only late, 2 on time
+        # skipped a SYNC) would leave its id owed forever, and every later answer of it would look late.
+        # A lost answer and a late one are told apart by where the "late" frame falls: the plant sends a
+        # SYNC's TPDOs in one burst in id order, so a "late" frame read right after an on-time frame of an
+        # earlier id, or right before one of a later id, is in this SYNC's burst: its own answer, counted
+        # as late only because an earlier answer never came (a genuinely late frame comes before the
+        # burst). With a single TPDO there is no order: a "late" frame that arrived after this period's
+        # SYNC was sent (the bus's receive stamp) is the evidence, which a lag above one period also gives
+        # (then the master uses the latest data, as a CANopen master does; no set can mix). After
+        # RESYNC_PERIODS periods of evidence in a row the oldest owed answer is written off
+        # (`unanswered_sync`): a lost frame costs a few samples, not the rest of the run.
+        self.fb_order = {cid: i for i, cid in enumerate(sorted(self.fb_ids))}  # the plant's burst order
+        self.fb_evidence: set[int] = set()  # ids with evidence of a lost answer in this period
+        self.fb_prev: tuple[int, bool] | None = None  # (id, on time) of the last TPDO read in this period
         self.late_run = dict.fromkeys(self.fb_ids, 0)
+        self.sync_wall_s = 0.0  # CLOCK_REALTIME of the last SYNC sent (the buses' receive stamps' clock)
         self.overruns = 0
         self.anomalies = common.Anomalies()
         self.t_bus = 0  # the schedule time of the current tick (anomaly events)
@@ -312,12 +320,11 @@ class FirmwareNode:
                 self.anomalies.add("duplicate_pdo", cid, self.t_bus)
                 continue
             self.owed[cid] = owed
-            if owed > 0:  # the late answer to an earlier SYNC
+            on_time = owed == 0
+            self._lost_answer_evidence(cid, on_time, msg)
+            if not on_time:  # the late answer to an earlier SYNC
                 self.stale_feedback += 1
-                if not self.fb_period[cid]:
-                    self.fb_period[cid] = 1
                 continue
-            self.fb_period[cid] = 2
             if fb.add(msg):
                 if self.fb_lost:  # the set mixes this SYNC's answers with a lost one: not a sample
                     return False
@@ -391,10 +398,23 @@ class FirmwareNode:
         for i in range(4):
             self.bus.send(self.layout.encode_time(t + i * step))
 
+    def _lost_answer_evidence(self, cid: int, on_time: bool, msg: can.Message) -> None:
+        prev, self.fb_prev = self.fb_prev, (cid, on_time)
+        if len(self.fb_order) == 1:
+            if not on_time and (msg.timestamp or self.sync_wall_s) >= self.sync_wall_s:
+                self.fb_evidence.add(cid)  # (a stamp-less frame counts as arrived after the SYNC)
+            return
+        if prev is None or prev[1] == on_time:
+            return
+        order = self.fb_order
+        if order[prev[0]] < order[cid]:  # the two are in one burst: the late-looking one is this SYNC's
+            self.fb_evidence.add(prev[0] if on_time else cid)
+
     def _owe(self) -> None:
-        owed, period, run = self.owed, self.fb_period, self.late_run
+        self.sync_wall_s = time.time()
+        owed, evidence, run = self.owed, self.fb_evidence, self.late_run
         for cid in owed:
-            if period[cid] == 1:  # the last period read only late answers of this id
+            if cid in evidence:
                 run[cid] += 1
                 if run[cid] >= RESYNC_PERIODS and owed[cid] > 0:
                     owed[cid] -= 1  # the oldest owed answer never came
@@ -402,8 +422,9 @@ class FirmwareNode:
                     self.anomalies.add("unanswered_sync", cid, self.t_bus)
             else:
                 run[cid] = 0
-            period[cid] = 0
             owed[cid] += 1
+        evidence.clear()
+        self.fb_prev = None
 
     def _send(self, msgs) -> None:
         for m in msgs:

@@ -119,3 +119,52 @@ def test_an_answer_late_for_one_period_is_still_discarded_not_written_off(tmp_pa
         assert [k for k, r in enumerate(results) if not r] == [2, 5]
         assert all(r == (100 + k, 200 + k) for k, r in enumerate(results) if r)
         assert "unanswered_sync" not in node.anomalies.counts() and node.stale_feedback == 2
+
+
+def test_answers_that_are_always_late_are_never_written_off(tmp_path):
+    """A bus too slow for the period (wire-accurate cia402 at 0.5 ms): every SYNC's answer arrives after
+    its feedback timeout but before the next SYNC. Those are late answers, not lost ones: each is dropped
+    (the tick misses its feedback) and none is written off, however long it lasts."""
+    cfg = config.load("ch5_fig5_4")
+    with firmware_and_plant_bus(cfg, tmp_path) as (node, plant_bus, lay):
+        results = []
+        for k in range(10):
+            node._owe()  # SYNC k sent; the answer to SYNC k-1 is already waiting
+            results.append(node._collect(2_000_000))
+            for m in lay.encode_feedback([100 + k, 200 + k], [0, 0]):
+                plant_bus.send(m)  # ... after the timeout, before the next SYNC
+        assert not any(results)
+        assert "unanswered_sync" not in node.anomalies.counts() and node.stale_feedback == 2 * 9
+
+
+def test_a_lost_first_tpdo_is_written_off_too_but_a_last_tpdo_late_past_the_next_sync_is_not(tmp_path):
+    """Which answer is lost and which is late is told by the burst order (the plant sends a SYNC's TPDOs
+    in id order): the first TPDO of SYNC 2 lost -> written off after RESYNC_PERIODS periods; the last
+    TPDO of every SYNC arriving after the next SYNC, before that SYNC's first one (a lag above one period
+    for it alone) -> every tick misses its feedback and nothing is written off (no set may mix SYNCs)."""
+    from hil.runtime.firmware_node import RESYNC_PERIODS
+
+    cfg = config.load("ch5_fig5_4")
+    with firmware_and_plant_bus(cfg, tmp_path) as (node, plant_bus, lay):
+        got = []
+        for k in range(10):
+            node._owe()
+            for i, m in enumerate(lay.encode_feedback([100 + k, 200 + k], [0, 0])):
+                if not (k == 2 and i == 0):
+                    plant_bus.send(m)
+            got.append(node._collect(5_000_000) and node.fb.pos)
+        assert [k for k, r in enumerate(got) if not r] == list(range(2, 3 + RESYNC_PERIODS))
+        assert all(r == (100 + k, 200 + k) for k, r in enumerate(got) if r)
+        assert node.anomalies.counts()["unanswered_sync"] == 1
+    with firmware_and_plant_bus(cfg, tmp_path) as (node, plant_bus, lay):
+        got, held = [], None
+        for k in range(10):
+            node._owe()
+            first, last = lay.encode_feedback([100 + k, 200 + k], [0, 0])
+            if held is not None:
+                plant_bus.send(held)  # the last TPDO of the SYNC before, then this SYNC's first
+            plant_bus.send(first)
+            held = last
+            got.append(node._collect(2_000_000))
+        assert not any(got)
+        assert "unanswered_sync" not in node.anomalies.counts()

@@ -387,5 +387,7 @@ def test_realtime_injected_kill_has_a_summary_from_its_spool_smoke(tmp_path):
     rc, stderr, out = _run_realtime(cfg, tmp_path)
     assert rc == 1 and "the firmware process failed (killed by SIGKILL)" in stderr, stderr
     s = _assert_recovered_summary(out, "firmware", FIRMWARE_SPOOL, results.FirmwareLog)
-    # the node killed itself at its tick 300, after its last flush (FLUSH_NS = 5 ms: at most 5 ticks lost)
-    assert 295 <= s["run"]["ticks_executed"] <= 300
+    # the node killed itself at its tick 300, after its last flush (FLUSH_NS = 5 ms of schedule time: at
+    # most 5 ticks lost; ticks skipped by overruns under load are not executed, so count by tick index)
+    F = results.recover_spooled(out / FIRMWARE_SPOOL, results.FirmwareLog, "realtime")
+    assert s["run"]["ticks_executed"] == len(F.tick_k) and 294 <= int(F.tick_k[-1]) <= 300
