@@ -4,28 +4,22 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import random
 import signal
-import subprocess
-import sys
-import threading
-import time
 from pathlib import Path
 
 import can
 import numpy as np
 import pytest
+from realtime_testlib import run_realtime_and
 
 from hil import config, results
 from hil.errors import ConfigError
 from hil.faults import FrameFaults, NodeFaultEvents
 from hil.faults import parse as parse_faults
 from hil.recording import schemas as sc
-from hil.recording.live import PLANT_SPOOL
 from hil.recording.reader import read_trace
 from hil.runtime import launcher
-from tools.bench.bench_rss import children
 
 T = 1_000_000  # the examples' period (ch5_fig5_4), ns
 
@@ -384,48 +378,6 @@ def test_plant_stalled_half_a_second_stops_the_lockstep_run_naming_the_missing_t
 
 
 # --- real time (smoke: no timing thresholds): a killed firmware, SIGSTOPped nodes -------------------------
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def _spooled_ns(out: Path) -> int:
-    """How far the plant's live spool got (plant time, ns), 0 before its first chunk."""
-    try:
-        t = results.read_spool(out / PLANT_SPOOL)["t_ns"]
-    except (OSError, ValueError, KeyError):
-        return 0
-    return int(t[-1]) if t.size else 0
-
-
-def run_realtime_and(cfg: config.RunConfig, tmp_path: Path, victim: str | None = None, sig=None, at_ns: int = 0,
-                     stop_for_s: float = 0.0) -> tuple[int, str, Path]:  # fmt: skip
-    """`hil run CFG --mode realtime` as a process; once the plant has run `at_ns` of plant time, send the
-    launcher's `victim` child `sig` (SIGSTOP: SIGCONT after stop_for_s). Returns (exit status, stderr, out)."""
-    path = tmp_path / "cfg.yaml"
-    path.write_text(config.dump(cfg))
-    out = tmp_path / "out"
-    err = (tmp_path / "stderr").open("wb")
-    proc = subprocess.Popen([sys.executable, "-m", "hil", "run", str(path), "--mode", "realtime", "--transport", "local",
-                             "--out", str(out)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err)  # fmt: skip
-    try:
-        if victim is not None:
-            deadline = time.monotonic() + 120
-            while _spooled_ns(out) < at_ns and proc.poll() is None and time.monotonic() < deadline:
-                time.sleep(0.01)  # polling the spool (a condition), not a delay
-            pid = next((p for p, r in children(proc.pid).items() if r == victim), None)
-            assert pid is not None and proc.poll() is None, (tmp_path / "stderr").read_text()
-            os.kill(pid, sig)
-            if sig == signal.SIGSTOP:
-                threading.Event().wait(stop_for_s)  # the fault itself: the node stays stopped this long
-                os.kill(pid, signal.SIGCONT)
-        proc.wait(timeout=300)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        err.close()
-    return proc.returncode, (tmp_path / "stderr").read_text(), out
-
 
 def _trace_events(out: Path, kind: str) -> list[tuple[int, dict]]:
     return [(t, e) for t, e in read_trace(out / "trace.mcap").topic(sc.EVENT) if e.get("kind") == kind]

@@ -6,11 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -18,13 +14,13 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from realtime_testlib import run_realtime_and
 
 from hil import config, results
 from hil.errors import HilError
 from hil.recording import read_trace
 from hil.recording.live import FIRMWARE_SPOOL, PLANT_SPOOL
 from hil.runtime import common, launcher
-from tools.bench.bench_rss import children
 
 ROOT = Path(__file__).resolve().parents[2]
 T = 1_000_000  # the fault examples' period, ns
@@ -335,35 +331,9 @@ def test_lockstep_killed_firmware_already_saves_its_log(tmp_path):
 def _run_realtime(cfg: config.RunConfig, tmp_path: Path, kill_firmware_at_ns: int | None = None) -> tuple[int, str, Path]:
     """`hil run CFG --mode realtime` as a process; with kill_firmware_at_ns, SIGKILL the firmware process once
     the plant's spool reached that plant time."""
-    path = tmp_path / "cfg.yaml"
-    path.write_text(config.dump(cfg))
-    out = tmp_path / "out"
-    err = (tmp_path / "stderr").open("wb")
-    proc = subprocess.Popen([sys.executable, "-m", "hil", "run", str(path), "--mode", "realtime", "--transport", "local",
-                             "--out", str(out)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err)  # fmt: skip
-    try:
-        if kill_firmware_at_ns is not None:
-            deadline = time.monotonic() + 120
-
-            def spooled() -> int:
-                try:
-                    t = results.read_spool(out / PLANT_SPOOL)["t_ns"]
-                except (OSError, ValueError, KeyError):
-                    return 0
-                return int(t[-1]) if t.size else 0
-
-            while spooled() < kill_firmware_at_ns and proc.poll() is None and time.monotonic() < deadline:
-                time.sleep(0.01)  # polling the spool (a condition), not a delay
-            pid = next((p for p, r in children(proc.pid).items() if r == "firmware"), None)
-            assert pid is not None and proc.poll() is None, (tmp_path / "stderr").read_text()
-            os.kill(pid, signal.SIGKILL)
-        proc.wait(timeout=300)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        err.close()
-    return proc.returncode, (tmp_path / "stderr").read_text(), out
+    if kill_firmware_at_ns is None:
+        return run_realtime_and(cfg, tmp_path)
+    return run_realtime_and(cfg, tmp_path, "firmware", signal.SIGKILL, at_ns=kill_firmware_at_ns)
 
 
 _LENIENT = {"faults.watchdogs.rpdo_timeout_ms": 0, "faults.watchdogs.sync_watchdog_periods": 50}  # a loaded VM survives
