@@ -361,13 +361,13 @@ class Hub:
             src.sent += 1
             if self.wire is not None and self.wire.submit(src, pkt):
                 continue  # delivered at its end of frame (_wire_step)
-            self._fanout(src, pkt)
+            self._fanout(src, pkt, flags)
 
-    def _fanout(self, src: _Node, pkt: bytes) -> None:
+    def _fanout(self, src: _Node, pkt: bytes, flags: int | None = None) -> None:
         """Hand one frame of src to every other node (its next seq), to src itself if it asked for echoes."""
         self.seq += 1
         seq = self.seq
-        is_fd = wire.peek(pkt)[1] & wire.F_FD
+        is_fd = (wire.peek(pkt)[1] if flags is None else flags) & wire.F_FD
         links = src.links
         for node in list(self.nodes.values()):
             if node is src:
