@@ -44,6 +44,7 @@ from . import common, lifeline, report
 
 SUPERVISE_S = 0.05  # child poll interval
 STOP_GRACE_S = 0.8  # SIGTERM -> SIGKILL for a node that must stop because another process died
+LOCKSTEP_DRAIN_S = 5.0  # lockstep: the plant's wait for the NMT stop of a firmware that failed
 END_GRACE_S = 60.0  # the plant's wait after a normal firmware end (it integrates to the duration, saves)
 REALTIME_SLACK_S = 60.0  # real time: budget = duration + this, then the run is declared hung
 FIFO_HUB_BELOW = 10  # SCHED_FIFO priority offsets below the nodes' (hub above the recorder, both below the loops)
@@ -449,6 +450,8 @@ class Supervisor:
             if failure:
                 if self.mode == "realtime" and (fw.returncode or 0) < 0 and plant.alive():  # lockstep: no bus time
                     return self._let_drives_react(failure)
+                if self.mode == "lockstep" and (fw.returncode or 0) > 0:
+                    self._let_plant_drain()
                 return failure
             if fw.returncode == 0:
                 break
@@ -465,6 +468,18 @@ class Supervisor:
                 return failure
             time.sleep(SUPERVISE_S)
         return None
+
+    def _let_plant_drain(self) -> None:
+        """Lockstep, the firmware failed and stopped (its last frames: the bus time it still owed, then NMT
+        stop): the plant reads its queue to that NMT stop and ends by itself, so what it records (the
+        drives' reaction included) does not depend on how fast the teardown is; SIGTERM only after
+        LOCKSTEP_DRAIN_S (a firmware that died without its NMT stop)."""
+        plant = self.nodes[0]
+        deadline = time.monotonic() + LOCKSTEP_DRAIN_S
+        while plant.alive() and time.monotonic() < deadline:
+            if any(p.poll() is not None for name, p in self._processes() if not isinstance(p, Child)):
+                return  # the hub or the recorder died: nothing more will come
+            time.sleep(SUPERVISE_S)
 
     def _let_drives_react(self, failure: str) -> str:
         """The firmware was killed (by a signal: no NMT stop, no last word): keep the plant, hub and recorder
