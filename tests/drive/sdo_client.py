@@ -82,3 +82,20 @@ def write_u(drive, t: int, index: int, sub: int, value: int, size: int) -> None:
 
 def nmt(drive, t: int, command: int = NMT_START) -> list[can.Message]:
     return drive.on_frame(t, LAYOUT.encode_nmt(command, drive.node))
+
+
+def zero_torque_after_last_sync(d, layout, command: list[int], period: int, is_zero) -> tuple[int | None, int]:
+    """Five SYNC periods of `command` to an enabled drive, then silence, the drive polled every T/4:
+    (the first poll instant at which is_zero(d) holds, or None; the last SYNC's instant)."""
+    t = 10 * period
+    for _ in range(5):
+        d.on_frame(t, layout.encode_sync(0))
+        d.on_frame(t + 1000, layout.encode_command(command)[0])
+        t += period
+    last_sync = t - period
+    for k in range(1, 12):
+        now = last_sync + k * period // 4
+        d.on_time(now)
+        if is_zero(d):
+            return now, last_sync
+    return None, last_sync

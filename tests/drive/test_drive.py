@@ -8,7 +8,17 @@ from canopen.objectdictionary import datatypes
 from canopen.profiles.p402 import State402
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from sdo_client import LAYOUT, Aborted, download, frame, nmt, read_u, upload, write_u
+from sdo_client import (
+    LAYOUT,
+    Aborted,
+    download,
+    frame,
+    nmt,
+    read_u,
+    upload,
+    write_u,
+    zero_torque_after_last_sync,
+)
 
 from hil.drive import (
     EDS_PATH,
@@ -517,18 +527,7 @@ def test_killed_firmware_zero_torque_within_two_sync_periods():
     nmt(d, 1)
     for cw in (0x06, 0x07, 0x0F):
         write_u(d, 1, 0x6040, 0, cw, 2)
-    t = 10 * period
-    for _ in range(5):
-        d.on_frame(t, LAYOUT.encode_sync(0))
-        d.on_frame(t + 1000, LAYOUT.encode_command([300, 0, 0])[0])
-        t += period
-    last_sync = t - period
-    zero_at = None
-    for k in range(1, 12):
-        now = last_sync + k * period // 4
-        d.on_time(now)
-        if zero_at is None and d.target_torque_counts == 0:
-            zero_at = now
+    zero_at, last_sync = zero_torque_after_last_sync(d, LAYOUT, [300, 0, 0], period, lambda d: d.target_torque_counts == 0)
     assert zero_at == last_sync + period + period // 4 and zero_at - last_sync < 2 * period
 
 

@@ -11,7 +11,7 @@ from canopen.objectdictionary import datatypes
 from canopen.profiles.p402 import State402
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from sdo_client import Aborted, nmt, read_u, upload, write_u
+from sdo_client import Aborted, nmt, read_u, upload, write_u, zero_torque_after_last_sync
 
 from hil import config
 from hil.drive import (
@@ -350,18 +350,8 @@ def test_quick_stop_of_one_axis_with_braking_torque():
 def test_killed_master_sync_watchdog_zero_torque_within_two_sync_periods():
     period = MS // 2
     d = enabled(FD3, values={0x1006: period // 1000, 0x2002: 1})
-    t = 10 * period
-    for _ in range(5):
-        d.on_frame(t, FD3.encode_sync(0))
-        d.on_frame(t + 1000, FD3.encode_command([300, -300, 5])[0])
-        t += period
-    last_sync = t - period
-    zero_at = None
-    for k in range(1, 12):
-        now = last_sync + k * period // 4
-        d.on_time(now)
-        if zero_at is None and d.target_torques == (0, 0, 0):
-            zero_at = now
+    zero_at, last_sync = zero_torque_after_last_sync(d, FD3, [300, -300, 5], period,
+                                                     lambda d: d.target_torques == (0, 0, 0))
     assert zero_at == last_sync + period + period // 4
 
 
