@@ -216,8 +216,8 @@ SCHEMA = F(
                 "trace": F("bool", default=True, doc="record trace.mcap through the recorder node"),
                 "trace_truth_decimation": F("int", default=None, nullable=True, minimum=1,
                                             doc="/plant/truth in trace.mcap: every N-th ground-truth sample (null: "
-                                                "all of them in simulate and lockstep, one per lower-loop period in "
-                                                "real time); the time series keeps every sample"),  # fmt: skip
+                                                "one per lower-loop period, at the tick instants; 1: every "
+                                                "integrator sub-step); the time series keeps every sample"),  # fmt: skip
                 "fifo_priority": F("int", default=80, nullable=True, minimum=1),
                 "cpus": F("ints", default=None, nullable=True, doc="[plant CPU, firmware CPU]"),
                 "spin_us": F("float", default=150.0, minimum=0.0),

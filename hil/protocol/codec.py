@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 import operator
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -380,18 +380,28 @@ class Scaling:
 
     def to_si(self, record: Record) -> dict[str, float | int]:
         """Values of a decoded record in SI units (rad, rad/s, N*m); other fields unchanged (t_ns stays ns)."""
-        out: dict[str, float | int] = {}
-        for f in record.spec.fields:
-            v = record.values[f.name]
-            if f.quantity == POS:
-                out[f.name] = self.position_rad(f.joint, v)
-            elif f.quantity == VEL:
-                out[f.name] = self.velocity_rad_s(f.joint, v)
+        spec = record.spec
+        return dict(zip(spec.names, self.si_of(spec)(tuple(record.values[n] for n in spec.names)), strict=True))
+
+    def si_of(self, spec: FrameSpec) -> Callable[[Sequence[int]], list[float | int]]:
+        """The conversion of a frame's raw values (field order, as `spec.packer.unpack` gives them) to SI
+        values in field order, built once per frame (the trace's per-frame path): positions and
+        velocities ``counts * 2 pi / counts_per_rev``, torques ``counts * torque_unit_nm`` (the arithmetic of
+        `position_rad` / `torque_nm`, so the same floats); other fields unchanged."""
+        ops = []
+        for f in spec.fields:
+            if f.quantity in (POS, VEL):
+                ops.append((1, self.counts_per_rev[f.joint]))
             elif f.quantity == TORQUE:
-                out[f.name] = self.torque_nm(f.joint, v)
+                ops.append((2, self.torque_unit_nm[f.joint]))
             else:
-                out[f.name] = v
-        return out
+                ops.append((0, 0.0))
+        ops_t = tuple(ops)
+
+        def convert(raw: Sequence[int]) -> list[float | int]:
+            return [v * _TWO_PI / c if k == 1 else v * c if k == 2 else v for v, (k, c) in zip(raw, ops_t, strict=True)]
+
+        return convert
 
     def max_counts(
         self, q_max_rad: Sequence[float], dq_max_rad_s: Sequence[float], tau_max_nm: Sequence[float]

@@ -42,13 +42,14 @@ TRACE_NAME = "trace.mcap"
 def record_simulation(out_dir: str | Path, cfg, ts: dict[str, Any], summary: dict[str, Any], **options) -> Path:
     """Write out_dir/trace.mcap for a `hil simulate` run (ts and summary as hil.simulate makes them).
 
-    options: `write_simulation_trace`'s truth_decimation (default: run.trace_truth_decimation, else 1:
-    every ground-truth sample of ts) and chunk_size. About 7 MB per simulated second for 2 joints at
-    1 kHz with 0.1 ms ground truth.
+    options: `write_simulation_trace`'s truth_decimation (default: `from_run.truth_decimation_for`: one
+    ground-truth sample per lower-loop period unless run.trace_truth_decimation says otherwise) and
+    chunk_size.
     """
-    from .from_run import write_simulation_trace  # noqa: PLC0415
+    from .from_run import truth_decimation_for, write_simulation_trace  # noqa: PLC0415
 
-    options.setdefault("truth_decimation", cfg.run.trace_truth_decimation or 1)
+    if "truth_decimation" not in options:
+        options["truth_decimation"] = truth_decimation_for(cfg)
 
     layout = layout_for_config(cfg)
     notes = []

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from . import schemas as sc
-from .from_run import _end_ns, send_run_channels
+from .from_run import _end_ns, send_run_channels, truth_decimation_for
 from .recorder import RecorderProcess
 from .side import SideChannel
 
@@ -64,13 +64,16 @@ class BusRunRecording:
         return cls(proc, cfg, work, t0, out)
 
     def finish(self, ts: dict[str, Any], summary: dict[str, Any], *, timing: Iterable[dict[str, Any]] | None = None,
-               origin_monotonic_ns: int | None = None, truth_decimation: int = 1,
+               origin_monotonic_ns: int | None = None, truth_decimation: int | None = None,
                events: Iterable[dict[str, Any]] = (), live: bool = False,
                also: Iterable[str] = (), messages: Iterable[tuple[str, int, dict[str, Any]]] = ()) -> Path:  # fmt: skip
         """Send the run's channels, attachments and events, then finalize the trace; returns its path.
         `live`: the nodes streamed /plant/truth, /firmware/internals and /timing/firmware while the run
         went (`hil.recording.live`): only the summary, attachments and events are sent here. `messages`:
-        (topic, log_time, payload) sent as they are (e.g. /plant/instants)."""
+        (topic, log_time, payload) sent as they are (e.g. /plant/instants). `truth_decimation` of what is sent
+        here (None: `truth_decimation_for`, as the plant streams it live)."""
+        if truth_decimation is None:
+            truth_decimation = truth_decimation_for(self.cfg)  # the same rule in every mode
         offset = 0 if origin_monotonic_ns is None else int(origin_monotonic_ns) - self.t0_ns
         try:
             with SideChannel(self.side_path, "launcher", blocking=True) as side:

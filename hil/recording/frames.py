@@ -89,8 +89,51 @@ def decoded_payload(rec: Record, scaling: Scaling | None) -> dict[str, Any]:
     return {"frame": spec.name, "cob_id": spec.cob_id, "node": spec.node, **values, "raw": dict(rec.values)}
 
 
-DECODED_CACHE = 4096
-_MISSING = object()
+ENCODERS = 4096  # compiled frame kinds kept at most
+_SPLIT = b","
+
+
+class _FrameEncoder:
+    """The trace messages of one kind of frame (one id, set of flags and length), compiled once: the
+    /can/frames JSON with everything but the stamp and the data filled in, and, if the layout decodes it,
+    the /can/decoded/<kind> topic and JSON template (raw values by %d, SI values as orjson/json spells them)."""
+
+    __slots__ = ("frame", "topic", "unpack", "si", "decoded")
+
+    def __init__(self, msg: can.Message, frame_id_json: str, layout: Layout | None, scaling: Scaling | None) -> None:
+        data = bytes(msg.data)
+        head = _FRAME_JSON % (0, 0, frame_id_json, msg.arbitration_id, *(
+            _BOOL[bool(x)] for x in (msg.is_remote_frame, msg.is_extended_id, msg.is_error_frame, msg.is_fd,
+                                     msg.bitrate_switch, msg.error_state_indicator)), len(data), "")  # fmt: skip
+        # the stamp and the data are the only per-frame parts; % needs the other percent signs doubled
+        head = head.replace("%", "%%")
+        head = head.replace('{"sec":0,"nsec":0}', '{"sec":%d,"nsec":%d}', 1)
+        self.frame = (head[:-2] + '%s"}').encode()
+        self.topic = self.unpack = self.si = self.decoded = None
+        if layout is None:
+            return
+        try:
+            rec = layout.try_decode(msg)
+        except CodecError:
+            return
+        if rec is None:
+            return
+        spec = rec.spec
+        self.topic = sc.DECODED_PREFIX + rec.kind
+        self.unpack = spec.packer.unpack
+        self.si = scaling.si_of(spec) if scaling is not None else None
+        names = [json.dumps(n) for n in spec.names]
+        template = (json.dumps({"frame": spec.name, "cob_id": spec.cob_id, "node": spec.node}, separators=(",", ":"))[:-1]
+                    + "".join(f",{n}:%s" for n in names) + ',"raw":{' + ",".join(f"{n}:%d" for n in names) + "}}")  # fmt: skip
+        self.decoded = template.encode()
+
+    def decoded_json(self, data: bytes) -> bytes:
+        raw = self.unpack(data)
+        if not raw:
+            return self.decoded
+        si = self.si(raw) if self.si is not None else raw
+        # one orjson/json call for all the values: numbers have no commas
+        return self.decoded % (*encode_json(list(si))[1:-1].split(_SPLIT), *raw)
 
 
 class FrameRecorder:
@@ -98,6 +141,10 @@ class FrameRecorder:
 
     Frames the layout does not know (foreign ids, error frames, wrong lengths) are recorded raw only
     and counted in `undecoded`.
+
+    Per frame the JSON comes from a `_FrameEncoder` compiled for its id, flags and length (the same bytes
+    as `encode_json(frame_payload(...))` and `encode_json(decoded_payload(...))`, tested), about a third
+    of the cost of building and encoding the payload dicts.
     """
 
     def __init__(self, writer, layout: Layout | None, scaling: Scaling | None, frame_id: str = "can0") -> None:
@@ -109,7 +156,7 @@ class FrameRecorder:
         self.undecoded = 0
         self._frame_id_json = json.dumps(frame_id)
         self._write_encoded = getattr(writer, "write_encoded", None)
-        self._decoded: dict[tuple, tuple[str, bytes] | None] = {}
+        self._encoders: dict[tuple, _FrameEncoder] = {}
 
     def record(self, msg: can.Message, log_time_ns: int, stamp_ns: int | None = None) -> None:
         """Record one frame at `log_time_ns`; `stamp_ns` (default: the message's timestamp) goes to header.stamp."""
@@ -135,26 +182,22 @@ class FrameRecorder:
 
     def encoded(self, msg: can.Message, stamp_ns: int) -> tuple[tuple[str, bytes], ...]:
         """The (topic, JSON) messages `record` writes for one frame (an int arbitration id): /can/frames and,
-        if the layout decodes it, /can/decoded/<kind>, whose JSON depends on the frame's id, flags and data
-        only and is kept for the last DECODED_CACHE distinct frames (SYNC counters, repeated commands)."""
+        if the layout decodes it, /can/decoded/<kind>."""
         self.frames += 1
-        frame = (sc.FRAMES, frame_json(msg, stamp_ns, self._frame_id_json))
-        if self.layout is None:
+        data = bytes(msg.data)
+        key = (msg.arbitration_id, msg.is_extended_id, msg.is_error_frame, msg.is_remote_frame, msg.is_fd,
+               msg.bitrate_switch, msg.error_state_indicator, len(data))  # fmt: skip
+        enc = self._encoders.get(key)
+        if enc is None:
+            if len(self._encoders) >= ENCODERS:  # foreign ids on a busy bus: keep it bounded
+                self._encoders.clear()
+            enc = self._encoders[key] = _FrameEncoder(msg, self._frame_id_json, self.layout, self.scaling)
+        t = int(stamp_ns)
+        if t < 0:
+            t = 0
+        frame = (sc.FRAMES, enc.frame % (t // 1_000_000_000, t % 1_000_000_000, base64.b64encode(data)))
+        if enc.topic is None:
+            if self.layout is not None:
+                self.undecoded += 1
             return (frame,)
-        key = (msg.arbitration_id, msg.is_extended_id, msg.is_error_frame, msg.is_remote_frame, bytes(msg.data))
-        dec = self._decoded.get(key, _MISSING)
-        if dec is _MISSING:
-            try:
-                rec = self.layout.try_decode(msg)
-            except CodecError:
-                rec = None
-            # a copy of the JSON: orjson's bytes keep a ~4 KiB buffer each (tracemalloc), 17 MB in a full cache
-            dec = None if rec is None else (sc.DECODED_PREFIX + rec.kind,
-                                            bytes(memoryview(encode_json(decoded_payload(rec, self.scaling)))))  # fmt: skip
-            if len(self._decoded) >= DECODED_CACHE:
-                self._decoded.clear()
-            self._decoded[key] = dec
-        if dec is None:
-            self.undecoded += 1
-            return (frame,)
-        return frame, dec
+        return frame, (enc.topic, enc.decoded_json(data))

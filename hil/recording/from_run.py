@@ -25,19 +25,21 @@ from __future__ import annotations
 
 import heapq
 import json
+import os
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..errors import HilError
 from ..protocol import Layout, Scaling
 from ..schedule import LockstepFrames, Phase, Schedule
 from . import schemas as sc
 from .frames import FrameRecorder
 from .layouts import bitrates_for_config, protocol_metadata, scaling_for_config
 from .meta import write_run_facts
-from .writer import DEFAULT_CHUNK_SIZE, TraceWriter, _finite, encode_json
+from .writer import DEFAULT_CHUNK_SIZE, TraceWriter, _finite, encode_json, orjson
 
 FRAME_ID = "virtual"
 
@@ -46,12 +48,40 @@ _INTERNALS = (("e", "fw_e"), ("de", "fw_de"), ("s", "fw_s"), ("switching_gain", 
 _TRUTH = (("theta", "q"), ("dtheta", "dq"), ("tau", "u_applied"), ("theta_d", "q_d"), ("dtheta_d", "dq_d"),
           ("error_norm", "error_norm"), ("error_velocity_norm", "error_velocity_norm"))  # fmt: skip
 
+TRUTH_DECIMATION_ENV = "HIL_TRACE_TRUTH_DECIMATION"  # override of `truth_decimation_for` (and of run.trace_truth_decimation)
+
+
+def truth_decimation_for(cfg, mode: str = "simulate") -> int:
+    """Every how many GroundTruth samples go to /plant/truth (the time series, the spool and the summary keep
+    all): by default one per lower-loop period (the sub-steps per period, at 0.1 ms sub-steps and 1 ms
+    ticks 10), the same in simulate, lockstep and real time so that their traces compare. One message per
+    integrator sub-step was most of a trace's messages and of its cost (issue 10: a trace took 1.4-1.7x the
+    rest of a `hil simulate` run) and more than a live recorder keeps up with next to the frames; the
+    intersample ripple is in the time series, and `run.trace_truth_decimation: 1` puts it in the trace.
+    run.trace_truth_decimation sets it; $HIL_TRACE_TRUTH_DECIMATION (an integer >= 1) overrides both. `mode`
+    is kept for the callers (every mode has the same rule now)."""
+    env = os.environ.get(TRUTH_DECIMATION_ENV)
+    if env:
+        try:
+            d = int(env)
+        except ValueError:
+            d = 0
+        if d < 1:
+            raise HilError(f"${TRUTH_DECIMATION_ENV}: an integer >= 1, got {env!r}")
+        return d
+    if cfg.run.trace_truth_decimation is not None:
+        return cfg.run.trace_truth_decimation
+    return max(1, cfg.lower_period_ns // (cfg.plant.substep_ns * cfg.plant.record_decimation))
+
+
 # order of events at the same log_time
 P_TRUTH, P_SAMPLE_FRAMES, P_INTERNALS, P_TIMING, P_COMMAND_FRAMES, P_SUMMARY = range(6)
 
 
-def _lists(ts: dict[str, np.ndarray], pairs) -> list[tuple[str, list]]:
-    return [(name, np.asarray(ts[key]).tolist()) for name, key in pairs if key in ts]
+def _lists(ts: dict[str, np.ndarray], pairs, step: int = 1) -> list[tuple[str, list]]:
+    """(name, every `step`-th row of ts[key] as lists); thinned before the conversion (a long run's full-rate
+    truth as Python lists is most of the trace's time)."""
+    return [(name, np.asarray(ts[key])[::step].tolist()) for name, key in pairs if key in ts]
 
 
 def lockstep_timing(cfg, ts: dict[str, np.ndarray]) -> list[dict[str, Any]]:
@@ -111,7 +141,7 @@ def channel_events(cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | Non
     vb = summary.get("velocity_bound") if summary else None
 
     t_truth = np.asarray(ts["t_ns"], dtype=np.int64)[::truth_decimation].tolist()
-    truth = [(name, vals[::truth_decimation]) for name, vals in _lists(ts, _TRUTH)]
+    truth = _lists(ts, _TRUTH, truth_decimation)
 
     def truth_events():
         for j, t in enumerate(t_truth):
@@ -143,6 +173,90 @@ def channel_events(cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | Non
     key = lambda e: (e[0], e[1])  # noqa: E731
     yield from heapq.merge(truth_events(), internal_events(), sorted(timing_events(), key=key), summary_events(),
                            key=key)
+
+
+def channel_messages(cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | None, *,
+                     truth_decimation: int = 1) -> list[tuple[int, int, str, bytes]]:  # fmt: skip
+    """`channel_events` with each payload already encoded: (log_time, order, topic, JSON) in the same order
+    with the same bytes as ``encode_json(payload)`` (tested). Fixed-shape rows (truth, internals, the
+    lockstep timing model) are encoded a column at a time (one orjson call per column, then one bytes
+    template per row) instead of building and encoding one dict per row, most of a trace's cost besides the
+    frames; rows without a fixed shape (modelled timing, non-finite values) take the per-row path."""
+    if truth_decimation < 1:
+        raise ValueError(f"truth_decimation must be >= 1, got {truth_decimation}")
+    s = _finite(summary) if summary is not None else None
+    eb = s.get("error_bound") if s else None
+    vb = s.get("velocity_bound") if s else None
+    per_row = lambda topics: [(t, o, topic, encode_json(p)) for t, o, topic, p in channel_events(  # noqa: E731
+        cfg, ts, summary, truth_decimation=truth_decimation, topics=topics)]  # fmt: skip
+    lists = []
+    d = truth_decimation
+    t_truth = np.asarray(ts["t_ns"], dtype=np.int64)[::d]
+    truth = _row_json([(name, np.asarray(ts[key])[::d]) for name, key in _TRUTH if key in ts], len(t_truth))
+    lists.append(per_row({sc.TRUTH}) if truth is None else
+                 [(t, P_TRUTH, sc.TRUTH, b) for t, b in zip(t_truth.tolist(), truth)])  # fmt: skip
+    fw_t = np.asarray(ts["fw_t_ns"], dtype=np.int64)
+    ks = np.asarray(_ticks(cfg, ts), dtype=np.int64)
+    internals = _row_json([("k", ks), *((name, np.asarray(ts[key])) for name, key in _INTERNALS if key in ts),
+                           ("torque_counts", np.asarray(ts["torque_counts"], dtype=np.int64)),
+                           ("error_bound", eb), ("velocity_bound", vb)], len(fw_t))  # fmt: skip
+    lists.append(per_row({sc.INTERNALS}) if internals is None else
+                 [(t, P_INTERNALS, sc.INTERNALS, b) for t, b in zip(fw_t.tolist(), internals)])  # fmt: skip
+    timing = None
+    if "tick_k" not in ts:  # the lockstep model: fixed-shape rows
+        dd = cfg.computation_delay_ns
+        zero = np.zeros(len(fw_t), dtype=np.int64)
+        timing = _row_json([("k", ks), ("lateness_ns", zero), ("compute_ns", zero + dd), ("latency_ns", zero + dd),
+                            ("overrun", zero)], len(fw_t))  # fmt: skip
+    topic = sc.timing_topic("firmware")
+    lists.append(per_row({topic}) if timing is None else
+                 sorted(((t, P_TIMING, topic, b) for t, b in zip(fw_t.tolist(), timing)), key=lambda e: e[0]))  # fmt: skip
+    if s is not None:
+        lists.append([(_end_ns(cfg, summary), P_SUMMARY, sc.SUMMARY, encode_json({k: v for k, v in s.items() if k != "design"}))])
+    return list(heapq.merge(*lists, key=lambda e: (e[0], e[1])))
+
+
+_NUMPY_JSON = (lambda a: orjson.dumps(a, option=orjson.OPT_SERIALIZE_NUMPY)) if orjson is not None else None
+
+
+def _row_json(fields: list[tuple[str, Any]], n: int) -> list[bytes] | None:
+    """The JSON of n rows {name: column[i], ...} (a column: an (n,) or (n, m) numpy array; anything else is
+    the same value in every row, left out where None), as `encode_json` gives each row; None where this
+    path does not apply (no orjson, a non-finite or non-numeric value, another shape)."""
+    if _NUMPY_JSON is None:
+        return None
+    template, cols = [], []
+    for name, col in fields:
+        key = json.dumps(name)
+        if not isinstance(col, np.ndarray):
+            if col is None:
+                continue
+            const = encode_json(col)
+            if b"null" in const:
+                return None
+            template.append(f"{key}:" + const.decode().replace("%", "%%"))
+            continue
+        if col.dtype.kind not in "biuf" or len(col) != n or col.ndim not in (1, 2):
+            return None
+        if col.dtype.kind == "f" and not np.isfinite(col).all():
+            return None
+        if n == 0:
+            return []
+        text = _NUMPY_JSON(np.ascontiguousarray(col))
+        if col.ndim == 1:
+            cols.append(text[1:-1].split(b","))
+            template.append(f"{key}:%s")
+        else:
+            cols.append(text[2:-2].split(b"],["))
+            template.append(f"{key}:[%s]")
+    if n == 0:
+        return []
+    fmt = ("{" + ",".join(template) + "}").encode()
+    if not cols:
+        return [fmt] * n
+    if any(len(c) != n for c in cols):
+        return None
+    return [fmt % row for row in zip(*cols)]
 
 
 def frame_events(cfg, ts: dict[str, np.ndarray], layout: Layout) -> Iterator[tuple[int, int, Any]]:
@@ -240,7 +354,7 @@ def write_simulation_trace(path: str | Path, cfg, ts: dict[str, np.ndarray], sum
         key = lambda e: (e[0], e[1])  # noqa: E731
         events = heapq.merge(
             ((t, o, None, m) for t, o, m in frame_events(cfg, ts, layout)),
-            channel_events(cfg, ts, summary, truth_decimation=truth_decimation),
+            channel_messages(cfg, ts, summary, truth_decimation=truth_decimation),
             key=key,
         )
         encoded = frames.encoded
@@ -251,7 +365,7 @@ def write_simulation_trace(path: str | Path, cfg, ts: dict[str, np.ndarray], sum
                     for frame_topic, data in encoded(obj, t):
                         yield frame_topic, t, data
                 else:
-                    yield topic, t, encode_json(obj)
+                    yield topic, t, obj
 
         w.write_many(messages())
         w.attach("summary.json", "application/json", json.dumps(summary, indent=2, default=str), _end_ns(cfg, summary))

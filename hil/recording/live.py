@@ -16,8 +16,8 @@ trace equals `hil simulate`'s; a node killed with SIGKILL leaves a trace with it
 last flush (at most FLUSH_NS of run time old, plus what the side channel's backlog still held).
 
 Channels: the plant streams /plant/truth (the GroundTruth samples, which plant.record_decimation thins,
-thinned again by `truth_decimation_for`: lockstep none, as in `hil simulate`'s trace; real time one per
-lower-loop period by default; the trace's metadata ``plant_stream`` says the total); the firmware streams /firmware/internals and
+thinned again by `truth_decimation_for`: by default one per lower-loop period in every mode, as in
+`hil simulate`'s trace; the trace's metadata ``plant_stream`` says the total); the firmware streams /firmware/internals and
 /timing/firmware (lockstep: the lockstep model of `from_run.lockstep_timing`; real time: the measured
 per-cycle lateness, overrun count, missed feedback and compute time, and the per-tick sensor-to-actuation
 latency_ns, which needs both nodes' stamps: the firmware's rows carry their SYNC send stamp, the plant
@@ -43,16 +43,14 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import HilError
 from ..nodes import TELEMETRY_KEYS
 from ..results import Spool, TruthSeries, read_spool, save_spooled
 from . import schemas as sc
-from .from_run import _INTERNALS, _TRUTH
+from .from_run import _INTERNALS, _TRUTH, TRUTH_DECIMATION_ENV, truth_decimation_for  # noqa: F401  (re-exported)
 from .side import SideChannel, SideChannelError
 from .writer import _finite
 
 SIDE_ENV = "HIL_SIDE_SOCKET"
-TRUTH_DECIMATION_ENV = "HIL_TRACE_TRUTH_DECIMATION"  # override of `truth_decimation_for` (and of run.trace_truth_decimation)
 PLANT_SPOOL = "plant.log.d"  # next to the footers plant.log.npz / firmware.log.npz (hil.runtime.common)
 FIRMWARE_SPOOL = "firmware.log.d"
 STALL_FLUSHES = 20  # the plant flushes without an actuation after this many flush intervals
@@ -64,29 +62,6 @@ JOIN_HOLD = 4096  # rows the recorder holds for the plant's stamps at most (then
 
 _TRUTH_COLS = {key: name for name, key in _TRUTH}  # ts key -> trace field
 _INTERNAL_COLS = {key[3:]: name for name, key in _INTERNALS}  # telemetry key -> trace field
-
-
-def truth_decimation_for(cfg, mode: str) -> int:
-    """Every how many GroundTruth samples /plant/truth streams live (the spool, hence the summary, keeps all):
-    lockstep 1 (the trace equals `hil simulate`'s); real time one sample per lower-loop period (the
-    sub-steps per period; at 0.1 ms sub-steps and 1 ms ticks, 10), because a recorder writing every
-    sub-step live (10-12k messages/s, ~80 us each on a loaded 2-CPU VM) cannot keep up with the frames as
-    well. run.trace_truth_decimation sets both (as `hil simulate`'s trace takes it); $HIL_TRACE_TRUTH_DECIMATION
-    (an integer >= 1) overrides both."""
-    env = os.environ.get(TRUTH_DECIMATION_ENV)
-    if env:
-        try:
-            d = int(env)
-        except ValueError:
-            d = 0
-        if d < 1:
-            raise HilError(f"${TRUTH_DECIMATION_ENV}: an integer >= 1, got {env!r}")
-        return d
-    if cfg.run.trace_truth_decimation is not None:
-        return cfg.run.trace_truth_decimation
-    if mode == "lockstep":
-        return 1
-    return max(1, cfg.lower_period_ns // (cfg.plant.substep_ns * cfg.plant.record_decimation))
 
 
 def side_of(name: str, path: str | None = None) -> SideChannel | None:

@@ -243,7 +243,10 @@ def test_truth_decimation_defaults_and_override(monkeypatch):
     monkeypatch.delenv(TRUTH_DECIMATION_ENV, raising=False)
     assert truth_decimation_for(cfg, "lockstep") == 1 and truth_decimation_for(cfg, "realtime") == 1
     cfg = cfg.with_overrides({"plant.record_decimation": 1})
-    assert truth_decimation_for(cfg, "realtime") == 10
+    # one sample per 1 ms tick in every mode (simulate's trace too), so their traces compare
+    assert truth_decimation_for(cfg, "realtime") == truth_decimation_for(cfg, "lockstep") == 10
+    assert truth_decimation_for(cfg) == 10
+    assert truth_decimation_for(cfg.with_overrides({"run.trace_truth_decimation": 1}), "lockstep") == 1
     keyed = cfg.with_overrides({"run.trace_truth_decimation": 4})  # the config key sets both modes
     assert truth_decimation_for(keyed, "lockstep") == truth_decimation_for(keyed, "realtime") == 4
     monkeypatch.setenv(TRUTH_DECIMATION_ENV, "3")

@@ -6,6 +6,7 @@ import base64
 import math
 
 import numpy as np
+import pytest
 
 from hil.protocol import Layout
 from hil.recording import read_trace
@@ -157,3 +158,32 @@ def test_run_trace_truth_decimation_thins_only_the_truth(sim, sim_trace, tmp_pat
     assert thin.metadata["run"]["truth_decimation"] == str(3 * sim.cfg.plant.record_decimation)
     for topic in (sc.FRAMES, sc.INTERNALS, "/timing/firmware"):
         assert thin.topic(topic) == full.topic(topic)
+
+
+@pytest.mark.parametrize("example,overrides", [
+    ("ch5_fig5_4", {}), ("ch6_case_ii", {}), ("ch2_robust", {}),
+    ("ch5_fig5_4", {"timing": {"seed": 3, "sync_jitter": {"kind": "normal", "std_s": 5e-5, "clip_s": 2e-4}}}),
+])  # fmt: skip
+def test_channel_messages_are_the_encoded_channel_events(example, overrides):
+    """The column-at-a-time encoding of the trace's channels gives the bytes of encoding each row's payload
+    (at full and default truth rate; with timing models the modelled rows; non-finite values per row)."""
+
+    from hil import compose
+    from hil import config as cfgmod
+    from hil import simulate as simmod
+    from hil.recording.from_run import channel_events, channel_messages, truth_decimation_for
+    from hil.recording.writer import encode_json
+
+    cfg = cfgmod.load(cfgmod.resolve_path(example)).with_overrides({"duration_s": 2.5, **overrides})
+    design = compose.design_of(cfg)
+    plant, fw, _ = simmod.run_virtual(cfg, design)
+    P, F = simmod.logs_of(plant, fw, cfg.ticks)
+    ts = simmod.timeseries(cfg, P, F)
+    summary = simmod.summary_of(cfg, ts, design, F)
+    bad = dict(ts)
+    bad["fw_e"] = np.array(ts["fw_e"], dtype=float)
+    bad["fw_e"][3] = np.nan  # a non-finite value: that channel per row (null members dropped)
+    for series in (ts, bad):
+        for d in (1, truth_decimation_for(cfg)):
+            want = [(t, o, topic, encode_json(p)) for t, o, topic, p in channel_events(cfg, series, summary, truth_decimation=d)]
+            assert channel_messages(cfg, series, summary, truth_decimation=d) == want

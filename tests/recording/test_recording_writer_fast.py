@@ -151,31 +151,41 @@ class _EncodedSink(_Sink):
         self.got.append((topic, t, data))
 
 
-@settings(max_examples=40, deadline=None)
-@given(frames=st.lists(st.tuples(st.integers(0, 3), st.integers(-2**20, 2**20), st.integers(0, 255), _bool),
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(layout_name=st.sampled_from(["cia402", "packed", "fd"]),
+       frames=st.lists(st.tuples(st.integers(0, 5), st.lists(st.integers(-2**20, 2**20), min_size=6, max_size=6),
+                                 st.integers(0, 255), _bool, st.integers(0, 2**40)),
                        min_size=1, max_size=40))  # fmt: skip
-def test_frame_recorder_cache_gives_the_messages_of_the_plain_path(frames):
-    """Repeated frames (SYNC counters, equal commands) come from the decoded-JSON cache: the same messages
-    as decoding each frame, undecoded (foreign and wrong-length) frames counted alike."""
+def test_frame_recorder_compiled_encoders_give_the_messages_of_the_plain_path(layout_name, frames):
+    """Each frame kind's compiled encoder (FrameRecorder's fast path) gives the messages of building and
+    encoding the payload dicts, byte for byte, for every layout and frame (SYNC, TIME, feedback and command
+    with independent values per joint, foreign, wrong-length and flagged frames), undecoded ones counted alike."""
     from hil import config
     from hil.recording import frames as frmod
     from hil.recording.layouts import layout_for_config, scaling_for_config
 
-    cfg = config.load("examples/ch6_case_ii.yaml")
+    cfg = config.load("examples/ch6_case_ii.yaml").with_overrides({"bus.layout": layout_name})
     layout, scaling = layout_for_config(cfg), scaling_for_config(cfg)
     n = layout.n_joints
     msgs = []
-    for kind, v, counter, short in frames:
+    for kind, vals, counter, short, t in frames:
         if kind == 0:
             m = layout.encode_sync(counter)
         elif kind == 1:
-            m = layout.encode_command([v] * n)[0]
+            m = layout.encode_command(vals[:n])[counter % len(layout.encode_command(vals[:n]))]
         elif kind == 2:
-            m = layout.encode_feedback([v] * n, [-v] * n)[0]
+            fb = layout.encode_feedback(vals[:n], vals[n:2 * n])
+            m = fb[counter % len(fb)]
+        elif kind == 3:
+            m = layout.encode_time(t)
+        elif kind == 4:  # one of ours with other flags: not decoded
+            m = layout.encode_sync(counter)
+            m = can.Message(arbitration_id=m.arbitration_id, data=bytes(m.data), is_extended_id=True)
         else:
             m = can.Message(arbitration_id=0x7E0 + counter % 8, data=bytes([counter]), is_extended_id=False)
-        if short and kind == 1:
-            m = can.Message(arbitration_id=m.arbitration_id, data=bytes(m.data[:-1]), is_extended_id=False)
+        if short and kind in (1, 2):
+            m = can.Message(arbitration_id=m.arbitration_id, data=bytes(m.data[:-1]), is_extended_id=False,
+                            is_fd=m.is_fd, bitrate_switch=m.bitrate_switch, check=False)  # fmt: skip
         msgs.append(m)
     plain, fast = frmod.FrameRecorder(_Sink(), layout, scaling, "v"), frmod.FrameRecorder(_EncodedSink(), layout, scaling, "v")
     for i, m in enumerate(msgs + msgs):
@@ -183,3 +193,31 @@ def test_frame_recorder_cache_gives_the_messages_of_the_plain_path(frames):
         fast.record(m, i, 10 * i)
     assert fast.writer.got == plain.writer.got
     assert (fast.frames, fast.undecoded) == (plain.frames, plain.undecoded)
+    unscaled = frmod.FrameRecorder(_EncodedSink(), layout, None, "v")  # raw counts only (no scaling)
+    ref = frmod.FrameRecorder(_Sink(), layout, None, "v")
+    for i, m in enumerate(msgs):
+        unscaled.record(m, i, i)
+        ref.record(m, i, i)
+    assert unscaled.writer.got == ref.writer.got
+
+
+@settings(max_examples=200, deadline=None)
+@given(pos=st.lists(st.integers(-2**20, 2**20), min_size=2, max_size=2),
+       vel=st.lists(st.integers(-2**20, 2**20), min_size=2, max_size=2),
+       cmd=st.lists(st.integers(-2**15, 2**15 - 1), min_size=2, max_size=2))  # fmt: skip
+def test_scaling_si_of_is_the_arithmetic_of_position_rad_and_torque_nm(pos, vel, cmd):
+    """to_si and si_of (the trace's per-frame path) give the floats of counts * 2 pi / counts_per_rev and
+    counts * torque_unit_nm, bit for bit (counts * (2 pi / counts_per_rev) would round differently)."""
+    from hil import config
+    from hil.recording.layouts import layout_for_config, scaling_for_config
+
+    cfg = config.load("examples/ch5_fig5_4.yaml").with_overrides({"sensors.encoder_counts_per_rev": 4099})
+    layout, scaling = layout_for_config(cfg), scaling_for_config(cfg)
+    for m in [layout.encode_sync(7), layout.encode_time(123456789), *layout.encode_feedback(pos, vel),
+              *layout.encode_command(cmd)]:  # fmt: skip
+        rec = layout.decode(m)
+        by_hand = {f.name: (rec.values[f.name] * (2.0 * math.pi) / scaling.counts_per_rev[f.joint] if f.quantity in ("pos", "vel")
+                            else rec.values[f.name] * scaling.torque_unit_nm[f.joint] if f.quantity == "torque"
+                            else rec.values[f.name]) for f in rec.spec.fields}  # fmt: skip
+        assert scaling.to_si(rec) == by_hand
+        assert scaling.si_of(rec.spec)(rec.spec.packer.unpack(bytes(m.data))) == list(by_hand.values())
