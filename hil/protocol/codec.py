@@ -23,7 +23,7 @@ import operator
 import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 # --- CANopen (CiA 301) / CiA 402 constants -------------------------------------------------------
 
@@ -402,6 +402,21 @@ class Scaling:
             return [v * _TWO_PI / c if k == 1 else v * c if k == 2 else v for v, (k, c) in zip(raw, ops_t, strict=True)]
 
         return convert
+
+    def si_columns(self, spec: FrameSpec, raw: Any) -> list[Any]:
+        """`si_of` for many frames of one kind at once: `raw` an (n, fields) integer numpy array, the SI
+        values as one numpy column per field (the same IEEE operations in the same order, so the same floats
+        as `si_of`, tested); fields without a unit stay integer columns."""
+        cols = []
+        for i, f in enumerate(spec.fields):
+            v = raw[:, i]
+            if f.quantity in (POS, VEL):
+                cols.append(v * _TWO_PI / self.counts_per_rev[f.joint])
+            elif f.quantity == TORQUE:
+                cols.append(v * self.torque_unit_nm[f.joint])
+            else:
+                cols.append(v)
+        return cols
 
     def max_counts(
         self, q_max_rad: Sequence[float], dq_max_rad_s: Sequence[float], tau_max_nm: Sequence[float]

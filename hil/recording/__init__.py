@@ -14,6 +14,7 @@ Channel list and payloads: `hil.recording.schemas`.
 
 from __future__ import annotations
 
+import gc
 from pathlib import Path
 from typing import Any
 
@@ -59,7 +60,15 @@ def record_simulation(out_dir: str | Path, cfg, ts: dict[str, Any], summary: dic
         if note:
             notes.append(note)
     path = Path(out_dir) / TRACE_NAME
-    write_simulation_trace(path, cfg, ts, summary, layout, notes=notes, **options)
+    # the trace holds every message's bytes in lists at once and makes no reference cycles: collections
+    # over them are pure cost (as in hil.simulate, which pauses the collector for the whole run)
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        write_simulation_trace(path, cfg, ts, summary, layout, notes=notes, **options)
+    finally:
+        if was_enabled:
+            gc.enable()
     return path
 
 

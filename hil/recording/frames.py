@@ -11,9 +11,11 @@ import json
 from typing import Any
 
 import can
+import numpy as np
 
 from ..protocol import CodecError, Layout, Record, Scaling
 from . import schemas as sc
+from .writer import NUMPY_JSON as _NUMPY_JSON
 from .writer import encode_json
 
 
@@ -98,7 +100,7 @@ class _FrameEncoder:
     /can/frames JSON with everything but the stamp and the data filled in, and, if the layout decodes it,
     the /can/decoded/<kind> topic and JSON template (raw values by %d, SI values as orjson/json spells them)."""
 
-    __slots__ = ("frame", "topic", "unpack", "si", "decoded")
+    __slots__ = ("frame", "topic", "unpack", "si", "decoded", "spec_si")
 
     def __init__(self, msg: can.Message, frame_id_json: str, layout: Layout | None, scaling: Scaling | None) -> None:
         data = bytes(msg.data)
@@ -109,7 +111,7 @@ class _FrameEncoder:
         head = head.replace("%", "%%")
         head = head.replace('{"sec":0,"nsec":0}', '{"sec":%d,"nsec":%d}', 1)
         self.frame = (head[:-2] + '%s"}').encode()
-        self.topic = self.unpack = self.si = self.decoded = None
+        self.topic = self.unpack = self.si = self.decoded = self.spec_si = None
         if layout is None:
             return
         try:
@@ -122,10 +124,29 @@ class _FrameEncoder:
         self.topic = sc.DECODED_PREFIX + rec.kind
         self.unpack = spec.packer.unpack
         self.si = scaling.si_of(spec) if scaling is not None else None
+        if scaling is not None:
+            self.spec_si = lambda raw, _spec=spec, _scaling=scaling: _scaling.si_columns(_spec, raw)
         names = [json.dumps(n) for n in spec.names]
         template = (json.dumps({"frame": spec.name, "cob_id": spec.cob_id, "node": spec.node}, separators=(",", ":"))[:-1]
                     + "".join(f",{n}:%s" for n in names) + ',"raw":{' + ",".join(f"{n}:%d" for n in names) + "}}")  # fmt: skip
         self.decoded = template.encode()
+
+    def decoded_json_many(self, datas: list[bytes]) -> list[bytes] | None:
+        """decoded_json of each of `datas` (frames of this kind), a column at a time: the raw values as one
+        integer array, SI by `Scaling.si_columns`, one orjson call per column; None without orjson."""
+        if _NUMPY_JSON is None or not datas:
+            return None if _NUMPY_JSON is None else []
+        try:
+            raw = np.array([self.unpack(d) for d in datas], dtype=np.int64)
+        except OverflowError:  # an unsigned 64-bit field beyond int64: frame by frame
+            return None
+        if raw.ndim != 2 or raw.shape[1] == 0:
+            return [self.decoded] * len(datas) if raw.ndim == 2 else None
+        cols = self.spec_si(raw) if self.si is not None else [raw[:, i] for i in range(raw.shape[1])]
+        parts = [_NUMPY_JSON(np.ascontiguousarray(c))[1:-1].split(_SPLIT) for c in cols]
+        parts += [_NUMPY_JSON(np.ascontiguousarray(raw[:, i]))[1:-1].split(_SPLIT) for i in range(raw.shape[1])]
+        tmpl = self.decoded.replace(b"%d", b"%s")
+        return [tmpl % row for row in zip(*parts)]
 
     def decoded_json(self, data: bytes) -> bytes:
         raw = self.unpack(data)
@@ -179,6 +200,46 @@ class FrameRecorder:
             self.undecoded += 1
             return
         w.write(sc.DECODED_PREFIX + rec.kind, log_time_ns, decoded_payload(rec, self.scaling))
+
+    def encoded_many(self, frames: list[tuple[can.Message, int]]) -> list[tuple[tuple[str, bytes], ...]]:
+        """`encoded(msg, stamp_ns)` of each (msg, stamp_ns) of `frames` (int arbitration ids), in order, the
+        decoded JSON of each frame kind built a column at a time (`_FrameEncoder.decoded_json_many`): a
+        simulated run's trace, whose frames are all known at once."""
+        out: list = []
+        groups: dict[int, tuple[_FrameEncoder, list[int], list[bytes]]] = {}
+        b64 = base64.b64encode
+        for msg, stamp_ns in frames:
+            data = bytes(msg.data)
+            key = (msg.arbitration_id, msg.is_extended_id, msg.is_error_frame, msg.is_remote_frame, msg.is_fd,
+                   msg.bitrate_switch, msg.error_state_indicator, len(data))  # fmt: skip
+            enc = self._encoders.get(key)
+            if enc is None:
+                if len(self._encoders) >= ENCODERS:
+                    self._encoders.clear()
+                enc = self._encoders[key] = _FrameEncoder(msg, self._frame_id_json, self.layout, self.scaling)
+            t = int(stamp_ns)
+            if t < 0:
+                t = 0
+            frame = (sc.FRAMES, enc.frame % (t // 1_000_000_000, t % 1_000_000_000, b64(data)))
+            if enc.topic is None:
+                out.append((frame,))
+                continue
+            g = groups.get(id(enc))
+            if g is None:
+                g = groups[id(enc)] = (enc, [], [])
+            g[1].append(len(out))
+            g[2].append(data)
+            out.append(frame)
+        self.frames += len(frames)
+        if self.layout is not None:
+            self.undecoded += len(frames) - sum(len(g[1]) for g in groups.values())
+        for enc, where, datas in groups.values():
+            js = enc.decoded_json_many(datas)
+            if js is None:
+                js = [enc.decoded_json(d) for d in datas]
+            for i, j in zip(where, js, strict=True):
+                out[i] = (out[i], (enc.topic, j))
+        return out
 
     def encoded(self, msg: can.Message, stamp_ns: int) -> tuple[tuple[str, bytes], ...]:
         """The (topic, JSON) messages `record` writes for one frame (an int arbitration id): /can/frames and,

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import heapq
 import json
+import operator
 import os
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -39,7 +40,8 @@ from . import schemas as sc
 from .frames import FrameRecorder
 from .layouts import bitrates_for_config, protocol_metadata, scaling_for_config
 from .meta import write_run_facts
-from .writer import DEFAULT_CHUNK_SIZE, TraceWriter, _finite, encode_json, orjson
+from .writer import DEFAULT_CHUNK_SIZE, TraceWriter, _finite, encode_json
+from .writer import NUMPY_JSON as _NUMPY_JSON
 
 FRAME_ID = "virtual"
 
@@ -216,7 +218,6 @@ def channel_messages(cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | N
     return list(heapq.merge(*lists, key=lambda e: (e[0], e[1])))
 
 
-_NUMPY_JSON = (lambda a: orjson.dumps(a, option=orjson.OPT_SERIALIZE_NUMPY)) if orjson is not None else None
 
 
 def _row_json(fields: list[tuple[str, Any]], n: int) -> list[bytes] | None:
@@ -351,25 +352,19 @@ def write_simulation_trace(path: str | Path, cfg, ts: dict[str, np.ndarray], sum
         for text in notes or []:
             w.write(sc.EVENT, 0, {"level": "warning", "source": "recorder", "text": text})
         frames = FrameRecorder(w, layout, scaling, FRAME_ID)
-        key = lambda e: (e[0], e[1])  # noqa: E731
-        events = heapq.merge(
-            ((t, o, None, m) for t, o, m in frame_events(cfg, ts, layout)),
-            channel_messages(cfg, ts, summary, truth_decimation=truth_decimation),
-            key=key,
-        )
-        encoded = frames.encoded
-
-        def messages():
-            for t, _order, topic, obj in events:
-                if topic is None:
-                    for frame_topic, data in encoded(obj, t):
-                        yield frame_topic, t, data
-                else:
-                    yield topic, t, obj
-
-        w.write_many(messages())
+        fe = list(frame_events(cfg, ts, layout))
+        msgs = [(t, o, topic, data) for (t, o, _), pair in zip(fe, frames.encoded_many([(m, t) for t, _, m in fe]))
+                for topic, data in pair]  # fmt: skip
+        # both runs are sorted by (log_time, order): a stable sort merges them, frames first on a tie (as
+        # heapq.merge of the two did)
+        msgs += channel_messages(cfg, ts, summary, truth_decimation=truth_decimation)
+        msgs.sort(key=_TIME_ORDER)
+        w.write_many([(topic, t, data) for t, _, topic, data in msgs])
         w.attach("summary.json", "application/json", json.dumps(summary, indent=2, default=str), _end_ns(cfg, summary))
         return dict(w.counts)
+
+
+_TIME_ORDER = operator.itemgetter(0, 1)
 
 
 def _end_ns(cfg, summary: dict[str, Any] | None) -> int:

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 import struct
 import time
 from pathlib import Path
@@ -38,6 +39,9 @@ try:  # optional: ~10x faster than json on the per-message path; the same values
     import orjson
 except ImportError:  # pragma: no cover - depends on the environment
     orjson = None
+import mcap.writer as _mcap_writer
+import numpy as np
+import zstandard
 from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
@@ -47,6 +51,21 @@ from ..protocol import Layout
 from . import schemas as sc
 
 LIBRARY = f"hil-emulator {__version__}"
+ZSTD_LEVEL = 1
+
+
+class _ChunkZstd:
+    """What mcap.writer calls to compress a chunk (``zstandard.compress(chunk_data)``, level 3 there): level 1,
+    half the time (0.048 -> 0.027 s for a 17.7 MB ch6_case_ii trace) and here no larger (3.40 -> 2.91 MB).
+    Any zstd level reads back the same; set on mcap.writer's module once, at import."""
+
+    @staticmethod
+    def compress(data: bytes) -> bytes:
+        return zstandard.compress(data, ZSTD_LEVEL)
+
+
+if getattr(_mcap_writer, "zstandard", None) is zstandard:
+    _mcap_writer.zstandard = _ChunkZstd
 DEFAULT_CHUNK_SIZE = 256 * 1024
 
 
@@ -110,6 +129,11 @@ else:  # pragma: no cover - depends on the environment
     _dumps = _dumps_json
 
 
+# a numpy array's JSON in one call (the same spelling of each number as `encode_json`, tested); None
+# without orjson: callers then encode row by row
+NUMPY_JSON = (lambda a: orjson.dumps(a, option=orjson.OPT_SERIALIZE_NUMPY)) if orjson is not None else None
+
+
 def encode_json(payload: Any) -> bytes:
     """Compact UTF-8 JSON of a payload: numpy values become plain numbers; non-finite numbers become
     None, and None members of objects are left out (Foxglove's schemas have no null type).
@@ -137,16 +161,36 @@ _MESSAGE_OPCODE = int(Opcode.MESSAGE)
 
 
 class _MessageIndex(MessageIndex):
-    """mcap's MessageIndex, written with one pack for all its entries (the same bytes)."""
+    """mcap's MessageIndex, written with one pack for all its entries (the same bytes). `packed`: entries
+    already packed as little-endian (log time, offset) pairs by `add_many`; they come before `records`
+    (add_many packs any pending records first)."""
+
+    def __init__(self, *a, **kw) -> None:
+        super().__init__(*a, **kw)
+        self.packed: list[bytes] = []
+        self.n_packed = 0
+
+    def pack_records(self) -> None:
+        recs = self.records
+        if recs:
+            self.packed.append(struct.pack(f"<{2 * len(recs)}Q", *[x for r in recs for x in r]))
+            self.n_packed += len(recs)
+            recs.clear()
 
     def write(self, stream) -> None:
-        recs = self.records
+        self.pack_records()
         stream.start_record(Opcode.MESSAGE_INDEX)
         stream.write2(self.channel_id)
-        stream.write4(len(recs) * 16)
-        if recs:
-            stream.write(struct.pack(f"<{2 * len(recs)}Q", *[x for r in recs for x in r]))
+        stream.write4(self.n_packed * 16)
+        if self.packed:
+            stream.write(b"".join(self.packed))
         stream.finish_record()
+
+
+_TOPIC = operator.itemgetter(0)
+# an MCAP Message record's header, as numpy packs it for many messages at once (the layout of _MESSAGE_HEADER)
+_HEADER_DTYPE = np.dtype([("op", "u1"), ("len", "<u8"), ("cid", "<u2"), ("seq", "<u4"), ("log", "<u8"), ("pub", "<u8")])
+_INDEX_DTYPE = np.dtype([("t", "<u8"), ("pos", "<u8")])
 
 
 class _ChunkAppender:
@@ -203,76 +247,101 @@ class _ChunkAppender:
                  topic_counts: dict[str, int]) -> None:  # fmt: skip
         """`add` for each (topic, t, data) of `items` in turn, with the bookkeeping of `TraceWriter.write_encoded`
         (`channels`: topic -> id, `register(topic)` for a new one, per-channel `sequence`, `topic_counts`): the
-        same bytes, but a chunk's records are joined and written once (before the chunk ends, before a new
-        channel's record, and at the end) and the file's statistics updated once at the end."""
-        cb = self._cb
-        chunk_size = self._chunk_size
-        pack = _MESSAGE_HEADER.pack
-        op = _MESSAGE_OPCODE
-        counts = self._counts
-        n = 0
-        lo = hi = None
-        parts: list[bytes] = []
-        put = parts.append
-        indices = cb.message_indices
-        rw = cb.record_writer
-        pos = rw._buffer.tell()  # noqa: SLF001
-        c_n, c_lo, c_hi = cb.num_messages, cb.message_start_time, cb.message_end_time
-        for topic, t, data in items:
-            cid = channels.get(topic)
-            if cid is None:  # its Channel record goes into the chunk here: write what is pending first
-                rw._buffer.write(b"".join(parts))  # noqa: SLF001
-                parts.clear()
-                cb.num_messages, cb.message_start_time, cb.message_end_time = c_n, c_lo, c_hi
-                cid = register(topic)
-                c_n, c_lo, c_hi = cb.num_messages, cb.message_start_time, cb.message_end_time
-                pos = rw._buffer.tell()  # noqa: SLF001
-            seq = sequence[cid] + 1
-            sequence[cid] = seq
-            topic_counts[topic] += 1
-            t = int(t)
-            if t < 0:
-                t = 0
-            n += 1
-            if lo is None:
-                lo = hi = t
-            elif t < lo:
-                lo = t
-            elif t > hi:
-                hi = t
-            counts[cid] += 1
-            if c_n == 0:
-                c_lo = t
-            elif t < c_lo:
-                c_lo = t
-            if t > c_hi:
-                c_hi = t
-            idx = indices.get(cid)
-            if not idx:
-                idx = indices[cid] = _MessageIndex(channel_id=cid, records=[])
-            idx.records.append((t, pos))
-            c_n += 1
-            size = len(data)
-            put(pack(op, 22 + size, cid, seq, t, t))
-            put(data)
-            pos += 31 + size
-            if pos > chunk_size:
-                rw._buffer.write(b"".join(parts))  # noqa: SLF001
-                parts.clear()
-                cb.num_messages, cb.message_start_time, cb.message_end_time = c_n, c_lo, c_hi
-                self._finalize()
-                c_n, c_lo, c_hi = cb.num_messages, cb.message_start_time, cb.message_end_time
-                pos = rw._buffer.tell()  # noqa: SLF001  (a new buffer)
-        if parts:
+        same bytes (tested against mcap's public path), but the per-message work done a batch at a time with
+        numpy: record headers, sequence numbers, chunk boundaries, message indexes and statistics. A new
+        topic's Channel record goes into the chunk where its first message is, as with `add`."""
+        items = items if isinstance(items, list) else list(items)
+        if not items:
+            return
+        if set(map(_TOPIC, items)) <= channels.keys():  # the common case: one segment
+            self._add_segment(items, channels, sequence, topic_counts)
+            return
+        start = 0
+        n = len(items)
+        while start < n:
+            end = start
+            while end < n and items[end][0] in channels:
+                end += 1
+            if end == start:  # its Channel record goes into the open chunk before its first message
+                register(items[start][0])
+                continue
+            self._add_segment(items[start:end], channels, sequence, topic_counts)
+            start = end
+
+    def _add_segment(self, items: list, channels: dict[str, int], sequence: dict[int, int],
+                     topic_counts: dict[str, int]) -> None:  # fmt: skip
+        n = len(items)
+        topics, times, datas = zip(*items)
+        cids = np.fromiter(map(channels.__getitem__, topics), dtype=np.int64, count=n)
+        t = np.fromiter(times, dtype=np.int64, count=n)
+        np.maximum(t, 0, out=t)
+        sizes = np.fromiter(map(len, datas), dtype=np.int64, count=n)
+        seq = np.empty(n, dtype=np.int64)
+        by_channel = []
+        uniq, first = np.unique(cids, return_index=True)
+        for cid in uniq[np.argsort(first)].tolist():  # in order of first use: the statistics' counts keep it
+            where = np.flatnonzero(cids == cid)
+            seq[where] = np.arange(sequence[cid] + 1, sequence[cid] + 1 + len(where))
+            sequence[cid] += len(where)
+            self._counts[cid] += len(where)
+            by_channel.append((cid, where))
+        for topic in set(topics):
+            topic_counts[topic] += topics.count(topic)
+        head = np.empty(n, dtype=_HEADER_DTYPE)
+        head["op"] = _MESSAGE_OPCODE
+        head["len"] = sizes + 22
+        head["cid"] = cids
+        head["seq"] = seq
+        head["log"] = t
+        head["pub"] = t
+        hb = head.tobytes()
+        heads = [hb[i:i + 31] for i in range(0, 31 * n, 31)]
+        records = sizes + 31
+        cum = np.cumsum(records)  # end of message i, counted from the segment's first record
+        st = self._stats
+        lo, hi = int(t.min()), int(t.max())
+        if st.message_count == 0 or lo < st.message_start_time:
+            st.message_start_time = lo
+        if hi > st.message_end_time:
+            st.message_end_time = hi
+        st.message_count += n
+        a = 0
+        while a < n:
+            cb = self._cb
+            rw = cb.record_writer
+            p0 = rw._buffer.tell()  # noqa: SLF001
+            base = int(cum[a - 1]) if a else 0
+            # the chunk ends after the first message that takes it past chunk_size (as `add` decides)
+            b = int(np.searchsorted(cum, base + self._chunk_size - p0, side="right")) + 1
+            b = min(max(b, a + 1), n)
+            parts = [None] * (2 * (b - a))
+            parts[0::2] = heads[a:b]
+            parts[1::2] = datas[a:b]
             rw._buffer.write(b"".join(parts))  # noqa: SLF001
-        cb.num_messages, cb.message_start_time, cb.message_end_time = c_n, c_lo, c_hi
-        if n:
-            st = self._stats
-            if st.message_count == 0 or lo < st.message_start_time:
-                st.message_start_time = lo
-            if hi > st.message_end_time:
-                st.message_end_time = hi
-            st.message_count += n
+            pos = p0 + (cum[a:b] - records[a:b] - base)
+            tc = t[a:b]
+            c_lo, c_hi = int(tc.min()), int(tc.max())
+            if cb.num_messages == 0 or c_lo < cb.message_start_time:
+                cb.message_start_time = c_lo
+            if c_hi > cb.message_end_time:
+                cb.message_end_time = c_hi
+            cb.num_messages += b - a
+            indices = cb.message_indices
+            in_chunk = [(cid, where[(where >= a) & (where < b)]) for cid, where in by_channel]
+            # in order of first use in this chunk: the chunk's message indexes are written in that order
+            for cid, w in sorted((e for e in in_chunk if len(e[1])), key=lambda e: int(e[1][0])):
+                idx = indices.get(cid)
+                if not idx:
+                    idx = indices[cid] = _MessageIndex(channel_id=cid, records=[])
+                entries = np.empty(len(w), dtype=_INDEX_DTYPE)
+                entries["t"] = t[w]
+                entries["pos"] = pos[w - a]
+                idx.pack_records()
+                idx.packed.append(entries.tobytes())
+                idx.n_packed += len(w)
+            if p0 + int(cum[b - 1]) - base > self._chunk_size:
+                self._finalize()
+            a = b
 
 
 class TraceWriter:

@@ -193,12 +193,21 @@ def test_frame_recorder_compiled_encoders_give_the_messages_of_the_plain_path(la
         fast.record(m, i, 10 * i)
     assert fast.writer.got == plain.writer.got
     assert (fast.frames, fast.undecoded) == (plain.frames, plain.undecoded)
+    # all frames at once (a simulated trace): a column per frame kind, the same messages
+    bulk = frmod.FrameRecorder(None, layout, scaling, "v")
+    stamps = [10 * i for i in range(2 * len(msgs))]
+    got = [(topic, data) for pair in bulk.encoded_many(list(zip(msgs + msgs, stamps, strict=True))) for topic, data in pair]
+    assert got == [(topic, data) for topic, _, data in plain.writer.got]
+    assert (bulk.frames, bulk.undecoded) == (plain.frames, plain.undecoded)
     unscaled = frmod.FrameRecorder(_EncodedSink(), layout, None, "v")  # raw counts only (no scaling)
     ref = frmod.FrameRecorder(_Sink(), layout, None, "v")
     for i, m in enumerate(msgs):
         unscaled.record(m, i, i)
         ref.record(m, i, i)
     assert unscaled.writer.got == ref.writer.got
+    bulk = frmod.FrameRecorder(None, layout, None, "v")
+    got = [(topic, data) for pair in bulk.encoded_many([(m, i) for i, m in enumerate(msgs)]) for topic, data in pair]
+    assert got == [(topic, data) for topic, _, data in ref.writer.got]
 
 
 @settings(max_examples=200, deadline=None)
@@ -221,3 +230,26 @@ def test_scaling_si_of_is_the_arithmetic_of_position_rad_and_torque_nm(pos, vel,
                             else rec.values[f.name]) for f in rec.spec.fields}  # fmt: skip
         assert scaling.to_si(rec) == by_hand
         assert scaling.si_of(rec.spec)(rec.spec.packer.unpack(bytes(m.data))) == list(by_hand.values())
+
+
+def test_write_many_of_a_long_run_is_the_public_path_byte_for_byte(tmp_path):
+    """Tens of thousands of messages over many chunks, interleaved topics, equal and decreasing log times
+    (the sizes and shapes of a real trace): the batched writer and mcap's add_message give the same file."""
+    import random
+
+    rng = random.Random(7)
+    topics = [sc.FRAMES, sc.TRUTH, sc.INTERNALS, "/can/decoded/sync", "/timing/firmware", "/custom/late"]
+    items, t = [], 0
+    for i in range(30000):
+        t += rng.choice((0, 0, 100, 5000, -50))
+        topic = topics[rng.randrange(5 if i < 20000 else 6)]
+        items.append((topic, t, b'{"i":%d,"p":"%s"}' % (i, b"x" * rng.randrange(0, 300))))
+    a, b = tmp_path / "many.mcap", tmp_path / "public.mcap"
+    with TraceWriter(a) as wa:
+        wa.write_many(items[:12345])
+        wa.write_many(iter(items[12345:]))
+    with TraceWriter(b, fast_path=False) as wb:
+        for item in items:
+            wb.write_encoded(*item)
+    assert a.read_bytes() == b.read_bytes()
+    assert wa.counts == wb.counts
