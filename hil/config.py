@@ -213,7 +213,8 @@ SCHEMA = F(
             default={},
             children={
                 "mode": F("enum", choices=("lockstep", "realtime"), default="lockstep"),
-                "trace": F("bool", default=True, doc="record trace.mcap through the recorder node"),
+                "trace": F("bool", default=True, doc="record trace.mcap (bus runs: through the recorder node; "
+                                                    "`hil simulate`: written after the run)"),
                 "trace_truth_decimation": F("int", default=None, nullable=True, minimum=1,
                                             doc="/plant/truth in trace.mcap: every N-th ground-truth sample (null: "
                                                 "one per lower-loop period, at the tick instants; 1: every "

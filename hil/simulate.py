@@ -125,7 +125,7 @@ def _simulate(cfg: RunConfig, out_dir: Path | None, fmt: str, design: Design | N
         s["run"] = {"mode": "simulate", "ticks_executed": cfg.ticks}
     summary = finalize(s, cfg)
     written = write_outputs(out_dir, cfg, ts, summary, fmt) if out_dir is not None else []
-    if out_dir is not None:
+    if out_dir is not None and cfg.run.trace:  # run.trace: false / `hil simulate --no-trace`: no trace.mcap
         from .recording import record_simulation
 
         written.append(record_simulation(out_dir, cfg, ts, summary))  # out_dir/trace.mcap

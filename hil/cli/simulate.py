@@ -17,6 +17,7 @@ def add_parser(sub) -> None:
     p.add_argument("--out", type=Path, default=None, help="output directory (default: runs/<config name>)")
     p.add_argument("--format", choices=("npz", "csv"), default="npz", help="time-series format (default npz)")
     p.add_argument("--no-cache", action="store_true", help="compute the design even if an identical one is cached")
+    p.add_argument("--no-trace", action="store_true", help="do not write trace.mcap (as run.trace: false)")
     p.add_argument("--json", action="store_true", help="print summary.json instead of the text summary")
     p.add_argument("--check", action="store_true", help="exit status 3 unless the verdict is ok (for scripts)")
     p.add_argument("--progress", action="store_true",
@@ -29,6 +30,8 @@ def run(args) -> int:
     from . import writable_dir
 
     cfg = cfgmod.load(args.config)
+    if args.no_trace:
+        cfg = cfg.with_overrides({"run.trace": False})
     out = writable_dir(args.out if args.out is not None else Path("runs") / cfg.name)
     progress = args.progress or sys.stderr.isatty()
     summary, written = simulate(cfg, out, args.format, design=compose.design_of(cfg, cache=not args.no_cache),

@@ -353,18 +353,30 @@ def write_simulation_trace(path: str | Path, cfg, ts: dict[str, np.ndarray], sum
             w.write(sc.EVENT, 0, {"level": "warning", "source": "recorder", "text": text})
         frames = FrameRecorder(w, layout, scaling, FRAME_ID)
         fe = list(frame_events(cfg, ts, layout))
-        msgs = [(t, o, topic, data) for (t, o, _), pair in zip(fe, frames.encoded_many([(m, t) for t, _, m in fe]))
-                for topic, data in pair]  # fmt: skip
-        # both runs are sorted by (log_time, order): a stable sort merges them, frames first on a tie (as
-        # heapq.merge of the two did)
-        msgs += channel_messages(cfg, ts, summary, truth_decimation=truth_decimation)
-        msgs.sort(key=_TIME_ORDER)
-        w.write_many([(topic, t, data) for t, _, topic, data in msgs])
+        times, orders, topics, datas = [], [], [], []
+        for (t, o, _), pair in zip(fe, frames.encoded_many([(m, t) for t, _, m in fe]), strict=True):
+            for topic, data in pair:
+                times.append(t)
+                orders.append(o)
+                topics.append(topic)
+                datas.append(data)
+        cm = channel_messages(cfg, ts, summary, truth_decimation=truth_decimation)
+        if cm:
+            ct, co, ctop, cdat = zip(*cm)
+            times += ct
+            orders += co
+            topics += ctop
+            datas += cdat
+        # the frames and the channels are each sorted by (log_time, order): a stable sort of both by it, the
+        # frames first on a tie (as merging the two did)
+        perm = np.lexsort((np.array(orders, dtype=np.int64), np.array(times, dtype=np.int64)))
+        if len(perm) > 1:
+            take = operator.itemgetter(*perm.tolist())
+            w.write_columns(take(topics), np.array(times, dtype=np.int64)[perm], take(datas))
+        elif len(perm):
+            w.write_columns(topics, np.array(times, dtype=np.int64), datas)
         w.attach("summary.json", "application/json", json.dumps(summary, indent=2, default=str), _end_ns(cfg, summary))
         return dict(w.counts)
-
-
-_TIME_ORDER = operator.itemgetter(0, 1)
 
 
 def _end_ns(cfg, summary: dict[str, Any] | None) -> int:

@@ -270,10 +270,19 @@ class _ChunkAppender:
 
     def _add_segment(self, items: list, channels: dict[str, int], sequence: dict[int, int],
                      topic_counts: dict[str, int]) -> None:  # fmt: skip
-        n = len(items)
         topics, times, datas = zip(*items)
+        self.add_columns(topics, np.fromiter(times, dtype=np.int64, count=len(items)), datas, channels, sequence,
+                         topic_counts)  # fmt: skip
+
+    def add_columns(self, topics, times: np.ndarray, datas, channels: dict[str, int], sequence: dict[int, int],
+                    topic_counts: dict[str, int]) -> None:  # fmt: skip
+        """`add_many` of registered topics given as columns: topics (a sequence of str), log times (an int64
+        array, changed in place: negative ones become 0) and datas (a sequence of bytes)."""
+        n = len(datas)
+        if not n:
+            return
         cids = np.fromiter(map(channels.__getitem__, topics), dtype=np.int64, count=n)
-        t = np.fromiter(times, dtype=np.int64, count=n)
+        t = times
         np.maximum(t, 0, out=t)
         sizes = np.fromiter(map(len, datas), dtype=np.int64, count=n)
         seq = np.empty(n, dtype=np.int64)
@@ -285,8 +294,9 @@ class _ChunkAppender:
             sequence[cid] += len(where)
             self._counts[cid] += len(where)
             by_channel.append((cid, where))
-        for topic in set(topics):
-            topic_counts[topic] += topics.count(topic)
+        topic_of = {cid: topic for topic, cid in channels.items()}
+        for cid, where in by_channel:
+            topic_counts[topic_of[cid]] += len(where)
         head = np.empty(n, dtype=_HEADER_DTYPE)
         head["op"] = _MESSAGE_OPCODE
         head["len"] = sizes + 22
@@ -420,6 +430,20 @@ class TraceWriter:
             now = time.monotonic()
             if now - self._last_flush >= self._flush_interval:
                 self.flush()
+
+    def write_columns(self, topics, log_times_ns: np.ndarray, datas) -> None:
+        """`write_encoded` of each (topics[i], log_times_ns[i], datas[i]) in order, the batch given as columns
+        (the trace of a simulated run: no per-message tuples). Topics not seen before are registered first,
+        in order of first use (their Channel records then come before the batch's messages)."""
+        for topic in dict.fromkeys(topics):
+            if topic not in self._channels:
+                self.channel(topic)
+        t = np.array(log_times_ns, dtype=np.int64)
+        if self._append is None or self._flush_interval is not None:
+            for topic, tt, data in zip(topics, t.tolist(), datas, strict=True):
+                self.write_encoded(topic, tt, data)
+            return
+        self._appender.add_columns(topics, t, datas, self._channels, self._sequence, self.counts)
 
     def write_many(self, items) -> None:
         """`write_encoded(topic, log_time_ns, data)` for each (topic, log_time_ns, data) of `items`, in order

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import json
 import math
 
 import numpy as np
@@ -187,3 +188,17 @@ def test_channel_messages_are_the_encoded_channel_events(example, overrides):
         for d in (1, truth_decimation_for(cfg)):
             want = [(t, o, topic, encode_json(p)) for t, o, topic, p in channel_events(cfg, series, summary, truth_decimation=d)]
             assert channel_messages(cfg, series, summary, truth_decimation=d) == want
+
+
+def test_simulate_no_trace_writes_every_output_but_the_trace(tmp_path, capsys):
+    """`hil simulate --no-trace` (run.trace: false): the same summary and time series, no trace.mcap."""
+    from hil.cli import main
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(["simulate", "tests/trace/data/golden.yaml", "--out", str(a), "--json"]) == 0
+    sa = json.loads(capsys.readouterr().out)
+    assert main(["simulate", "tests/trace/data/golden.yaml", "--out", str(b), "--json", "--no-trace"]) == 0
+    sb = json.loads(capsys.readouterr().out)
+    assert (a / "trace.mcap").exists() and not (b / "trace.mcap").exists()
+    assert sorted(p.name for p in b.iterdir()) == sorted(p.name for p in a.iterdir() if p.name != "trace.mcap")
+    assert sa["torque_sequence_sha256"] == sb["torque_sequence_sha256"]

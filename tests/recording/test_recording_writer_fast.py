@@ -253,3 +253,21 @@ def test_write_many_of_a_long_run_is_the_public_path_byte_for_byte(tmp_path):
             wb.write_encoded(*item)
     assert a.read_bytes() == b.read_bytes()
     assert wa.counts == wb.counts
+
+
+def test_write_columns_is_write_encoded_one_at_a_time(tmp_path):
+    """The columns form (a simulated trace's path) writes what write_encoded writes message by message, a new
+    topic's channel registered before the batch."""
+    import numpy as np
+
+    items = [(sc.FRAMES if i % 3 else "/custom/x", (i * 7919) % 1000 - 5, b'{"i":%d}' % i) for i in range(5000)]
+    a, b = tmp_path / "cols.mcap", tmp_path / "public.mcap"
+    with TraceWriter(a, chunk_size=4096) as wa:
+        topics, times, datas = zip(*items)
+        wa.write_columns(topics, np.array(times), datas)
+    with TraceWriter(b, chunk_size=4096, fast_path=False) as wb:
+        wb.channel("/custom/x")
+        for item in items:
+            wb.write_encoded(*item)
+    assert a.read_bytes() == b.read_bytes()
+    assert wa.counts == wb.counts
