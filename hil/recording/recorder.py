@@ -66,15 +66,18 @@ from .side import decode_datagram
 from .writer import TraceWriter
 
 _FRAME, _SIDE, _FRAMES = 0, 1, 2
-QUEUE_ITEMS = 16384  # frames or bursts of frames + side datagrams read and not yet written, at most
+QUEUE_ITEMS = 512  # bursts of frames + side datagrams read and not yet written, at most
 SIDE_PENDING = 64  # side datagrams among them, at most (each up to RECV_SIZE; nodes batch ~32 KB)
 TIMING_FW = sc.timing_topic("firmware")
-_BURST = 16  # frames the bus reader hands over at most at once (QUEUE_ITEMS x _BURST frames: ~30 MB)
+_BURST = 512  # frames the bus reader hands over at most at once (QUEUE_ITEMS x _BURST frames: ~30 MB)
 #: after a frame, the bus reader lets this long of traffic gather (in the hub's queue for it, which is
-#: large: RECORDER_RX_QUEUE) before it reads it all: a few wake-ups per millisecond instead of one per
-#: frame, which on 2 CPUs took CPU from the control loops (lockstep ch5_fig5_4: the recorder was about
-#: half of the whole run's CPU). The trace only gets its frames up to this much later.
-BURST_WINDOW_S = 0.005
+#: large: RECORDER_RX_QUEUE) before it reads it all: a few wake-ups per 100 ms instead of one per frame,
+#: which on 2 CPUs took CPU from the control loops (lockstep ch5_fig5_4: the recorder was about half of
+#: the whole run's CPU). The trace only gets its frames up to this much later. 5 ms and bursts of 16
+#: frames (ch6_case_ii in real time: ~10k frames/s) were still ~1 wake-up per frame: the recorder took
+#: 2.0-2.4 CPU s of a 5 s run (recording on/off 1.27-1.32x); 20 ms and 512: 1.1-1.3 CPU s (1.14-1.16x,
+#: python -m tools.bench.realtime --only recording_cpu --repeat 2, load 3-5); 50 ms gained nothing more.
+BURST_WINDOW_S = 0.02
 RECV_SIZE = 1 << 18  # largest side datagram accepted
 
 

@@ -92,7 +92,7 @@ def test_hub_memory_stays_bounded_for_a_stopped_listener_and_counts_every_drop()
 
 
 def test_a_recorder_whose_writer_starves_holds_a_bounded_queue_and_records_or_counts_every_frame(tmp_path):
-    n, rx_queue, items = 5000, 300, 10  # items x _BURST < rx_queue: the hub's queue alone fills the recorder's
+    n, rx_queue, items = 20000, 300, 2  # (items + 1) x _BURST + rx_queue < n: the hub must drop some
     channel = unique_channel("starve")
     with HubProcess(channel):
         rec = Recorder(tmp_path / "t.mcap", transport="local", channel=channel, rx_queue=rx_queue, queue_items=items)
@@ -106,6 +106,7 @@ def test_a_recorder_whose_writer_starves_holds_a_bounded_queue_and_records_or_co
             hub_side = _nodes(channel)["recorder"]
             # bounded: the recorder took `items` queue items of at most _BURST frames (+ the burst its reader
             # holds), the hub holds at most rx_queue
+            assert (items + 1) * recorder_mod._BURST + rx_queue < n
             assert rec.q.qsize() == items and hub_side.dropped > 0
             assert hub_side.delivered + hub_side.dropped == n
             assert hub_side.delivered <= (items + 1) * recorder_mod._BURST + rx_queue
