@@ -15,7 +15,11 @@ Rows (value, baseline, ratio = value / baseline, and the target where the issue 
                      `closed_loop_<ex>_gc_paused`: the same with the garbage collector paused around the loop
                      (what a gc.disable() in run_virtual would give), for comparison only
   recording_<ex>     the MCAP trace (hil.recording.record_simulation) against the rest of the in-process run
-                     (closed loop + time series + summary + npz/json outputs, design excluded); target <= 30 %
+                     (closed loop + time series + summary + npz/json outputs, design and start-up excluded: the
+                     stricter reading of "recording adds <= 30 %")
+  recording_command_<ex>  the whole `python -m hil simulate EX` (CPU of the child, design cached) against the
+                     same with --no-trace, paired runs: what recording adds to a user's hil simulate run;
+                     target <= 1.3x
   simulate_command   the whole `python -m hil simulate ch6_case_ii --out DIR` in a child process, wall s,
                      with its parts (import, design, loop, outputs, trace) from the in-process rows; target
                      <= 1.5 s with the design cached (one warm-up run fills the cache)
@@ -248,6 +252,45 @@ def bench_simulate_command(quick: bool) -> list[dict[str, Any]]:
     }]  # fmt: skip
 
 
+def _child_cpu(cmd: list[str]) -> tuple[float, float]:
+    """(wall s, CPU s: user + system) of one child command, from getrusage(RUSAGE_CHILDREN) around it."""
+    import resource  # noqa: PLC0415
+
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+
+
+def bench_recording_command(quick: bool) -> list[dict[str, Any]]:
+    """The whole `hil simulate EX` with its trace against `hil simulate EX --no-trace`, runs paired."""
+    reps = 1 if quick else 5
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="hil-bench-") as tmp:
+        for ex in EXAMPLES:
+            base = [sys.executable, "-m", "hil", "simulate", ex, "--out", tmp, "--json"]
+            subprocess.run(base, cwd=ROOT, check=True, capture_output=True)  # warm-up: the design cache
+            traced, bare = [], []
+            for r in range(reps):
+                log(f"  {ex}: hil simulate with / without the trace, pair {r + 1}/{reps}")
+                traced.append(_child_cpu(base))
+                bare.append(_child_cpu([*base, "--no-trace"]))
+            cpu = [a[1] / b[1] for a, b in zip(traced, bare, strict=True)]
+            wall = [a[0] / b[0] for a, b in zip(traced, bare, strict=True)]
+            ratio = statistics.median(cpu)
+            rows.append({
+                "name": f"recording_command_{ex}", "unit": "CPU s", "value": statistics.median(a[1] for a in traced),
+                "baseline": statistics.median(b[1] for b in bare), "baseline_is": "the same command with --no-trace",
+                "ratio": ratio, "target": "<= 1.3x", "met": ratio <= 1.3,
+                "detail": {"cpu_ratio": _spread(cpu), "wall_ratio": _spread(wall),
+                           "wall_s": _spread([a[0] for a in traced]), "baseline_wall_s": _spread([b[0] for b in bare]),
+                           "note": "design cached (one warm-up run); ratio = median of the paired CPU ratios"},
+            })  # fmt: skip
+    return rows
+
+
 def bench_lockstep(quick: bool) -> list[dict[str, Any]]:
     """ch5_fig5_4 in lockstep over the local bus against real time and the in-process loop (bench_lockstep)."""
     from . import bench_lockstep as bl  # noqa: PLC0415
@@ -260,6 +303,7 @@ BENCHES = {
     "periodic_loop": bench_periodic_loop,
     "closed_loop": bench_closed_loop_and_recording,
     "simulate_command": bench_simulate_command,
+    "recording_command": bench_recording_command,
     "lockstep": bench_lockstep,
 }
 
