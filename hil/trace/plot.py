@@ -1,6 +1,7 @@
 """`hil trace plot`: thesis-style PNG figures of a trace (matplotlib, Agg; no display needed).
 
-    error_norm.png      ||e(t)|| (/plant/truth error_norm, continuous time) against the design bound,
+    error_norm.png      ||e(t)|| (/plant/truth error_norm: at each lower-loop tick by default, at each integrator
+                        step with run.trace_truth_decimation: 1) against the design bound,
                         and the firmware's sampled ||e_k|| (/firmware/internals e); where the scheme has
                         a velocity bound (summary / internals velocity_bound: Ch.6 2 lam eps, Ch.2 eps_V),
                         a second panel: ||e'(t)|| (/plant/truth error_velocity_norm) and the sampled
