@@ -168,6 +168,7 @@ class PlantStream(_Stream):
         self._final = False
         self._said_below = 0  # the last final_below sent
         self.apply_stamps = bool(apply_stamps)
+        self._half: tuple | None = None  # a flush's second step, due after the next actuation
 
     def save(self, path: Path, kind: type, scalars: dict[str, Any]) -> None:
         self._final = True
@@ -198,12 +199,30 @@ class PlantStream(_Stream):
     def after_frame(self, t_ns: int, actuated: bool) -> None:
         """The plant's call after each frame: flush after an actuation (the next SYNC is a period away) once
         FLUSH_NS passed; after any frame once STALL_FLUSHES intervals passed without one (no commands
-        coming: the memory stays bounded all the same)."""
+        coming: the memory stays bounded all the same).
+
+        A flush goes in two steps, after two actuations: the spool (the log's arrays) now, the side
+        channel's messages after the next actuation. Measured in a ch6_case_ii real-time run (0.5 ms
+        ticks, flush every 5 ms): a whole flush took p50 260 / p99 376 us, about half each; at an
+        actuation ~220 us after its SYNC, all of it at once ran into the next SYNC."""
+        if self._half is not None:
+            if actuated or t_ns >= self.next_ns:
+                half, self._half = self._half, None
+                self._send_truth(*half)
+            return
         if t_ns >= self.next_ns and (actuated or t_ns >= self.next_ns + STALL_FLUSHES * self.flush_ns):
-            self.flush()
+            self._half = self._spool_part()
             self.next_ns = t_ns + self.flush_ns
 
     def flush(self) -> None:
+        if self._half is not None:
+            half, self._half = self._half, None
+            self._send_truth(*half)
+        self._send_truth(*self._spool_part())
+
+    def _spool_part(self) -> tuple:
+        """The first step of a flush: the drained truth and stamps into the spool; returns what the second
+        step sends."""
         self.send_events(flush=True)
         t, q, dq, u = self.truth.drain()
         n, sp = self.n, self.spool
@@ -221,6 +240,10 @@ class PlantStream(_Stream):
         sp.sync()
         if self.applied_t is not None:
             self.applied_t.clear()
+        return t, q, dq, u, rx, ap
+
+    def _send_truth(self, t, q, dq, u, rx, ap) -> None:
+        """The second step: the application stamps and the (decimated) truth to the recorder."""
         side = self.side
         if side is not None and self.apply_stamps:
             msg = self._apply_message(rx, ap)
@@ -257,8 +280,27 @@ class FirmwareStream(_Stream):
         self.d = cfg.computation_delay_ns
         self.T = cfg.lower_period_ns
         self.prev_k = -1
+        self._half: tuple | None = None  # a flush's second step, due at the next tick
+
+    def maybe_flush(self, t_ns: int) -> None:
+        """After a tick's commands went out: a due flush goes in two steps on two ticks, the spool (the log's
+        arrays) on this one, the rows for the recorder on the next (a whole flush took p50 209 / p99 269 us
+        in a ch6_case_ii real-time run, on 0.5 ms ticks whose feedback comes back ~0.2 ms after the SYNC)."""
+        if self._half is not None:
+            half, self._half = self._half, None
+            self._send_rows(*half)
+        elif t_ns >= self.next_ns:
+            self._half = self._spool_part()
+            self.next_ns = t_ns + self.flush_ns
 
     def flush(self) -> None:
+        if self._half is not None:
+            half, self._half = self._half, None
+            self._send_rows(*half)
+        self._send_rows(*self._spool_part())
+
+    def _spool_part(self) -> tuple:
+        """The first step of a flush: the logs since the last one into the spool; returns the second's input."""
         self.send_events(flush=True)
         core, node, sp, n = self.core, self.node, self.spool, self.n
         ks, ts, tel = core.log_k, core.log_t, core.log_telemetry
@@ -290,6 +332,11 @@ class FirmwareStream(_Stream):
         sp.append("compute_lower_ns", compute, np.int64)
         sp.append("compute_upper_ns", _take(node.compute_upper), np.int64)
         sp.sync()
+        return ks, ts, cmd_a, telemetry, tick_k, lateness, computed, compute, sync_tx
+
+    def _send_rows(self, ks, ts, cmd_a, telemetry, tick_k, lateness, computed, compute, sync_tx) -> None:
+        """The second step: /firmware/internals and /timing/firmware rows to the recorder."""
+        node = self.node
         side = self.side
         if side is None:
             return
