@@ -80,6 +80,26 @@ def _config_path(name: str) -> Path:
     raise SystemExit(f"bench_rss: no config {name!r} (a path or a shipped example name)")
 
 
+def _fit_record_decimation(doc: dict, path: Path) -> None:
+    """Raise doc's plant.record_decimation (1, 2, 5, 10, 20, ...) until the config loads: the run's logs must
+    fit run.max_log_mb (the launcher reads them back at the end); the trace keeps one truth sample per
+    lower-loop tick by default either way."""
+    from hil import config as cfgmod  # noqa: PLC0415
+    from hil.errors import ConfigError  # noqa: PLC0415
+
+    plant = doc.setdefault("plant", {})
+    base = int(plant.get("record_decimation", 1))
+    for d in (base, *(x for x in (2, 5, 10, 20, 50, 100) if x > base)):
+        plant["record_decimation"] = d
+        try:
+            cfgmod.from_mapping(doc, str(path))
+            return
+        except ConfigError as e:
+            if "max_log_mb" not in str(e):
+                raise SystemExit(f"bench_rss: {e}") from None
+    raise SystemExit("bench_rss: no plant.record_decimation up to 100 fits run.max_log_mb: shorten --duration")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", default="ch5_fig5_4", help="a config path or a shipped example (default ch5_fig5_4)")
@@ -92,6 +112,9 @@ def main(argv: list[str] | None = None) -> int:
                     "exported older commit, for a baseline)")
     ap.add_argument("--stop-recorder", default=None, metavar="AT,FOR",
                     help="SIGSTOP the recorder AT s after the nodes appeared, for FOR s (a starved recorder)")
+    ap.add_argument("--record-decimation", type=int, default=None, metavar="N",
+                    help="plant.record_decimation for the run (default: the config's, raised so that the run's "
+                         "logs fit run.max_log_mb: ch5_fig5_4's 1 at 600 s would be ~5.9 GB and is refused)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     stop_at = stop_for = None
@@ -103,6 +126,10 @@ def main(argv: list[str] | None = None) -> int:
 
     doc = yaml.safe_load(_config_path(args.config).read_text())
     doc["duration_s"] = float(args.duration)
+    if args.record_decimation is not None:
+        doc.setdefault("plant", {})["record_decimation"] = args.record_decimation
+    else:
+        _fit_record_decimation(doc, _config_path(args.config))
     tmp = tempfile.TemporaryDirectory(prefix="bench-rss-")
     cfg = Path(tmp.name) / "bench_rss.yaml"
     cfg.write_text(yaml.safe_dump(doc))
