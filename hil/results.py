@@ -298,7 +298,8 @@ def read_spool(directory: str | Path, kind: str | None = None) -> dict[str, np.n
 # group where a column is there (a key missing from some samples is no column, as FirmwareLog.of).
 _SAMPLES = ("k", "t_ns", "pos", "vel", "cmd")
 RECOVERY_GROUPS: dict[str, dict[str, tuple[tuple[str, ...], ...]]] = {
-    "PlantLog": {"any": (("t_ns", "q", "dq", "u"), ("sync_rx_mono",), ("apply_mono",))},
+    "PlantLog": {"any": (("t_ns", "q", "dq", "u"), ("sync_rx_mono",), ("apply_mono",), ("sample_t_ns", "sample_seq"),
+                         ("applied_t_ns", "applied_seq"))},
     # ticks: real time appends tick_k and lateness_ns at every tick, sync_tx_mono unless the tick was silenced
     # (a fault); lockstep appends tick_k and sync_tx_mono at every tick, never lateness_ns
     "FirmwareLog": {"realtime": (_SAMPLES, ("tick_k", "lateness_ns"), ("sync_tx_mono",), ("computed_k", "compute_lower_ns"),

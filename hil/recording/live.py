@@ -145,11 +145,12 @@ class PlantStream(_Stream):
 
     def __init__(self, cfg, truth, spool_dir: Path, side: SideChannel | None, *, sync_rx: array, apply_wall: array,
                  applied_t: list | None = None, truth_decimation: int = 1, flush_ns: int = FLUSH_NS,
-                 apply_stamps: bool = False) -> None:  # fmt: skip
+                 apply_stamps: bool = False, instants: dict[str, array] | None = None) -> None:  # fmt: skip
         """applied_t: PlantCore.applied_t (no log field: only emptied at each flush, it grows by one int per
         command). truth_decimation: every how many samples go to the trace (`truth_decimation_for`).
         apply_stamps: stream the application stamps (`APPLY_TOPIC`) for the recorder's latency join (real
-        time: the firmware's live rows have measured SYNC stamps; lockstep rows carry the modelled latency)."""
+        time: the firmware's live rows have measured SYNC stamps; lockstep rows carry the modelled latency).
+        instants: more int64 arrays of the log (by field name) emptied into the spool at each flush."""
         super().__init__(spool_dir, "PlantLog", side, flush_ns)
         if truth_decimation < 1:
             raise ValueError(f"truth_decimation must be >= 1, got {truth_decimation}")
@@ -169,6 +170,7 @@ class PlantStream(_Stream):
         self._said_below = 0  # the last final_below sent
         self.apply_stamps = bool(apply_stamps)
         self._half: tuple | None = None  # a flush's second step, due after the next actuation
+        self.instants = dict(instants or {})
 
     def save(self, path: Path, kind: type, scalars: dict[str, Any]) -> None:
         self._final = True
@@ -237,6 +239,8 @@ class PlantStream(_Stream):
         rx, ap = _take(self.sync_rx), _take(self.apply_wall)
         sp.append("sync_rx_mono", rx, np.int64)
         sp.append("apply_mono", ap, np.int64)
+        for name, a in self.instants.items():
+            sp.append(name, _take(a), np.int64)
         sp.sync()
         if self.applied_t is not None:
             self.applied_t.clear()

@@ -79,6 +79,7 @@ _BURST = 512  # frames the bus reader hands over at most at once (QUEUE_ITEMS x 
 #: python -m tools.bench.realtime --only recording_cpu --repeat 2, load 3-5); 50 ms gained nothing more.
 BURST_WINDOW_S = 0.02
 RECV_SIZE = 1 << 18  # largest side datagram accepted
+RECORDER_CHUNK_SIZE = 1 << 20
 
 
 class Recorder:
@@ -147,7 +148,10 @@ class Recorder:
             rxq = RECORDER_RX_QUEUE if rxq is None else int(rxq)
             self.bus = open_bus(self.transport, self.channel, name="recorder", rx_queue=rxq,
                                 run_id=os.environ.get("HIL_RUN_ID"))  # fmt: skip
-        w = self.writer = TraceWriter(self.out, layout=self.layout, flush_interval_s=self.flush_interval_s)
+        # 1 MiB chunks: the writer keeps one index entry per chunk until the end (a 10-minute ch5_fig5_4 run
+        # grew the recorder by 7.4 MiB with 256 KiB chunks); the flush interval still bounds what a crash loses
+        w = self.writer = TraceWriter(self.out, layout=self.layout, flush_interval_s=self.flush_interval_s,
+                                      chunk_size=RECORDER_CHUNK_SIZE)
         frame_id = str(self.channel if self.channel is not None else (self.transport or "bus"))
         self.frames = FrameRecorder(w, self.layout, self.scaling, frame_id)
         if self.layout is not None:

@@ -125,7 +125,9 @@ class PlantNode:
         self.stream = PlantStream(cfg, self.truth, out / PLANT_SPOOL, side_of("plant"), sync_rx=self.sync_rx,
                                   apply_wall=self.apply_wall, applied_t=self.core.applied_t,
                                   truth_decimation=truth_decimation_for(cfg, mode),
-                                  apply_stamps=mode == "realtime")  # fmt: skip
+                                  apply_stamps=mode == "realtime",
+                                  instants={"sample_t_ns": self.sample_t, "sample_seq": self.sample_seq,
+                                            "applied_t_ns": self.applied_t, "applied_seq": self.applied_seq})  # fmt: skip
 
     # --- helpers
 
@@ -504,13 +506,10 @@ class PlantNode:
 
     def scalars(self) -> dict:
         """The log's fields that are not spooled: counts, anomalies (injected faults, hard stops) and their
-        events, and the plant instants of every sample and actuation (hil twin replays them)."""
-        from .firmware_node import _i64
-
+        events (the plant instants of every sample and actuation, which hil twin replays, are spooled: one
+        array entry each per tick, 1.9 MiB a minute at 1 kHz when they were kept in memory)."""
         return {"frames_in": self.frames_in,
                 "anomalies": {**self.anomalies.counts(self.bus), **self.faults.anomaly_counts(), **self._stops()},
-                "sample_t_ns": _i64(self.sample_t), "sample_seq": _i64(self.sample_seq),
-                "applied_t_ns": _i64(self.applied_t), "applied_seq": _i64(self.applied_seq),
                 **self.anomalies.arrays()}  # fmt: skip
 
     def _stops(self) -> dict[str, int]:

@@ -263,8 +263,9 @@ def test_an_unreadable_spool_is_one_error_naming_it(tmp_path):
 
 
 def test_footer_fields_are_the_log_fields_no_spool_holds():
-    assert results.footer_fields(results.PlantLog) == ["frames_in", "anomalies", "event_t_ns", "event_kind", "event_cob_id",
-                                                       "sample_t_ns", "sample_seq", "applied_t_ns", "applied_seq"]  # fmt: skip
+    # the plant instants (one entry per tick each) are spooled: a long run's plant stays flat, and a killed
+    # plant's recovered log keeps them
+    assert results.footer_fields(results.PlantLog) == ["frames_in", "anomalies", "event_t_ns", "event_kind", "event_cob_id"]
     assert results.footer_fields(results.FirmwareLog) == ["ticks_planned", "overruns", "missed_feedback", "stale_feedback",
                                                           "anomalies", "event_t_ns", "event_kind", "event_cob_id",
                                                           "schedule", "timing_model"]  # fmt: skip
