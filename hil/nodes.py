@@ -16,7 +16,7 @@ from time import perf_counter_ns
 from typing import Any
 
 from plant_sim.plant import Plant
-from plant_sim.sensors import Encoder, TorqueActuator
+from plant_sim.sensors import Encoder, TorqueActuator, decoder, torque_quantizer
 
 
 class GroundTruth:
@@ -41,6 +41,28 @@ class GroundTruth:
         self.q.append(q)
         self.dq.append(dq)
         self.u.append(u)
+
+    def on_substeps(self, t0_ns: int, sub_ns: int, qs: list[list[float]], dqs: list[list[float]], u: list[float]) -> None:
+        """A run of full plant sub-steps at once (plant_sim.plant's batch hook): the same samples as one
+        __call__ per step (state j at t0_ns + (j + 1) sub_ns)."""
+        n = len(qs)
+        c0 = self._count
+        self._count = c0 + n
+        d = self.decimation
+        if d == 1:
+            self.t_ns.extend(range(t0_ns + sub_ns, t0_ns + n * sub_ns + 1, sub_ns))
+            self.q.extend(qs)
+            self.dq.extend(dqs)
+            self.u.extend([u] * n)
+            return
+        for j in range(n):
+            c = c0 + 1 + j
+            if c % d and c != 1:  # as __call__: the first sample, then every decimation-th
+                continue
+            self.t_ns.append(t0_ns + (j + 1) * sub_ns)
+            self.q.append(qs[j])
+            self.dq.append(dqs[j])
+            self.u.append(u)
 
     def drain(self) -> tuple[list[int], list[list[float]], list[list[float]], list[list[float]]]:
         """The samples recorded since the last drain (t_ns, q, dq, u), forgotten here: a sink that streams
@@ -125,6 +147,8 @@ class StepTiming:
     lower_ns: int
 
 
+_isfinite = math.isfinite
+
 TELEMETRY_KEYS = ("e", "de", "s", "switching_gain", "weight", "u_linearizing", "u_robust", "u")
 
 
@@ -139,6 +163,11 @@ class FirmwareCore:
         self.ratio = controller.upper_ratio
         self.period_ns = controller.lower_period_ns
         self.keep = keep_telemetry
+        # the conversions with their per-joint constants bound once (plant_sim.sensors; exactly the
+        # per-joint methods' numbers); sensor subclasses keep their own methods
+        plain = all(type(e) is Encoder for e in self.encoders) and all(type(a) is TorqueActuator for a in self.actuators)
+        self._decode = decoder(self.encoders) if plain else self._measure_each
+        self._quantize = torque_quantizer(self.actuators) if plain else self._quantize_each
         self.log_k: list[int] = []
         self.log_t: list[int] = []
         self.log_pos: list[list[int]] = []
@@ -148,13 +177,19 @@ class FirmwareCore:
 
     def measure(self, pos: Sequence[int], vel: Sequence[int]) -> tuple[list[float], list[float]]:
         # increment centre: removes the half-count bias of a floor-quantized encoder
+        return self._decode(pos, vel)
+
+    def _measure_each(self, pos: Sequence[int], vel: Sequence[int]) -> tuple[list[float], list[float]]:
         q = [e.counts_to_rad(c, centre=True) for e, c in zip(self.encoders, pos)]
         dq = [e.counts_s_to_rad_s(v) for e, v in zip(self.encoders, vel)]
         return q, dq
 
+    def _quantize_each(self, u: Sequence[float]) -> list[int]:
+        return [a.from_nm(x) for a, x in zip(self.actuators, u)]
+
     def step(self, k: int, t_ns: int, pos: Sequence[int], vel: Sequence[int]) -> tuple[list[int], StepTiming]:
         """One lower-loop tick: the upper loop first on the ticks it shares, then the lower loop; each timed."""
-        q, dq = self.measure(pos, vel)
+        q, dq = self._decode(pos, vel)
         ctrl = self.controller
         c0 = perf_counter_ns()
         upper = None
@@ -164,10 +199,9 @@ class FirmwareCore:
             upper = c1 - c0
             c0 = c1
         u = ctrl.update_lower(k, t_ns, q, dq)
-        for x in u:
-            if not math.isfinite(x):
-                raise FloatingPointError(f"controller produced a non-finite torque {u} at t={t_ns} ns")
-        cmd = [a.from_nm(x) for a, x in zip(self.actuators, u)]
+        if not all(map(_isfinite, u)):
+            raise FloatingPointError(f"controller produced a non-finite torque {u} at t={t_ns} ns")
+        cmd = self._quantize(u)
         lower = perf_counter_ns() - c0
         if self.keep:
             self.log_k.append(k)

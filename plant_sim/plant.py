@@ -29,11 +29,14 @@ from collections.abc import Callable, Sequence
 
 from .integrators import make_stepper
 from .models.base import ArmModel, Vector
-from .sensors import Encoder, TorqueActuator, per_joint
+from .sensors import Encoder, TorqueActuator, per_joint, sampler
 
 #: on_substep(t_ns, q, dq, u): called after every integrator (sub-)step with the new state.
 #: The lists are never mutated by the plant afterwards, so a recorder may keep them as they are.
 SubstepHook = Callable[[int, list[float], list[float], list[float]], None]
+#: A hook may also have `on_substeps(t0_ns, substep_ns, qs, dqs, u)`: the plant then hands it a run of
+#: full grid steps from t0_ns in one call (state j at t0_ns + (j + 1) * substep_ns, all under torque u)
+#: instead of one call per step; it must record exactly what the per-step calls would have.
 
 
 class Plant:
@@ -70,6 +73,10 @@ class Plant:
         self._u = [0.0] * n
         self._counts: list[int] | None = None
         self.encoders = None if encoders is None else per_joint(encoders, n, "encoders")
+        # the per-joint Encoder methods bound once (subclasses keep their own methods)
+        self._sample = None
+        if self.encoders is not None and all(type(e) is Encoder for e in self.encoders):
+            self._sample = sampler(self.encoders)
         self.actuators = None if actuators is None else per_joint(actuators, n, "actuators")
         self.on_substep = on_substep
         self.joint_limits: tuple[float, ...] | None = None
@@ -88,8 +95,7 @@ class Plant:
         self.joint_limits = lim
         free, events, n = self._free_step, self.stop_events, self.model.n
 
-        def step(q, dq, u, h):
-            q1, dq1 = free(q, dq, u, h)
+        def stop(q, q1, dq1):
             for j in range(n):
                 hi = lim[j]
                 x = q1[j]
@@ -102,6 +108,34 @@ class Plant:
                     if dq1[j] * stop > 0:
                         dq1[j] = 0.0  # inelastic: the motion into the stop ends there
             return q1, dq1
+
+        # the sub-step's hot path: one chained comparison per joint while every joint is inside its range
+        # (a NaN fails it, and `stop` then decides as it always did)
+        if n == 3:
+            l0, l1, l2 = lim
+            m0, m1, m2 = -l0, -l1, -l2
+
+            def step(q, dq, u, h):
+                q1, dq1 = free(q, dq, u, h)
+                a, b, c = q1
+                if m0 <= a <= l0 and m1 <= b <= l1 and m2 <= c <= l2:
+                    return q1, dq1
+                return stop(q, q1, dq1)
+        elif n == 2:
+            l0, l1 = lim
+            m0, m1 = -l0, -l1
+
+            def step(q, dq, u, h):
+                q1, dq1 = free(q, dq, u, h)
+                a, b = q1
+                if m0 <= a <= l0 and m1 <= b <= l1:
+                    return q1, dq1
+                return stop(q, q1, dq1)
+        else:
+
+            def step(q, dq, u, h):
+                q1, dq1 = free(q, dq, u, h)
+                return stop(q, q1, dq1)
 
         self._step = step
 
@@ -163,9 +197,21 @@ class Plant:
         nfull = (t - cur) // sub
         if nfull:
             h = self._h
+            batch = getattr(hook, "on_substeps", None)
             if hook is None:
                 for _ in range(nfull):
                     q, dq = step(q, dq, u, h)
+                cur += nfull * sub
+            elif batch is not None:
+                # the full steps' states handed over in one call (see SubstepBatchHook)
+                qs: list[list[float]] = []
+                dqs: list[list[float]] = []
+                qs_append, dqs_append = qs.append, dqs.append
+                for _ in range(nfull):
+                    q, dq = step(q, dq, u, h)
+                    qs_append(q)
+                    dqs_append(dq)
+                batch(cur, sub, qs, dqs, u)
                 cur += nfull * sub
             else:
                 for _ in range(nfull):
@@ -209,6 +255,8 @@ class Plant:
 
     def sample(self) -> tuple[list[int], list[int]]:
         """Encoder readings now: (position counts, velocity counts per second) per joint."""
+        if self._sample is not None:
+            return self._sample(self._q, self._dq)
         encs = self.encoders
         if encs is None:
             raise RuntimeError("plant has no encoder model")

@@ -142,3 +142,65 @@ def per_joint(x, n: int, what: str) -> list:
             raise ValueError(f"{what}: {len(items)} given for {n} joints")
         return items
     return [x] * n
+
+
+# Whole-vector forms of the conversions above, for the per-tick hot paths (the plant's SYNC sample, the
+# firmware's decode and its torque command): the per-joint constants are bound once and the per-joint
+# method calls go away. Each gives exactly the numbers of the per-joint methods (tests/plant_sim/test_sensors).
+
+
+def sampler(encoders: Sequence[Encoder]):
+    """`sample(q, dq) -> (position counts, velocity counts/s)`: rad_to_counts / rad_s_to_counts_s per joint."""
+    cpr = tuple(e._counts_per_rad for e in encoders)
+    floor = math.floor
+
+    def sample(q: Sequence[float], dq: Sequence[float]) -> tuple[list[int], list[int]]:
+        pos = [floor(x * c) for x, c in zip(q, cpr, strict=True)]
+        vel = []
+        for v, c in zip(dq, cpr, strict=True):
+            x = v * c
+            # round_half_away inlined
+            a = abs(x)
+            f = floor(a)
+            r = f + 1 if a - f >= 0.5 else f
+            vel.append(r if x >= 0.0 else -r)
+        return pos, vel
+
+    return sample
+
+
+def decoder(encoders: Sequence[Encoder]):
+    """`decode(pos, vel) -> (q, dq)`: counts_to_rad(centre=True) / counts_s_to_rad_s per joint."""
+    rpc = tuple(e._rad_per_count for e in encoders)
+
+    def decode(pos: Sequence[int], vel: Sequence[int]) -> tuple[list[float], list[float]]:
+        return ([(c + 0.5) * r for c, r in zip(pos, rpc, strict=True)],
+                [v * r for v, r in zip(vel, rpc, strict=True)])  # fmt: skip
+
+    return decode
+
+
+def torque_quantizer(actuators: Sequence[TorqueActuator]):
+    """`quantize(u_nm) -> counts`: TorqueActuator.from_nm per joint (NaN refused, clamped, rounded half away)."""
+    consts = tuple((a._counts_per_nm, a.max_counts) for a in actuators)
+    floor = math.floor
+
+    def quantize(u: Sequence[float]) -> list[int]:
+        out = []
+        for un, (k, m) in zip(u, consts, strict=True):
+            if un != un:
+                raise ValueError("torque is NaN")
+            x = un * k
+            if x >= m:
+                out.append(m)
+            elif x <= -m:
+                out.append(-m)
+            else:
+                a = abs(x)
+                f = floor(a)
+                r = f + 1 if a - f >= 0.5 else f
+                r = r if x >= 0.0 else -r
+                out.append(m if r > m else -m if r < -m else r)
+        return out
+
+    return quantize

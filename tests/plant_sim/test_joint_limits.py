@@ -75,3 +75,47 @@ def test_no_torque_sequence_drives_a_joint_past_its_stop(torque, lim):
         p.advance_to((k + 1) * 50_000_000)
     for _t, q, _dq in seen:
         assert all(abs(x) <= m for x, m in zip(q, lim))
+
+
+def _reference_run(name, lim, q0, dq0, u, n_steps):
+    """The stop rule written out on its own (the plain per-joint loop over make_stepper's free step)."""
+    from plant_sim import make_stepper
+
+    model = get_model(name)
+    free = make_stepper("rk4", model, model.phi_from_physical(REAL[name]))
+    q, dq, events, out = list(q0), list(dq0), [0] * model.n, []
+    for _ in range(n_steps):
+        q1, dq1 = free(q, dq, u, SUB * 1e-9)
+        q1, dq1 = list(q1), list(dq1)
+        for j, hi in enumerate(lim):
+            if q1[j] > hi or q1[j] < -hi:
+                stop = hi if q1[j] > 0 else -hi
+                events[j] += q[j] != stop
+                q1[j] = stop
+                if dq1[j] * stop > 0:
+                    dq1[j] = 0.0
+        q, dq = q1, dq1
+        out.append((q, dq))
+    return out, events
+
+
+@pytest.mark.parametrize("name", ["two_link_planar", "three_dof"])
+def test_the_unrolled_inside_check_equals_the_plain_stop_rule(name):
+    import numpy as np
+
+    rng = np.random.default_rng(7)
+    n = get_model(name).n
+    cases_with_stops = 0
+    for _ in range(30):
+        lim = rng.uniform(0.05, 1.0, n).tolist()
+        q0 = (rng.uniform(-0.99, 0.99, n) * lim).tolist()
+        dq0 = rng.uniform(-20.0, 20.0, n).tolist()
+        u = rng.uniform(-30.0, 30.0, n).tolist()
+        p, seen = plant(name, limits=lim, q0=q0, dq0=dq0)
+        p.apply_torque(u)
+        p.advance_to(100 * SUB)
+        want, events = _reference_run(name, lim, q0, dq0, p.u, 100)
+        assert [(q, dq) for _t, q, dq in seen] == want
+        assert p.stop_events == events
+        cases_with_stops += sum(events) > 0
+    assert cases_with_stops >= 5  # the stop rule is exercised, not only the inside check

@@ -9,7 +9,15 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from plant_sim.sensors import Encoder, TorqueActuator, per_joint, round_half_away
+from plant_sim.sensors import (
+    Encoder,
+    TorqueActuator,
+    decoder,
+    per_joint,
+    round_half_away,
+    sampler,
+    torque_quantizer,
+)
 
 angles = st.floats(min_value=-1e3, max_value=1e3, allow_nan=False, allow_infinity=False)
 cprs = st.integers(min_value=1, max_value=2**24)
@@ -240,3 +248,52 @@ def test_per_joint():
     assert per_joint(encs, 2, "encoders") == encs
     with pytest.raises(ValueError, match="encoders"):
         per_joint(encs, 3, "encoders")
+
+
+# --- whole-vector forms (the hot paths' sampler / decoder / torque_quantizer) equal the per-joint methods
+
+
+rates = st.floats(min_value=-1e4, max_value=1e4, allow_nan=False, allow_infinity=False)
+
+
+@given(st.lists(st.tuples(cprs, angles, rates), min_size=1, max_size=4))
+def test_sampler_equals_the_per_joint_methods(joints):
+    encs = [Encoder(c) for c, _, _ in joints]
+    q = [x for _, x, _ in joints]
+    dq = [v for _, _, v in joints]
+    # ties of the velocity rounding, exactly: (k + 1/2) increments per second
+    dq_ties = [(k + 0.5) * e.increment_rad * (1 if k % 2 else -1) for k, e in enumerate(encs)]
+    for vel in (dq, dq_ties):
+        pos_v = sampler(encs)(q, vel)
+        assert pos_v == ([e.rad_to_counts(x) for e, x in zip(encs, q)], [e.rad_s_to_counts_s(v) for e, v in zip(encs, vel)])
+        assert all(type(c) is int for c in pos_v[0] + pos_v[1])
+
+
+@given(st.lists(st.tuples(cprs, counts32, counts32), min_size=1, max_size=4))
+def test_decoder_equals_the_per_joint_methods(joints):
+    encs = [Encoder(c) for c, _, _ in joints]
+    pos = [p for _, p, _ in joints]
+    vel = [v for _, _, v in joints]
+    q, dq = decoder(encs)(pos, vel)
+    assert q == [e.counts_to_rad(c, centre=True) for e, c in zip(encs, pos)]
+    assert dq == [e.counts_s_to_rad_s(v) for e, v in zip(encs, vel)]
+
+
+torques = st.one_of(st.floats(allow_nan=False), st.sampled_from([0.5e-3, -1.5e-3, 2.5e-3, -0.0]))
+
+
+@given(st.lists(st.tuples(st.floats(min_value=0.01, max_value=500.0), st.integers(1, 32767), torques), min_size=1, max_size=4))
+def test_torque_quantizer_equals_from_nm(joints):
+    acts = [TorqueActuator(r, max_counts=m) for r, m, _ in joints]
+    u = [x for _, _, x in joints]
+    counts = torque_quantizer(acts)(u)
+    assert counts == [a.from_nm(x) for a, x in zip(acts, u)]
+    assert all(type(c) is int for c in counts)
+
+
+def test_torque_quantizer_refuses_nan_as_from_nm_does():
+    acts = [TorqueActuator(10.0, max_counts=1000)] * 2
+    with pytest.raises(ValueError, match="NaN"):
+        acts[1].from_nm(math.nan)
+    with pytest.raises(ValueError, match="NaN"):
+        torque_quantizer(acts)([0.0, math.nan])
