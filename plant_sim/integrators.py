@@ -22,6 +22,8 @@ Two interfaces:
 
 from __future__ import annotations
 
+import math
+import re
 from collections.abc import Callable, Sequence
 
 from .models.base import ArmModel, Vector
@@ -313,3 +315,64 @@ def _rk4_two_link(acc) -> Stepper:
         )
 
     return step
+
+
+# The fused multi-step RK4: `multistep(q, dq, u, h, steps, box, stop, qs_append, dqs_append) -> (q, dq)`
+# runs `steps` steps of length h under u, with the model's kernel_source written out in each of the four
+# stages and the state kept in locals between steps: no per-step or per-stage call, tuple or unpacking
+# (the plant's sub-step loop spends a third of its time on those).  The same stages, operation by
+# operation, as the kernel steppers above (tests/plant_sim/test_integrators checks it bit for bit).
+# box = (-lim0, lim0, -lim1, lim1, ..) or None: after a step with any joint outside it (or NaN), the
+# plant's stop rule `stop(q_before, q, dq) -> (q, dq)` decides; qs_append / dqs_append (or None) get
+# every step's new q and dq lists.
+Multistep = Callable[..., State]
+
+_MULTISTEP_NAMES = re.compile(r"\b(q\d|v\d|w\d|x\d|y\d|k[abcd]\d|n[qv]\d|hh|h6|h|u|q|dq|steps|box|stop|lo\d|hi\d|"
+                              r"qs_append|dqs_append|nq|ndq|_)\b")  # fmt: skip
+
+
+def make_multistep(name: str, model: ArmModel, phi: Vector, friction: Sequence[float] | None = None) -> Multistep | None:
+    """The fused RK4 for a frictionless model with a kernel_source, else None (use make_stepper)."""
+    if name != "rk4" or _normalise_friction(model, friction) is not None or model.kernel_source is None:
+        return None
+    n, pos, src = model.n, model.kernel_positions, model.kernel_source.strip()
+    consts = model.kernel_constants(phi)
+    assigned = {m.group(1) for m in re.finditer(r"^(\w+) =", src, re.M)}
+    clash = sorted(x for x in assigned | set(consts) if _MULTISTEP_NAMES.fullmatch(x))
+    if clash:
+        raise ValueError(f"{model.name}.kernel_source uses the fused RK4's own names {clash}")
+    J = range(n)
+
+    def stage(xs: list[str], vs: list[str], out: str) -> list[str]:
+        body = [f"X{i} = {x}" for i, x in zip(pos, xs, strict=True)] + [f"V{j} = {v}" for j, v in zip(J, vs, strict=True)]
+        body += src.splitlines()
+        return [re.sub(r"\bA(\d)\b", out + r"\1", line) for line in body]
+
+    lines = ["hh = 0.5 * h", "h6 = h / 6.0", f"{', '.join(f'q{j}' for j in J)}, = q",
+             f"{', '.join(f'v{j}' for j in J)}, = dq", f"{', '.join(f'U{j}' for j in J)}, = u", "nq, ndq = q, dq",
+             "if box is not None:", f"    {', '.join(f'lo{j}, hi{j}' for j in J)} = box", "for _ in range(steps):"]  # fmt: skip
+    loop = stage([f"q{i}" for i in pos], [f"v{j}" for j in J], "ka")
+    loop += [f"w{j} = v{j} + hh * ka{j}" for j in J]
+    loop += stage([f"q{i} + hh * v{i}" for i in pos], [f"w{j}" for j in J], "kb")
+    loop += [f"x{j} = v{j} + hh * kb{j}" for j in J]
+    loop += stage([f"q{i} + hh * w{i}" for i in pos], [f"x{j}" for j in J], "kc")
+    loop += [f"y{j} = v{j} + h * kc{j}" for j in J]
+    loop += stage([f"q{i} + h * x{i}" for i in pos], [f"y{j}" for j in J], "kd")
+    loop += [f"nq{j} = q{j} + h6 * (v{j} + 2.0 * w{j} + 2.0 * x{j} + y{j})" for j in J]
+    loop += [f"nv{j} = v{j} + h6 * (ka{j} + 2.0 * kb{j} + 2.0 * kc{j} + kd{j})" for j in J]
+    loop += [f"nq = [{', '.join(f'nq{j}' for j in J)}]", f"ndq = [{', '.join(f'nv{j}' for j in J)}]"]
+    loop += [f"if box is not None and not ({' and '.join(f'lo{j} <= nq{j} <= hi{j}' for j in J)}):",
+             f"    nq, ndq = stop([{', '.join(f'q{j}' for j in J)}], nq, ndq)",
+             f"    {', '.join(f'nq{j}' for j in J)}, = nq", f"    {', '.join(f'nv{j}' for j in J)}, = ndq",
+             "if qs_append is not None:", "    qs_append(nq)", "    dqs_append(ndq)"]  # fmt: skip
+    loop += [f"{', '.join(f'q{j}' for j in J)} = {', '.join(f'nq{j}' for j in J)}",
+             f"{', '.join(f'v{j}' for j in J)} = {', '.join(f'nv{j}' for j in J)}"]  # fmt: skip
+    lines += [f"    {line}" for line in loop] + ["return nq, ndq"]
+    kw = ", ".join(f"{k}=_K[{k!r}]" for k in consts)
+    code = (f"def multistep(q, dq, u, h, steps, box=None, stop=None, qs_append=None, dqs_append=None, *, {kw}, "
+            f"sin=_sin, cos=_cos):\n" + "".join(f"    {line}\n" for line in lines))  # fmt: skip
+    ns: dict = {"_K": consts, "_sin": math.sin, "_cos": math.cos}
+    exec(compile(code, f"<{model.name} fused rk4>", "exec"), ns)  # noqa: S102 (our own source text)
+    fn = ns["multistep"]
+    fn.source = code  # what runs, for reading and debugging
+    return fn

@@ -27,7 +27,7 @@ import math
 import operator
 from collections.abc import Callable, Sequence
 
-from .integrators import make_stepper
+from .integrators import make_multistep, make_stepper
 from .models.base import ArmModel, Vector
 from .sensors import Encoder, TorqueActuator, per_joint, sampler
 
@@ -82,12 +82,17 @@ class Plant:
         self.joint_limits: tuple[float, ...] | None = None
         self.stop_events = [0] * n
         self._free_step = self._step
+        # runs of full sub-steps: the fused RK4 where the model has one (the same numbers, see integrators)
+        self._multistep = make_multistep(integrator, model, self.phi, self.friction)
+        self._box: tuple[float, ...] | None = None  # (-lim0, lim0, ..): the joint limits for the fused RK4
+        self._stop = None
 
     def set_joint_limits(self, theta_max: Sequence[float] | None) -> None:
         """Hard stops at +-theta_max[j] (rad, > 0) from now on (None: none); see the module docstring."""
         if theta_max is None:
             self.joint_limits = None
             self._step = self._free_step
+            self._box = self._stop = None
             return
         lim = tuple(float(x) for x in theta_max)
         if len(lim) != self.model.n or not all(x > 0 and math.isfinite(x) for x in lim):
@@ -138,6 +143,8 @@ class Plant:
                 return stop(q, q1, dq1)
 
         self._step = step
+        self._box = tuple(x for hi in lim for x in (-hi, hi))
+        self._stop = stop
 
     # --- state (ground truth)
 
@@ -198,14 +205,24 @@ class Plant:
         if nfull:
             h = self._h
             batch = getattr(hook, "on_substeps", None)
-            if hook is None:
+            multi = self._multistep
+            if multi is not None and (hook is None or batch is not None):
+                if hook is None:
+                    q, dq = multi(q, dq, u, h, nfull, self._box, self._stop)
+                else:
+                    qs: list[list[float]] = []
+                    dqs: list[list[float]] = []
+                    q, dq = multi(q, dq, u, h, nfull, self._box, self._stop, qs.append, dqs.append)
+                    batch(cur, sub, qs, dqs, u)
+                cur += nfull * sub
+            elif hook is None:
                 for _ in range(nfull):
                     q, dq = step(q, dq, u, h)
                 cur += nfull * sub
             elif batch is not None:
-                # the full steps' states handed over in one call (see SubstepBatchHook)
-                qs: list[list[float]] = []
-                dqs: list[list[float]] = []
+                # the full steps' states handed over in one call (see SubstepHook)
+                qs = []
+                dqs = []
                 qs_append, dqs_append = qs.append, dqs.append
                 for _ in range(nfull):
                     q, dq = step(q, dq, u, h)

@@ -54,11 +54,19 @@ class ArmModel:
         h = self.bias(phi, q, dq)
         return solve(self.mass_matrix(phi, q), [ui - hi for ui, hi in zip(u, h, strict=True)])
 
+    #: `accel` as straight-line source over flat floats, or None (see ThreeDof.kernel_source):
+    #: inputs X<i> for i in kernel_positions, V<j>, U<j>; outputs A<j>; constants from kernel_constants
+    kernel_positions: tuple[int, ...] = ()
+    kernel_source: str | None = None
+
+    def kernel_constants(self, phi: Vector) -> dict[str, float]:
+        return {}
+
     def accel_kernel(self, phi: Vector):
         """`accel` with phi bound and flat float arguments, bit-identical to it, for the integrator's
         inner loop; None if the model has none (the integrator then calls `accel`).  The argument list
-        is the model's own (see the subclasses); `plant_sim.integrators` knows both shipped ones."""
-        return None
+        is (X<i> for i in kernel_positions, V0.., U0..) -> (A0, ..)."""
+        return None if self.kernel_source is None else compile_kernel(self, phi)
 
     def E_times_y(self, phi: Vector, y: Vector) -> list[float]:
         return [sum(e * v for e, v in zip(row, y, strict=True)) for row in self.E(phi)]
@@ -122,3 +130,18 @@ def matvec(A: Matrix, x: Vector) -> list[float]:
 
 def norm(x: Vector) -> float:
     return math.sqrt(sum(v * v for v in x))
+
+
+def compile_kernel(model: ArmModel, phi: Vector):
+    """`acc(X.., V.., U..) -> (A..)` compiled from the model's kernel_source, its constants (and sin,
+    cos) bound as closure cells, as a hand-written closure would have them."""
+    n = model.n
+    args = [f"X{i}" for i in model.kernel_positions] + [f"V{j}" for j in range(n)] + [f"U{j}" for j in range(n)]
+    consts = model.kernel_constants(phi)
+    body = "".join(f"        {line}\n" for line in model.kernel_source.strip().splitlines())
+    src = (f"def make({', '.join(consts)}, sin, cos):\n"
+           f"    def acc({', '.join(args)}):\n{body}        return {', '.join(f'A{j}' for j in range(n))}\n"
+           f"    return acc\n")  # fmt: skip
+    ns: dict = {}
+    exec(compile(src, f"<{model.name} accel kernel>", "exec"), ns)  # noqa: S102 (our own source text)
+    return ns["make"](*consts.values(), math.sin, math.cos)

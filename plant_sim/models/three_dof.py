@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from .base import ArmModel, Vector
+from .base import ArmModel, Vector, compile_kernel
 
 
 class ThreeDof(ArmModel):
@@ -124,38 +124,46 @@ class ThreeDof(ArmModel):
         det = m22 * P1z - m23 * m23
         return [(u[0] - h1) / m11, (P1z * r2 - m23 * r3) / det, (m22 * r3 - m23 * r2) / det]
 
+    #: `accel` as straight-line source over flat floats, with phi folded into the constants of
+    #: `kernel_constants`: inputs X1, X2 (q1, q2: q0 does not enter the dynamics), V0, V1, V2 (dq),
+    #: U0, U1, U2 (u); outputs A0, A1, A2.  Bit-for-bit the same arithmetic as `accel`: the folded
+    #: factors are the leading operands of left-associated products and sums (2 P2 c2 c23 =
+    #: ((2 P2) c2) c23), and the one shared product, P4 sc23 d11, is formed once, as the same
+    #: leading product of r2 and r3, so every rounding is the same.  The one copy of this arithmetic:
+    #: `accel_kernel` and the fused RK4 of plant_sim.integrators are compiled from it.
+    kernel_positions = (1, 2)
+    kernel_source = """
+s2 = sin(X1)
+c2 = cos(X1)
+s3 = sin(X2)
+c3 = cos(X2)
+q23 = X1 + X2
+s23 = sin(q23)
+c23 = cos(q23)
+a = c23 * s2 + s23 * c2
+sc2 = s2 * c2
+sc23 = s23 * c23
+d11 = V0 * V0
+s23c2 = s23 * c2
+m11 = I1z + I2x * s2 * s2 + P0y * c2 * c2 + I3x * s23 * s23 + P1y * c23 * c23 + P2x2 * c2 * c23
+m22 = P0zP1z + P2x2 * c3
+m23 = P1z + P2 * c3
+h1 = P3xm2 * sc2 * V0 * V1 - P4x2 * sc23 * V0 * (V1 + V2) - P2x2 * (a * V0 * V1 + s23c2 * V0 * V2)
+p4d = P4 * sc23 * d11
+r2 = U1 - (P3 * sc2 * d11 + p4d + P2 * (a * d11 - s3 * V2 * (2.0 * V1 + V2)))
+r3 = U2 - (p4d + P2 * (s23c2 * d11 + s3 * V1 * V1))
+det = m22 * P1z - m23 * m23
+A0 = (U0 - h1) / m11
+A1 = (P1z * r2 - m23 * r3) / det
+A2 = (m22 * r3 - m23 * r2) / det
+"""
+
+    def kernel_constants(self, phi: Vector) -> dict[str, float]:
+        I1z, I2x, I3x, P0y, P0z, P1y, P1z, P2, P3, P4 = (float(x) for x in phi)
+        return {"I1z": I1z, "I2x": I2x, "I3x": I3x, "P0y": P0y, "P1y": P1y, "P1z": P1z, "P2": P2, "P3": P3,
+                "P4": P4, "P2x2": 2.0 * P2, "P3xm2": -2.0 * P3, "P4x2": 2.0 * P4, "P0zP1z": P0z + P1z}  # fmt: skip
+
     def accel_kernel(self, phi: Vector):
         """`acc(q1, q2, d1, d2, d3, u0, u1, u2) -> (a0, a1, a2)`: `accel` with phi bound, for the
-        integrator's inner loop.  Bit-for-bit the same arithmetic as `accel` (q0 does not enter the
-        dynamics, so it is not an argument): the phi-only factors it folds are the leading operands of
-        left-associated products and sums (2 P2 c2 c23 = ((2 P2) c2) c23), so every rounding is the same."""
-        I1z, I2x, I3x, P0y, P0z, P1y, P1z, P2, P3, P4 = (float(x) for x in phi)
-        sin, cos = math.sin, math.cos
-        P2x2 = 2.0 * P2
-        P3xm2 = -2.0 * P3
-        P4x2 = 2.0 * P4
-        P0zP1z = P0z + P1z
-
-        def acc(q1: float, q2: float, d1: float, d2: float, d3: float, u0: float, u1: float, u2: float):
-            s2 = sin(q1)
-            c2 = cos(q1)
-            s3 = sin(q2)
-            c3 = cos(q2)
-            q23 = q1 + q2
-            s23 = sin(q23)
-            c23 = cos(q23)
-            a = c23 * s2 + s23 * c2
-            sc2 = s2 * c2
-            sc23 = s23 * c23
-            d11 = d1 * d1
-            s23c2 = s23 * c2
-            m11 = I1z + I2x * s2 * s2 + P0y * c2 * c2 + I3x * s23 * s23 + P1y * c23 * c23 + P2x2 * c2 * c23
-            m22 = P0zP1z + P2x2 * c3
-            m23 = P1z + P2 * c3
-            h1 = P3xm2 * sc2 * d1 * d2 - P4x2 * sc23 * d1 * (d2 + d3) - P2x2 * (a * d1 * d2 + s23c2 * d1 * d3)
-            r2 = u1 - (P3 * sc2 * d11 + P4 * sc23 * d11 + P2 * (a * d11 - s3 * d3 * (2.0 * d2 + d3)))
-            r3 = u2 - (P4 * sc23 * d11 + P2 * (s23c2 * d11 + s3 * d2 * d2))
-            det = m22 * P1z - m23 * m23
-            return (u0 - h1) / m11, (P1z * r2 - m23 * r3) / det, (m22 * r3 - m23 * r2) / det
-
-        return acc
+        integrator's inner loop, compiled from `kernel_source` (bit-for-bit `accel`)."""
+        return compile_kernel(self, phi)

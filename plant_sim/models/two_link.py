@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from .base import ArmModel, Vector
+from .base import ArmModel, Vector, compile_kernel
 
 
 class TwoLinkPlanar(ArmModel):
@@ -66,28 +66,31 @@ class TwoLinkPlanar(ArmModel):
         det = m11 * p3 - m12 * m12
         return [(p3 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det]
 
+    #: `accel` as straight-line source (see ThreeDof.kernel_source): inputs X1 (q1), V0, V1, U0, U1;
+    #: outputs A0, A1.  Bit-for-bit `accel`: p1 + p3 and 2 p2 are the leading operands of
+    #: left-associated sums and products there, and p2 s2 is the same leading product in r1 and r2.
+    kernel_positions = (1,)
+    kernel_source = """
+s2 = sin(X1)
+c2 = cos(X1)
+m11 = p13 + p2x2 * c2
+m12 = p3 + p2 * c2
+ps = p2 * s2
+r1 = U0 + ps * (2.0 * V0 * V1 + V1 * V1)
+r2 = U1 - ps * V0 * V0
+det = m11 * p3 - m12 * m12
+A0 = (p3 * r1 - m12 * r2) / det
+A1 = (m11 * r2 - m12 * r1) / det
+"""
+
+    def kernel_constants(self, phi: Vector) -> dict[str, float]:
+        p1, p2, p3 = (float(x) for x in phi)
+        return {"p2": p2, "p3": p3, "p13": p1 + p3, "p2x2": 2.0 * p2}
+
     def accel_kernel(self, phi: Vector):
         """`acc(q1, d1, d2, u0, u1) -> (a0, a1)`: `accel` with phi bound, for the integrator's inner
-        loop.  Bit-for-bit the same arithmetic as `accel` (q0 does not enter the dynamics): p1 + p3 and
-        2 p2 are the leading operands of left-associated sums and products there, and p2 s2 is the
-        same leading product in r1 and r2, so every rounding is the same."""
-        p1, p2, p3 = (float(x) for x in phi)
-        sin, cos = math.sin, math.cos
-        p13 = p1 + p3
-        p2x2 = 2.0 * p2
-
-        def acc(q1: float, d1: float, d2: float, u0: float, u1: float):
-            s2 = sin(q1)
-            c2 = cos(q1)
-            m11 = p13 + p2x2 * c2
-            m12 = p3 + p2 * c2
-            ps = p2 * s2
-            r1 = u0 + ps * (2.0 * d1 * d2 + d2 * d2)
-            r2 = u1 - ps * d1 * d1
-            det = m11 * p3 - m12 * m12
-            return (p3 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
-
-        return acc
+        loop, compiled from `kernel_source` (bit-for-bit `accel`)."""
+        return compile_kernel(self, phi)
 
     # kinematics, for end-effector trajectories (section 2.5) and plots
     @staticmethod

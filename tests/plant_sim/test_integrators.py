@@ -193,3 +193,41 @@ def test_kernel_stepper_is_bit_identical_to_rk4_step(name, data):
     step = make_stepper("rk4", model, phi)
     assert step.__qualname__.startswith(("_rk4_three_dof", "_rk4_two_link"))  # the kernel path is the one tested
     assert step(q, dq, u, h) == rk4_step(model, phi, q, dq, u, h)
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+@settings(max_examples=150, deadline=None)
+@given(data=st.data())
+def test_fused_multistep_is_bit_identical_to_the_kernel_stepper(name, data):
+    from plant_sim.integrators import make_multistep
+
+    model = get_model(name)
+    n = model.n
+    phi = model.phi_from_physical(random_physical(name, np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))))
+    q = data.draw(st.lists(_angle, min_size=n, max_size=n))
+    dq = data.draw(st.lists(_rate, min_size=n, max_size=n))
+    u = data.draw(st.lists(_torque, min_size=n, max_size=n))
+    h = data.draw(st.sampled_from([1e-5, 4e-5, 1e-4, 3.7e-4, 1e-3]))
+    steps = data.draw(st.integers(1, 12))
+    step = make_stepper("rk4", model, phi)
+    want, a, b = [], q, dq
+    for _ in range(steps):
+        a, b = step(a, b, u, h)
+        want.append((a, b))
+    multi = make_multistep("rk4", model, phi)
+    qs, dqs = [], []
+    assert multi(q, dq, u, h, steps, None, None, qs.append, dqs.append) == want[-1]
+    assert list(zip(qs, dqs, strict=True)) == want
+    assert multi(q, dq, u, h, steps) == want[-1]  # without recording
+    assert multi(q, dq, u, h, 0) == (q, dq)
+
+
+def test_fused_multistep_only_for_what_it_covers():
+    from plant_sim.integrators import make_multistep
+
+    model = get_model("three_dof")
+    phi = [1.0] * 10
+    assert make_multistep("euler", model, phi) is None
+    assert make_multistep("rk4", model, phi, [0.1, 0.0, 0.0]) is None  # friction: the plain stepper
+    assert make_multistep("rk4", model, phi, [0.0, 0.0, 0.0]) is not None  # zero friction is none
+    assert "sin(" in make_multistep("rk4", model, phi).source

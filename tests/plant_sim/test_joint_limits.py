@@ -77,6 +77,17 @@ def test_no_torque_sequence_drives_a_joint_past_its_stop(torque, lim):
         assert all(abs(x) <= m for x, m in zip(q, lim))
 
 
+class _BatchHook:
+    def __init__(self):
+        self.seen = []
+
+    def __call__(self, t, q, dq, u):
+        self.seen.append((list(q), list(dq)))
+
+    def on_substeps(self, t0, sub, qs, dqs, u):
+        self.seen.extend((list(q), list(dq)) for q, dq in zip(qs, dqs, strict=True))
+
+
 def _reference_run(name, lim, q0, dq0, u, n_steps):
     """The stop rule written out on its own (the plain per-joint loop over make_stepper's free step)."""
     from plant_sim import make_stepper
@@ -111,11 +122,18 @@ def test_the_unrolled_inside_check_equals_the_plain_stop_rule(name):
         q0 = (rng.uniform(-0.99, 0.99, n) * lim).tolist()
         dq0 = rng.uniform(-20.0, 20.0, n).tolist()
         u = rng.uniform(-30.0, 30.0, n).tolist()
-        p, seen = plant(name, limits=lim, q0=q0, dq0=dq0)
-        p.apply_torque(u)
-        p.advance_to(100 * SUB)
+        p, seen = plant(name, limits=lim, q0=q0, dq0=dq0)  # one hook call per step: the per-step stepper
+        batched, seen_b = plant(name, limits=lim, q0=q0, dq0=dq0)
+        batched.on_substep = _BatchHook()  # runs of steps: the fused RK4 (plant_sim.integrators.make_multistep)
+        quiet, _ = plant(name, limits=lim, q0=q0, dq0=dq0)
+        quiet.on_substep = None  # the fused RK4 without recording
+        for x in (p, batched, quiet):
+            x.apply_torque(u)
+            x.advance_to(100 * SUB)
         want, events = _reference_run(name, lim, q0, dq0, p.u, 100)
         assert [(q, dq) for _t, q, dq in seen] == want
-        assert p.stop_events == events
+        assert batched.on_substep.seen == want
+        assert (quiet.q, quiet.dq) == want[-1]
+        assert p.stop_events == batched.stop_events == quiet.stop_events == events
         cases_with_stops += sum(events) > 0
     assert cases_with_stops >= 5  # the stop rule is exercised, not only the inside check
