@@ -20,14 +20,18 @@ from plant_sim.sensors import Encoder, TorqueActuator, decoder, torque_quantizer
 
 
 class GroundTruth:
-    """Plant state at every integrator (sub-)step: appended by the plant's sub-step hook."""
+    """Plant state at every integrator (sub-)step: appended by the plant's sub-step hook.
+
+    q and dq are kept as tuples: a tuple of floats leaves the garbage collector's tracking at its first
+    collection, so the full collections of a long run no longer walk every recorded sample (ch5_fig5_4:
+    120k lists, half of the objects the collector walked); u, one list per command, is kept as given."""
 
     __slots__ = ("t_ns", "q", "dq", "u", "decimation", "_count")
 
     def __init__(self, decimation: int = 1) -> None:
         self.t_ns: list[int] = []
-        self.q: list[list[float]] = []
-        self.dq: list[list[float]] = []
+        self.q: list[tuple[float, ...]] = []
+        self.dq: list[tuple[float, ...]] = []
         self.u: list[list[float]] = []
         self.decimation = decimation
         self._count = 0
@@ -38,8 +42,8 @@ class GroundTruth:
             return
         # the plant never mutates these lists after handing them over
         self.t_ns.append(t_ns)
-        self.q.append(q)
-        self.dq.append(dq)
+        self.q.append(tuple(q))
+        self.dq.append(tuple(dq))
         self.u.append(u)
 
     def on_substeps(self, t0_ns: int, sub_ns: int, qs: list[list[float]], dqs: list[list[float]], u: list[float]) -> None:
@@ -51,8 +55,8 @@ class GroundTruth:
         d = self.decimation
         if d == 1:
             self.t_ns.extend(range(t0_ns + sub_ns, t0_ns + n * sub_ns + 1, sub_ns))
-            self.q.extend(qs)
-            self.dq.extend(dqs)
+            self.q.extend(map(tuple, qs))
+            self.dq.extend(map(tuple, dqs))
             self.u.extend([u] * n)
             return
         for j in range(n):
@@ -60,11 +64,11 @@ class GroundTruth:
             if c % d and c != 1:  # as __call__: the first sample, then every decimation-th
                 continue
             self.t_ns.append(t0_ns + (j + 1) * sub_ns)
-            self.q.append(qs[j])
-            self.dq.append(dqs[j])
+            self.q.append(tuple(qs[j]))
+            self.dq.append(tuple(dqs[j]))
             self.u.append(u)
 
-    def drain(self) -> tuple[list[int], list[list[float]], list[list[float]], list[list[float]]]:
+    def drain(self) -> tuple[list[int], list[tuple[float, ...]], list[tuple[float, ...]], list[list[float]]]:
         """The samples recorded since the last drain (t_ns, q, dq, u), forgotten here: a sink that streams
         them (the bus plant's) keeps this object's memory flat. The decimation phase carries on."""
         out = self.t_ns, self.q, self.dq, self.u
