@@ -55,8 +55,8 @@ class GroundTruth:
         d = self.decimation
         if d == 1:
             self.t_ns.extend(range(t0_ns + sub_ns, t0_ns + n * sub_ns + 1, sub_ns))
-            self.q.extend(map(tuple, qs))
-            self.dq.extend(map(tuple, dqs))
+            self.q.extend(qs)  # tuples already (plant_sim.plant.SubstepHook)
+            self.dq.extend(dqs)
             self.u.extend([u] * n)
             return
         for j in range(n):
@@ -64,8 +64,8 @@ class GroundTruth:
             if c % d and c != 1:  # as __call__: the first sample, then every decimation-th
                 continue
             self.t_ns.append(t0_ns + (j + 1) * sub_ns)
-            self.q.append(tuple(qs[j]))
-            self.dq.append(tuple(dqs[j]))
+            self.q.append(qs[j])
+            self.dq.append(dqs[j])
             self.u.append(u)
 
     def drain(self) -> tuple[list[int], list[tuple[float, ...]], list[tuple[float, ...]], list[list[float]]]:
@@ -174,8 +174,8 @@ class FirmwareCore:
         self._quantize = torque_quantizer(self.actuators) if plain else self._quantize_each
         self.log_k: list[int] = []
         self.log_t: list[int] = []
-        self.log_pos: list[list[int]] = []
-        self.log_vel: list[list[int]] = []
+        self.log_pos: list[tuple[int, ...]] = []
+        self.log_vel: list[tuple[int, ...]] = []
         self.log_cmd: list[list[int]] = []
         self.log_telemetry: list[dict[str, Any]] = []
 
@@ -210,8 +210,8 @@ class FirmwareCore:
         if self.keep:
             self.log_k.append(k)
             self.log_t.append(t_ns)
-            self.log_pos.append(list(pos))
-            self.log_vel.append(list(vel))
+            self.log_pos.append(tuple(pos))  # tuples of ints: untracked by the collector after its first pass
+            self.log_vel.append(tuple(vel))
             self.log_cmd.append(cmd)
             self.log_telemetry.append(ctrl.telemetry())
         return cmd, StepTiming(upper, lower)

@@ -324,7 +324,8 @@ def _rk4_two_link(acc) -> Stepper:
 # operation, as the kernel steppers above (tests/plant_sim/test_integrators checks it bit for bit).
 # box = (-lim0, lim0, -lim1, lim1, ..) or None: after a step with any joint outside it (or NaN), the
 # plant's stop rule `stop(q_before, q, dq) -> (q, dq)` decides; qs_append / dqs_append (or None) get
-# every step's new q and dq lists.
+# every step's new q and dq.  States are tuples here (as cheap to build as lists, and a tuple of floats
+# leaves the garbage collector's tracking at its first collection: a recorder may keep millions).
 Multistep = Callable[..., State]
 
 _MULTISTEP_NAMES = re.compile(r"\b(q\d|v\d|w\d|x\d|y\d|k[abcd]\d|n[qv]\d|hh|h6|h|u|q|dq|steps|box|stop|lo\d|hi\d|"
@@ -360,9 +361,10 @@ def make_multistep(name: str, model: ArmModel, phi: Vector, friction: Sequence[f
     loop += stage([f"q{i} + h * x{i}" for i in pos], [f"y{j}" for j in J], "kd")
     loop += [f"nq{j} = q{j} + h6 * (v{j} + 2.0 * w{j} + 2.0 * x{j} + y{j})" for j in J]
     loop += [f"nv{j} = v{j} + h6 * (ka{j} + 2.0 * kb{j} + 2.0 * kc{j} + kd{j})" for j in J]
-    loop += [f"nq = [{', '.join(f'nq{j}' for j in J)}]", f"ndq = [{', '.join(f'nv{j}' for j in J)}]"]
+    loop += [f"nq = ({', '.join(f'nq{j}' for j in J)},)", f"ndq = ({', '.join(f'nv{j}' for j in J)},)"]
     loop += [f"if box is not None and not ({' and '.join(f'lo{j} <= nq{j} <= hi{j}' for j in J)}):",
              f"    nq, ndq = stop([{', '.join(f'q{j}' for j in J)}], nq, ndq)",
+             "    nq, ndq = tuple(nq), tuple(ndq)",
              f"    {', '.join(f'nq{j}' for j in J)}, = nq", f"    {', '.join(f'nv{j}' for j in J)}, = ndq",
              "if qs_append is not None:", "    qs_append(nq)", "    dqs_append(ndq)"]  # fmt: skip
     loop += [f"{', '.join(f'q{j}' for j in J)} = {', '.join(f'nq{j}' for j in J)}",

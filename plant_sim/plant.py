@@ -35,8 +35,9 @@ from .sensors import Encoder, TorqueActuator, per_joint, sampler
 #: The lists are never mutated by the plant afterwards, so a recorder may keep them as they are.
 SubstepHook = Callable[[int, list[float], list[float], list[float]], None]
 #: A hook may also have `on_substeps(t0_ns, substep_ns, qs, dqs, u)`: the plant then hands it a run of
-#: full grid steps from t0_ns in one call (state j at t0_ns + (j + 1) * substep_ns, all under torque u)
-#: instead of one call per step; it must record exactly what the per-step calls would have.
+#: full grid steps from t0_ns in one call (state j at t0_ns + (j + 1) * substep_ns, all under torque u;
+#: q and dq as tuples, from the fused RK4) instead of one call per step; it must record exactly what the
+#: per-step calls would have.
 
 
 class Plant:
@@ -209,26 +210,15 @@ class Plant:
             if multi is not None and (hook is None or batch is not None):
                 if hook is None:
                     q, dq = multi(q, dq, u, h, nfull, self._box, self._stop)
-                else:
-                    qs: list[list[float]] = []
-                    dqs: list[list[float]] = []
+                else:  # the full steps' states handed over in one call (see SubstepHook)
+                    qs: list[tuple[float, ...]] = []
+                    dqs: list[tuple[float, ...]] = []
                     q, dq = multi(q, dq, u, h, nfull, self._box, self._stop, qs.append, dqs.append)
                     batch(cur, sub, qs, dqs, u)
                 cur += nfull * sub
             elif hook is None:
                 for _ in range(nfull):
                     q, dq = step(q, dq, u, h)
-                cur += nfull * sub
-            elif batch is not None:
-                # the full steps' states handed over in one call (see SubstepHook)
-                qs = []
-                dqs = []
-                qs_append, dqs_append = qs.append, dqs.append
-                for _ in range(nfull):
-                    q, dq = step(q, dq, u, h)
-                    qs_append(q)
-                    dqs_append(dq)
-                batch(cur, sub, qs, dqs, u)
                 cur += nfull * sub
             else:
                 for _ in range(nfull):

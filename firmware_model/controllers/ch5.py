@@ -15,7 +15,7 @@ import numpy as np
 
 from firmware_model.trajectory import Trajectory
 
-from .common import bind_model, check_nonnegative, check_period, check_positive, norm, weight_z
+from .common import bind_model, check_nonnegative, check_period, check_positive, matvec_sum, norm, weight_z
 
 if TYPE_CHECKING:
     from firmware_model.linear import Ch5Linear
@@ -136,21 +136,17 @@ class Ch5DigitalRobust:
         c1, c2 = self._c
         k1, k2 = self._k1, self._k2
         uM = self._u_M(qd0, vd0, qd1, vd1)
-        e = [0.0] * n
-        ev = [0.0] * n  # lambda (dtheta - dtheta_M)
-        s = [0.0] * n
-        acc = [0.0] * n  # u_M,i + K x_i: the acceleration the reference model asks for
-        for j in range(n):
-            e[j] = q[j] - thM[j]
-            ev[j] = lam * dq[j] - vM[j]
-            s[j] = c1 * e[j] + c2 * ev[j]  # (5.39)
-            acc[j] = uM[j] + k1 * q[j] + k2 * lam * dq[j]
+        e = [x - m for x, m in zip(q, thM)]
+        ev = [lam * v - m for v, m in zip(dq, vM)]  # lambda (dtheta - dtheta_M)
+        s = [c1 * a + c2 * b for a, b in zip(e, ev)]  # (5.39)
+        # u_M,i + K x_i: the acceleration the reference model asks for
+        acc = [um + k1 * x + k2 * lam * v for um, x, v in zip(uM, q, dq)]
         norm_e = norm(e + ev)
 
         M = self.model.mass_matrix(self.phi_hat, q)
         h = self.model.bias(self.phi_hat, q, dq)
         # (5.38): M^ (f^ + u_M + K x) with f^ = M^^-1 h^
-        u_L = [h[r] + sum(M[r][c] * acc[c] for c in range(n)) for r in range(n)]
+        u_L = [hr + x for hr, x in zip(h, matvec_sum(M, acc))]
 
         z = weight_z(norm_e, self._zeta, self._kappa)  # (5.107)
         switching_gain = z * self._gain  # z w g (5.106)
@@ -159,8 +155,8 @@ class Ch5DigitalRobust:
             u_R = [0.0] * n
         else:
             f = -switching_gain * self._inv_alpha / ns
-            u_R = [f * sum(M[r][c] * s[c] for c in range(n)) for r in range(n)]  # (5.106)
-        u = [u_L[r] + u_R[r] for r in range(n)]  # (5.37)
+            u_R = [f * x for x in matvec_sum(M, s)]  # (5.106)
+        u = [a + b for a, b in zip(u_L, u_R)]  # (5.37)
 
         self._thM, self._vM = self._step_M(thM, vM, uM)
         self._kM = k + 1
@@ -188,16 +184,15 @@ class Ch5DigitalRobust:
         a11, a12, a21, a22 = self._A_M
         b1, b2 = self._b1, self._b2
         inv_den = 1.0 / (b1 * b1 + b2 * b2)
-        return [(b1 * (qd1[j] - (a11 * qd0[j] + a12 * vd0[j])) + b2 * (vd1[j] - (a21 * qd0[j] + a22 * vd0[j])))
-                * inv_den for j in range(self.n)]  # fmt: skip
+        return [(b1 * (q1 - (a11 * q0 + a12 * v0)) + b2 * (v1 - (a21 * q0 + a22 * v0))) * inv_den
+                for q0, v0, q1, v1 in zip(qd0, vd0, qd1, vd1)]  # fmt: skip
 
     def _step_M(self, thM, vM, uM) -> tuple[list[float], list[float]]:
         """(5.32): x_M,i+1 = A_M x_M,i + B u_M,i."""
         a11, a12, a21, a22 = self._A_M
         b1, b2 = self._b1, self._b2
-        n = self.n
-        return ([a11 * thM[j] + a12 * vM[j] + b1 * uM[j] for j in range(n)],
-                [a21 * thM[j] + a22 * vM[j] + b2 * uM[j] for j in range(n)])  # fmt: skip
+        return ([a11 * t + a12 * v + b1 * u for t, v, u in zip(thM, vM, uM)],
+                [a21 * t + a22 * v + b2 * u for t, v, u in zip(thM, vM, uM)])  # fmt: skip
 
     def _catch_up(self, thM, vM, k_from: int, k_to: int, t_ns: int):
         """x_M at tick k_to from x_M at tick k_from < k_to, stepping (5.32) through the missed samples."""

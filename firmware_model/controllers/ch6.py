@@ -19,6 +19,7 @@ from .common import (
     check_nonnegative,
     check_period,
     check_positive,
+    matvec_sum,
     norm,
     sparse_matvec,
     sparse_rows,
@@ -125,7 +126,7 @@ def _robust(M, s, ns: float, W_gain: float, n: int) -> list[float]:
     if ns == 0.0:  # psi(0) = 0 (6.25)
         return [0.0] * n
     f = -W_gain / ns
-    return [f * sum(M[r][c] * s[c] for c in range(n)) for r in range(n)]
+    return [f * x for x in matvec_sum(M, s)]
 
 
 def _bind_robust(ctrl: Any, params: Any) -> None:
@@ -238,17 +239,9 @@ class Ch6Hierarchical:
 
 
 def _telemetry(e: list[float], de: list[float], last: tuple) -> dict[str, Any]:
+    # no copies: s, u_R and u are new lists every lower tick and u_L every upper tick, never changed afterwards
     s, W_gain, W, u_L, u_R, u = last
-    return {
-        "e": e,
-        "de": de,
-        "s": list(s),
-        "switching_gain": W_gain,
-        "weight": W,
-        "u_linearizing": list(u_L),
-        "u_robust": list(u_R),
-        "u": list(u),
-    }
+    return {"e": e, "de": de, "s": s, "switching_gain": W_gain, "weight": W, "u_linearizing": u_L, "u_robust": u_R, "u": u}
 
 
 class Ch6NonHierarchical:

@@ -34,6 +34,18 @@ def weight_W(norm_s: float, delta: float, p: float) -> float:
     return (norm_s / delta) ** p
 
 
+def matvec_sum(M: Sequence[Sequence[float]], v: Sequence[float]) -> list[float]:
+    """[sum(M[r][c] * v[c] for c) for r]: the same additions in the same order as that built-in sum()
+    (0.0 + M[r][0] v[0] + M[r][1] v[1] + ..., left to right), without a generator per row."""
+    out = []
+    for row in M:
+        acc = 0.0
+        for a, b in zip(row, v):
+            acc += a * b
+        out.append(acc)
+    return out
+
+
 def sparse_rows(E: Sequence[Sequence[float]]) -> tuple[tuple[tuple[int, float], ...], ...]:
     """Nonzero (column, value) pairs per row: E(phi_hat) of the 3-DOF arm is 2/3 zeros, and it is
     constant, so u_L = E y only touches the nonzeros."""

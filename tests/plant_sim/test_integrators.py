@@ -213,13 +213,13 @@ def test_fused_multistep_is_bit_identical_to_the_kernel_stepper(name, data):
     want, a, b = [], q, dq
     for _ in range(steps):
         a, b = step(a, b, u, h)
-        want.append((a, b))
+        want.append((tuple(a), tuple(b)))  # the fused RK4's states are tuples, the stepper's lists
     multi = make_multistep("rk4", model, phi)
     qs, dqs = [], []
     assert multi(q, dq, u, h, steps, None, None, qs.append, dqs.append) == want[-1]
     assert list(zip(qs, dqs, strict=True)) == want
     assert multi(q, dq, u, h, steps) == want[-1]  # without recording
-    assert multi(q, dq, u, h, 0) == (q, dq)
+    assert multi(q, dq, u, h, 0) == (q, dq)  # no step: the state given
 
 
 def test_fused_multistep_only_for_what_it_covers():
