@@ -22,6 +22,7 @@ Two interfaces:
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from collections.abc import Callable, Sequence
@@ -336,12 +337,24 @@ def make_multistep(name: str, model: ArmModel, phi: Vector, friction: Sequence[f
     """The fused RK4 for a frictionless model with a kernel_source, else None (use make_stepper)."""
     if name != "rk4" or _normalise_friction(model, friction) is not None or model.kernel_source is None:
         return None
-    n, pos, src = model.n, model.kernel_positions, model.kernel_source.strip()
     consts = model.kernel_constants(phi)
+    source, code = _multistep_code(model.name, model.n, tuple(model.kernel_positions), model.kernel_source.strip(),
+                                   tuple(consts))  # fmt: skip
+    ns: dict = {"_K": consts, "_sin": math.sin, "_cos": math.cos}
+    exec(code, ns)  # noqa: S102 (our own source text)
+    fn = ns["multistep"]
+    fn.source = source  # what runs, for reading and debugging
+    return fn
+
+
+@functools.lru_cache(maxsize=16)
+def _multistep_code(model_name: str, n: int, pos: tuple[int, ...], src: str, consts: tuple[str, ...]):
+    """(source, code object) of the fused RK4 for one kernel: generated and compiled once per process,
+    each Plant then only binds its constants (a compile costs milliseconds, a Plant is made per run)."""
     assigned = {m.group(1) for m in re.finditer(r"^(\w+) =", src, re.M)}
     clash = sorted(x for x in assigned | set(consts) if _MULTISTEP_NAMES.fullmatch(x))
     if clash:
-        raise ValueError(f"{model.name}.kernel_source uses the fused RK4's own names {clash}")
+        raise ValueError(f"{model_name}.kernel_source uses the fused RK4's own names {clash}")
     J = range(n)
 
     def stage(xs: list[str], vs: list[str], out: str) -> list[str]:
@@ -373,8 +386,4 @@ def make_multistep(name: str, model: ArmModel, phi: Vector, friction: Sequence[f
     kw = ", ".join(f"{k}=_K[{k!r}]" for k in consts)
     code = (f"def multistep(q, dq, u, h, steps, box=None, stop=None, qs_append=None, dqs_append=None, *, {kw}, "
             f"sin=_sin, cos=_cos):\n" + "".join(f"    {line}\n" for line in lines))  # fmt: skip
-    ns: dict = {"_K": consts, "_sin": math.sin, "_cos": math.cos}
-    exec(compile(code, f"<{model.name} fused rk4>", "exec"), ns)  # noqa: S102 (our own source text)
-    fn = ns["multistep"]
-    fn.source = code  # what runs, for reading and debugging
-    return fn
+    return code, compile(code, f"<{model_name} fused rk4>", "exec")

@@ -29,7 +29,7 @@ from collections.abc import Callable, Sequence
 
 from .integrators import make_multistep, make_stepper
 from .models.base import ArmModel, Vector
-from .sensors import Encoder, TorqueActuator, per_joint, sampler
+from .sensors import Encoder, TorqueActuator, per_joint, sampler, torque_drive
 
 #: on_substep(t_ns, q, dq, u): called after every integrator (sub-)step with the new state.
 #: The lists are never mutated by the plant afterwards, so a recorder may keep them as they are.
@@ -79,6 +79,9 @@ class Plant:
         if self.encoders is not None and all(type(e) is Encoder for e in self.encoders):
             self._sample = sampler(self.encoders)
         self.actuators = None if actuators is None else per_joint(actuators, n, "actuators")
+        self._drive = None
+        if self.actuators is not None and all(type(a) is TorqueActuator for a in self.actuators):
+            self._drive = torque_drive(self.actuators)
         self.on_substep = on_substep
         self.joint_limits: tuple[float, ...] | None = None
         self.stop_events = [0] * n
@@ -246,7 +249,8 @@ class Plant:
             raise ValueError(f"{len(c)} torque commands for {len(acts)} joints")
         self._counts = c
         # a fresh list each time: sub-step hooks may hold on to the previous one
-        self._u = [a.to_nm(x) for a, x in zip(acts, c, strict=True)]
+        drive = self._drive
+        self._u = drive(c) if drive is not None else [a.to_nm(x) for a, x in zip(acts, c, strict=True)]
 
     def apply_torque(self, u_nm: Sequence[float]) -> None:
         """Hold a float torque [N m] from now on, clipped to the actuator range if there is one."""

@@ -180,6 +180,16 @@ def decoder(encoders: Sequence[Encoder]):
     return decode
 
 
+def torque_drive(actuators: Sequence[TorqueActuator]):
+    """`drive(counts) -> u_nm`: TorqueActuator.to_nm per joint (saturated at +-max_counts, then scaled)."""
+    consts = tuple((a.max_counts, a._nm_per_count) for a in actuators)
+
+    def drive(counts: Sequence[int]) -> list[float]:
+        return [(m if c > m else -m if c < -m else c) * k for c, (m, k) in zip(counts, consts, strict=True)]
+
+    return drive
+
+
 def torque_quantizer(actuators: Sequence[TorqueActuator]):
     """`quantize(u_nm) -> counts`: TorqueActuator.from_nm per joint (NaN refused, clamped, rounded half away)."""
     consts = tuple((a._counts_per_nm, a.max_counts) for a in actuators)

@@ -10,6 +10,7 @@ at its nominal estimate phi_hat while the plant uses the real phi.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 
@@ -135,13 +136,19 @@ def norm(x: Vector) -> float:
 def compile_kernel(model: ArmModel, phi: Vector):
     """`acc(X.., V.., U..) -> (A..)` compiled from the model's kernel_source, its constants (and sin,
     cos) bound as closure cells, as a hand-written closure would have them."""
-    n = model.n
-    args = [f"X{i}" for i in model.kernel_positions] + [f"V{j}" for j in range(n)] + [f"U{j}" for j in range(n)]
     consts = model.kernel_constants(phi)
-    body = "".join(f"        {line}\n" for line in model.kernel_source.strip().splitlines())
-    src = (f"def make({', '.join(consts)}, sin, cos):\n"
-           f"    def acc({', '.join(args)}):\n{body}        return {', '.join(f'A{j}' for j in range(n))}\n"
-           f"    return acc\n")  # fmt: skip
+    make = _kernel_factory(model.name, model.n, tuple(model.kernel_positions), model.kernel_source.strip(), tuple(consts))
+    return make(*consts.values(), math.sin, math.cos)
+
+
+@functools.lru_cache(maxsize=16)
+def _kernel_factory(model_name: str, n: int, pos: tuple[int, ...], src: str, consts: tuple[str, ...]):
+    """`make(*constants, sin, cos) -> acc`, compiled once per process (a Plant is made per run)."""
+    args = [f"X{i}" for i in pos] + [f"V{j}" for j in range(n)] + [f"U{j}" for j in range(n)]
+    body = "".join(f"        {line}\n" for line in src.splitlines())
+    code = (f"def make({', '.join(consts)}, sin, cos):\n"
+            f"    def acc({', '.join(args)}):\n{body}        return {', '.join(f'A{j}' for j in range(n))}\n"
+            f"    return acc\n")  # fmt: skip
     ns: dict = {}
-    exec(compile(src, f"<{model.name} accel kernel>", "exec"), ns)  # noqa: S102 (our own source text)
-    return ns["make"](*consts.values(), math.sin, math.cos)
+    exec(compile(code, f"<{model_name} accel kernel>", "exec"), ns)  # noqa: S102 (our own source text)
+    return ns["make"]

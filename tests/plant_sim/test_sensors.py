@@ -16,6 +16,7 @@ from plant_sim.sensors import (
     per_joint,
     round_half_away,
     sampler,
+    torque_drive,
     torque_quantizer,
 )
 
@@ -297,3 +298,11 @@ def test_torque_quantizer_refuses_nan_as_from_nm_does():
         acts[1].from_nm(math.nan)
     with pytest.raises(ValueError, match="NaN"):
         torque_quantizer(acts)([0.0, math.nan])
+
+
+@given(st.lists(st.tuples(st.floats(min_value=0.01, max_value=500.0), st.integers(1, 32767), counts32), min_size=1, max_size=4))
+def test_torque_drive_equals_to_nm(joints):
+    acts = [TorqueActuator(r, max_counts=m) for r, m, _ in joints]
+    counts = [c for _, _, c in joints] + [acts[0].max_counts, -acts[0].max_counts - 1]
+    acts = acts + [acts[0], acts[0]]
+    assert torque_drive(acts)(counts) == [a.to_nm(c) for a, c in zip(acts, counts)]
