@@ -202,16 +202,32 @@ class FirmwareCore:
             c1 = perf_counter_ns()
             upper = c1 - c0
             c0 = c1
-        u = ctrl.update_lower(k, t_ns, q, dq)
+        cmd = self._command(k, t_ns, ctrl.update_lower(k, t_ns, q, dq))
+        lower = perf_counter_ns() - c0
+        self._log(k, t_ns, pos, vel, cmd)
+        return cmd, StepTiming(upper, lower)
+
+    def compute(self, k: int, t_ns: int, pos: Sequence[int], vel: Sequence[int]) -> list[int]:
+        """`step` without its clock reads, for a runner on virtual time that has no use for them (`hil
+        simulate`): the same calls in the same order, the same command and logs."""
+        q, dq = self._decode(pos, vel)
+        ctrl = self.controller
+        if k % self.ratio == 0:
+            ctrl.update_upper(k // self.ratio, t_ns, q, dq)
+        cmd = self._command(k, t_ns, ctrl.update_lower(k, t_ns, q, dq))
+        self._log(k, t_ns, pos, vel, cmd)
+        return cmd
+
+    def _command(self, k: int, t_ns: int, u: list[float]) -> list[int]:
         if not all(map(_isfinite, u)):
             raise FloatingPointError(f"controller produced a non-finite torque {u} at t={t_ns} ns")
-        cmd = self._quantize(u)
-        lower = perf_counter_ns() - c0
+        return self._quantize(u)
+
+    def _log(self, k: int, t_ns: int, pos: Sequence[int], vel: Sequence[int], cmd: list[int]) -> None:
         if self.keep:
             self.log_k.append(k)
             self.log_t.append(t_ns)
             self.log_pos.append(tuple(pos))  # tuples of ints: untracked by the collector after its first pass
             self.log_vel.append(tuple(vel))
             self.log_cmd.append(cmd)
-            self.log_telemetry.append(ctrl.telemetry())
-        return cmd, StepTiming(upper, lower)
+            self.log_telemetry.append(self.controller.telemetry())

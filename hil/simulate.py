@@ -70,7 +70,7 @@ def run_virtual(cfg: RunConfig, design: Design | None = None, progress=None) -> 
         for i in range(n_ticks):
             k, t, _woke = ticker.next()
             pos, vel = plant.on_sync(t)
-            cmd, _timing = fw.step(k, t, pos, vel)
+            cmd = fw.compute(k, t, pos, vel)  # fw.step without the clock reads (virtual time)
             plant.on_command(sched.release_instant(k, t), cmd)
             if progress is not None:
                 progress(i + 1, n_ticks, t, cfg.duration_ns)
@@ -86,7 +86,7 @@ def run_timeline(sched: Schedule, cfg: RunConfig, plant: PlantCore, fw: Firmware
     from .protocol.from_config import layout_of
 
     timeline = Timeline(sched, layout_of(cfg))
-    timeline.run(lambda k, t: plant.on_sync(t), lambda k, t, pos, vel: fw.step(k, t, pos, vel)[0],
+    timeline.run(lambda k, t: plant.on_sync(t), fw.compute,
                  lambda k, t, counts: plant.on_command(t, counts))  # fmt: skip
     return timeline
 

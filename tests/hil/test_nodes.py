@@ -3,6 +3,7 @@ sub-step records (decimation phase included), through the Plant, for every way a
 
 from __future__ import annotations
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -44,3 +45,24 @@ def test_batch_hook_records_what_per_step_calls_record(decimation, gaps, drain_m
     assert times == sorted(set(times))
     if decimation == 1:  # every grid instant reached is a sample (the batch path covers the full steps)
         assert set(range(SUB, t + 1, SUB)) <= set(times)
+
+
+@pytest.mark.parametrize("example", ["ch5_fig5_4", "ch6_case_ii"])
+def test_compute_is_step_without_the_clock(example):
+    """FirmwareCore.compute (hil simulate's tick) gives step's commands and logs, call for call."""
+    from hil import compose, config
+
+    cfg = config.load(example).with_overrides({"duration_s": 0.05})
+    design = compose.design_of(cfg)
+    runs = []
+    for use_step in (True, False):
+        plant, fw = compose.plant_of(cfg, GroundTruth()), compose.firmware_of(cfg, design)
+        T, cmds = cfg.lower_period_ns, []
+        for k in range(cfg.ticks):
+            pos, vel = plant.on_sync(k * T)
+            cmd = fw.step(k, k * T, pos, vel)[0] if use_step else fw.compute(k, k * T, pos, vel)
+            plant.on_command(k * T, cmd)
+            cmds.append(cmd)
+        runs.append((cmds, fw.log_k, fw.log_t, fw.log_pos, fw.log_vel, fw.log_cmd, fw.log_telemetry, plant.truth.drain()))
+    assert runs[0] == runs[1]
+    assert len(runs[0][0]) == cfg.ticks > 10 and any(any(c) for c in runs[0][0])
