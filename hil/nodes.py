@@ -10,69 +10,79 @@ firmware's own conversions (counts -> rad, N*m -> counts), in read -> update -> 
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import chain
 from time import perf_counter_ns
 from typing import Any
 
 from plant_sim.plant import Plant
 from plant_sim.sensors import Encoder, TorqueActuator, decoder, torque_quantizer
 
+_chain = chain.from_iterable
+
 
 class GroundTruth:
     """Plant state at every integrator (sub-)step: appended by the plant's sub-step hook.
 
-    q and dq are kept as tuples: a tuple of floats leaves the garbage collector's tracking at its first
-    collection, so the full collections of a long run no longer walk every recorded sample (ch5_fig5_4:
-    120k lists, half of the objects the collector walked); u, one list per command, is kept as given."""
+    q, dq and u are flat arrays of doubles, n per sample (`n` is known from the first sample): an array is
+    no container to the garbage collector, so the full collections of a long run do not walk every
+    recorded value (ch5_fig5_4 recorded 120k lists of floats, half of the objects the collector walked);
+    `np.asarray(truth.q).reshape(-1, n)` is the (samples, n) matrix.  t_ns stays a list of ints."""
 
-    __slots__ = ("t_ns", "q", "dq", "u", "decimation", "_count")
+    __slots__ = ("t_ns", "q", "dq", "u", "n", "decimation", "_count")
 
     def __init__(self, decimation: int = 1) -> None:
         self.t_ns: list[int] = []
-        self.q: list[tuple[float, ...]] = []
-        self.dq: list[tuple[float, ...]] = []
-        self.u: list[list[float]] = []
+        self.q = array("d")
+        self.dq = array("d")
+        self.u = array("d")
+        self.n = 0  # joints, from the first sample
         self.decimation = decimation
         self._count = 0
 
-    def __call__(self, t_ns: int, q: list[float], dq: list[float], u: list[float]) -> None:
+    def __call__(self, t_ns: int, q: Sequence[float], dq: Sequence[float], u: Sequence[float]) -> None:
         self._count += 1
         if self._count % self.decimation and self._count != 1:  # the first sample, then every decimation-th
             return
-        # the plant never mutates these lists after handing them over
+        self.n = len(q)
         self.t_ns.append(t_ns)
-        self.q.append(tuple(q))
-        self.dq.append(tuple(dq))
-        self.u.append(u)
+        self.q.extend(q)
+        self.dq.extend(dq)
+        self.u.extend(u)
 
-    def on_substeps(self, t0_ns: int, sub_ns: int, qs: list[list[float]], dqs: list[list[float]], u: list[float]) -> None:
+    def on_substeps(self, t0_ns: int, sub_ns: int, qs: list[tuple[float, ...]], dqs: list[tuple[float, ...]],
+                    u: Sequence[float]) -> None:  # fmt: skip
         """A run of full plant sub-steps at once (plant_sim.plant's batch hook): the same samples as one
         __call__ per step (state j at t0_ns + (j + 1) sub_ns)."""
-        n = len(qs)
+        m = len(qs)
         c0 = self._count
-        self._count = c0 + n
+        self._count = c0 + m
         d = self.decimation
         if d == 1:
-            self.t_ns.extend(range(t0_ns + sub_ns, t0_ns + n * sub_ns + 1, sub_ns))
-            self.q.extend(qs)  # tuples already (plant_sim.plant.SubstepHook)
-            self.dq.extend(dqs)
-            self.u.extend([u] * n)
+            self.n = len(u)
+            self.t_ns.extend(range(t0_ns + sub_ns, t0_ns + m * sub_ns + 1, sub_ns))
+            self.q.extend(_chain(qs))
+            self.dq.extend(_chain(dqs))
+            self.u.extend(list(u) * m)
             return
-        for j in range(n):
+        for j in range(m):
             c = c0 + 1 + j
             if c % d and c != 1:  # as __call__: the first sample, then every decimation-th
                 continue
+            self.n = len(u)
             self.t_ns.append(t0_ns + (j + 1) * sub_ns)
-            self.q.append(qs[j])
-            self.dq.append(dqs[j])
-            self.u.append(u)
+            self.q.extend(qs[j])
+            self.dq.extend(dqs[j])
+            self.u.extend(u)
 
-    def drain(self) -> tuple[list[int], list[tuple[float, ...]], list[tuple[float, ...]], list[list[float]]]:
-        """The samples recorded since the last drain (t_ns, q, dq, u), forgotten here: a sink that streams
-        them (the bus plant's) keeps this object's memory flat. The decimation phase carries on."""
+    def drain(self) -> tuple[list[int], array, array, array]:
+        """The samples recorded since the last drain (t_ns, and q, dq, u flat, n per sample), forgotten here:
+        a sink that streams them (the bus plant's) keeps this object's memory flat. The decimation phase
+        carries on."""
         out = self.t_ns, self.q, self.dq, self.u
-        self.t_ns, self.q, self.dq, self.u = [], [], [], []
+        self.t_ns, self.q, self.dq, self.u = [], array("d"), array("d"), array("d")
         return out
 
 

@@ -105,7 +105,7 @@ class PlantLog:
 
     @classmethod
     def of(cls, truth: GroundTruth, **kw) -> PlantLog:
-        n = len(truth.q[0]) if truth.q else 0
+        n = truth.n  # q, dq, u are flat, n per sample
         return cls(_i64(truth.t_ns), np.asarray(truth.q, dtype=float).reshape(-1, n),
                    np.asarray(truth.dq, dtype=float).reshape(-1, n), np.asarray(truth.u, dtype=float).reshape(-1, n), **kw)  # fmt: skip
 
