@@ -10,43 +10,79 @@ firmware's own conversions (counts -> rad, N*m -> counts), in read -> update -> 
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import chain
 from time import perf_counter_ns
 from typing import Any
 
 from plant_sim.plant import Plant
-from plant_sim.sensors import Encoder, TorqueActuator
+from plant_sim.sensors import Encoder, TorqueActuator, decoder, torque_quantizer
+
+_chain = chain.from_iterable
 
 
 class GroundTruth:
-    """Plant state at every integrator (sub-)step: appended by the plant's sub-step hook."""
+    """Plant state at every integrator (sub-)step: appended by the plant's sub-step hook.
 
-    __slots__ = ("t_ns", "q", "dq", "u", "decimation", "_count")
+    q, dq and u are flat arrays of doubles, n per sample (`n` is known from the first sample): an array is
+    no container to the garbage collector, so the full collections of a long run do not walk every
+    recorded value (ch5_fig5_4 recorded 120k lists of floats, half of the objects the collector walked);
+    `np.asarray(truth.q).reshape(-1, n)` is the (samples, n) matrix.  t_ns stays a list of ints."""
+
+    __slots__ = ("t_ns", "q", "dq", "u", "n", "decimation", "_count")
 
     def __init__(self, decimation: int = 1) -> None:
         self.t_ns: list[int] = []
-        self.q: list[list[float]] = []
-        self.dq: list[list[float]] = []
-        self.u: list[list[float]] = []
+        self.q = array("d")
+        self.dq = array("d")
+        self.u = array("d")
+        self.n = 0  # joints, from the first sample
         self.decimation = decimation
         self._count = 0
 
-    def __call__(self, t_ns: int, q: list[float], dq: list[float], u: list[float]) -> None:
+    def __call__(self, t_ns: int, q: Sequence[float], dq: Sequence[float], u: Sequence[float]) -> None:
         self._count += 1
         if self._count % self.decimation and self._count != 1:  # the first sample, then every decimation-th
             return
-        # the plant never mutates these lists after handing them over
+        self.n = len(q)
         self.t_ns.append(t_ns)
-        self.q.append(q)
-        self.dq.append(dq)
-        self.u.append(u)
+        self.q.extend(q)
+        self.dq.extend(dq)
+        self.u.extend(u)
 
-    def drain(self) -> tuple[list[int], list[list[float]], list[list[float]], list[list[float]]]:
-        """The samples recorded since the last drain (t_ns, q, dq, u), forgotten here: a sink that streams
-        them (the bus plant's) keeps this object's memory flat. The decimation phase carries on."""
+    def on_substeps(self, t0_ns: int, sub_ns: int, qs: list[tuple[float, ...]], dqs: list[tuple[float, ...]],
+                    u: Sequence[float]) -> None:  # fmt: skip
+        """A run of full plant sub-steps at once (plant_sim.plant's batch hook): the same samples as one
+        __call__ per step (state j at t0_ns + (j + 1) sub_ns)."""
+        m = len(qs)
+        c0 = self._count
+        self._count = c0 + m
+        d = self.decimation
+        if d == 1:
+            self.n = len(u)
+            self.t_ns.extend(range(t0_ns + sub_ns, t0_ns + m * sub_ns + 1, sub_ns))
+            self.q.extend(_chain(qs))
+            self.dq.extend(_chain(dqs))
+            self.u.extend(list(u) * m)
+            return
+        for j in range(m):
+            c = c0 + 1 + j
+            if c % d and c != 1:  # as __call__: the first sample, then every decimation-th
+                continue
+            self.n = len(u)
+            self.t_ns.append(t0_ns + (j + 1) * sub_ns)
+            self.q.extend(qs[j])
+            self.dq.extend(dqs[j])
+            self.u.extend(u)
+
+    def drain(self) -> tuple[list[int], array, array, array]:
+        """The samples recorded since the last drain (t_ns, and q, dq, u flat, n per sample), forgotten here:
+        a sink that streams them (the bus plant's) keeps this object's memory flat. The decimation phase
+        carries on."""
         out = self.t_ns, self.q, self.dq, self.u
-        self.t_ns, self.q, self.dq, self.u = [], [], [], []
+        self.t_ns, self.q, self.dq, self.u = [], array("d"), array("d"), array("d")
         return out
 
 
@@ -125,6 +161,8 @@ class StepTiming:
     lower_ns: int
 
 
+_isfinite = math.isfinite
+
 TELEMETRY_KEYS = ("e", "de", "s", "switching_gain", "weight", "u_linearizing", "u_robust", "u")
 
 
@@ -139,22 +177,33 @@ class FirmwareCore:
         self.ratio = controller.upper_ratio
         self.period_ns = controller.lower_period_ns
         self.keep = keep_telemetry
+        # the conversions with their per-joint constants bound once (plant_sim.sensors; exactly the
+        # per-joint methods' numbers); sensor subclasses keep their own methods
+        plain = all(type(e) is Encoder for e in self.encoders) and all(type(a) is TorqueActuator for a in self.actuators)
+        self._decode = decoder(self.encoders) if plain else self._measure_each
+        self._quantize = torque_quantizer(self.actuators) if plain else self._quantize_each
         self.log_k: list[int] = []
         self.log_t: list[int] = []
-        self.log_pos: list[list[int]] = []
-        self.log_vel: list[list[int]] = []
+        self.log_pos: list[tuple[int, ...]] = []
+        self.log_vel: list[tuple[int, ...]] = []
         self.log_cmd: list[list[int]] = []
         self.log_telemetry: list[dict[str, Any]] = []
 
     def measure(self, pos: Sequence[int], vel: Sequence[int]) -> tuple[list[float], list[float]]:
         # increment centre: removes the half-count bias of a floor-quantized encoder
+        return self._decode(pos, vel)
+
+    def _measure_each(self, pos: Sequence[int], vel: Sequence[int]) -> tuple[list[float], list[float]]:
         q = [e.counts_to_rad(c, centre=True) for e, c in zip(self.encoders, pos)]
         dq = [e.counts_s_to_rad_s(v) for e, v in zip(self.encoders, vel)]
         return q, dq
 
+    def _quantize_each(self, u: Sequence[float]) -> list[int]:
+        return [a.from_nm(x) for a, x in zip(self.actuators, u)]
+
     def step(self, k: int, t_ns: int, pos: Sequence[int], vel: Sequence[int]) -> tuple[list[int], StepTiming]:
         """One lower-loop tick: the upper loop first on the ticks it shares, then the lower loop; each timed."""
-        q, dq = self.measure(pos, vel)
+        q, dq = self._decode(pos, vel)
         ctrl = self.controller
         c0 = perf_counter_ns()
         upper = None
@@ -163,17 +212,32 @@ class FirmwareCore:
             c1 = perf_counter_ns()
             upper = c1 - c0
             c0 = c1
-        u = ctrl.update_lower(k, t_ns, q, dq)
-        for x in u:
-            if not math.isfinite(x):
-                raise FloatingPointError(f"controller produced a non-finite torque {u} at t={t_ns} ns")
-        cmd = [a.from_nm(x) for a, x in zip(self.actuators, u)]
+        cmd = self._command(k, t_ns, ctrl.update_lower(k, t_ns, q, dq))
         lower = perf_counter_ns() - c0
+        self._log(k, t_ns, pos, vel, cmd)
+        return cmd, StepTiming(upper, lower)
+
+    def compute(self, k: int, t_ns: int, pos: Sequence[int], vel: Sequence[int]) -> list[int]:
+        """`step` without its clock reads, for a runner on virtual time that has no use for them (`hil
+        simulate`): the same calls in the same order, the same command and logs."""
+        q, dq = self._decode(pos, vel)
+        ctrl = self.controller
+        if k % self.ratio == 0:
+            ctrl.update_upper(k // self.ratio, t_ns, q, dq)
+        cmd = self._command(k, t_ns, ctrl.update_lower(k, t_ns, q, dq))
+        self._log(k, t_ns, pos, vel, cmd)
+        return cmd
+
+    def _command(self, k: int, t_ns: int, u: list[float]) -> list[int]:
+        if not all(map(_isfinite, u)):
+            raise FloatingPointError(f"controller produced a non-finite torque {u} at t={t_ns} ns")
+        return self._quantize(u)
+
+    def _log(self, k: int, t_ns: int, pos: Sequence[int], vel: Sequence[int], cmd: list[int]) -> None:
         if self.keep:
             self.log_k.append(k)
             self.log_t.append(t_ns)
-            self.log_pos.append(list(pos))
-            self.log_vel.append(list(vel))
+            self.log_pos.append(tuple(pos))  # tuples of ints: untracked by the collector after its first pass
+            self.log_vel.append(tuple(vel))
             self.log_cmd.append(cmd)
-            self.log_telemetry.append(ctrl.telemetry())
-        return cmd, StepTiming(upper, lower)
+            self.log_telemetry.append(self.controller.telemetry())

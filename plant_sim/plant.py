@@ -27,13 +27,17 @@ import math
 import operator
 from collections.abc import Callable, Sequence
 
-from .integrators import make_stepper
+from .integrators import make_multistep, make_stepper
 from .models.base import ArmModel, Vector
-from .sensors import Encoder, TorqueActuator, per_joint
+from .sensors import Encoder, TorqueActuator, per_joint, sampler, torque_drive
 
 #: on_substep(t_ns, q, dq, u): called after every integrator (sub-)step with the new state.
 #: The lists are never mutated by the plant afterwards, so a recorder may keep them as they are.
 SubstepHook = Callable[[int, list[float], list[float], list[float]], None]
+#: A hook may also have `on_substeps(t0_ns, substep_ns, qs, dqs, u)`: the plant then hands it a run of
+#: full grid steps from t0_ns in one call (state j at t0_ns + (j + 1) * substep_ns, all under torque u;
+#: q and dq as tuples, from the fused RK4) instead of one call per step; it must record exactly what the
+#: per-step calls would have.
 
 
 class Plant:
@@ -70,17 +74,29 @@ class Plant:
         self._u = [0.0] * n
         self._counts: list[int] | None = None
         self.encoders = None if encoders is None else per_joint(encoders, n, "encoders")
+        # the per-joint Encoder methods bound once (subclasses keep their own methods)
+        self._sample = None
+        if self.encoders is not None and all(type(e) is Encoder for e in self.encoders):
+            self._sample = sampler(self.encoders)
         self.actuators = None if actuators is None else per_joint(actuators, n, "actuators")
+        self._drive = None
+        if self.actuators is not None and all(type(a) is TorqueActuator for a in self.actuators):
+            self._drive = torque_drive(self.actuators)
         self.on_substep = on_substep
         self.joint_limits: tuple[float, ...] | None = None
         self.stop_events = [0] * n
         self._free_step = self._step
+        # runs of full sub-steps: the fused RK4 where the model has one (the same numbers, see integrators)
+        self._multistep = make_multistep(integrator, model, self.phi, self.friction)
+        self._box: tuple[float, ...] | None = None  # (-lim0, lim0, ..): the joint limits for the fused RK4
+        self._stop = None
 
     def set_joint_limits(self, theta_max: Sequence[float] | None) -> None:
         """Hard stops at +-theta_max[j] (rad, > 0) from now on (None: none); see the module docstring."""
         if theta_max is None:
             self.joint_limits = None
             self._step = self._free_step
+            self._box = self._stop = None
             return
         lim = tuple(float(x) for x in theta_max)
         if len(lim) != self.model.n or not all(x > 0 and math.isfinite(x) for x in lim):
@@ -88,8 +104,7 @@ class Plant:
         self.joint_limits = lim
         free, events, n = self._free_step, self.stop_events, self.model.n
 
-        def step(q, dq, u, h):
-            q1, dq1 = free(q, dq, u, h)
+        def stop(q, q1, dq1):
             for j in range(n):
                 hi = lim[j]
                 x = q1[j]
@@ -103,7 +118,37 @@ class Plant:
                         dq1[j] = 0.0  # inelastic: the motion into the stop ends there
             return q1, dq1
 
+        # the sub-step's hot path: one chained comparison per joint while every joint is inside its range
+        # (a NaN fails it, and `stop` then decides as it always did)
+        if n == 3:
+            l0, l1, l2 = lim
+            m0, m1, m2 = -l0, -l1, -l2
+
+            def step(q, dq, u, h):
+                q1, dq1 = free(q, dq, u, h)
+                a, b, c = q1
+                if m0 <= a <= l0 and m1 <= b <= l1 and m2 <= c <= l2:
+                    return q1, dq1
+                return stop(q, q1, dq1)
+        elif n == 2:
+            l0, l1 = lim
+            m0, m1 = -l0, -l1
+
+            def step(q, dq, u, h):
+                q1, dq1 = free(q, dq, u, h)
+                a, b = q1
+                if m0 <= a <= l0 and m1 <= b <= l1:
+                    return q1, dq1
+                return stop(q, q1, dq1)
+        else:
+
+            def step(q, dq, u, h):
+                q1, dq1 = free(q, dq, u, h)
+                return stop(q, q1, dq1)
+
         self._step = step
+        self._box = tuple(x for hi in lim for x in (-hi, hi))
+        self._stop = stop
 
     # --- state (ground truth)
 
@@ -163,7 +208,18 @@ class Plant:
         nfull = (t - cur) // sub
         if nfull:
             h = self._h
-            if hook is None:
+            batch = getattr(hook, "on_substeps", None)
+            multi = self._multistep
+            if multi is not None and (hook is None or batch is not None):
+                if hook is None:
+                    q, dq = multi(q, dq, u, h, nfull, self._box, self._stop)
+                else:  # the full steps' states handed over in one call (see SubstepHook)
+                    qs: list[tuple[float, ...]] = []
+                    dqs: list[tuple[float, ...]] = []
+                    q, dq = multi(q, dq, u, h, nfull, self._box, self._stop, qs.append, dqs.append)
+                    batch(cur, sub, qs, dqs, u)
+                cur += nfull * sub
+            elif hook is None:
                 for _ in range(nfull):
                     q, dq = step(q, dq, u, h)
                 cur += nfull * sub
@@ -193,7 +249,8 @@ class Plant:
             raise ValueError(f"{len(c)} torque commands for {len(acts)} joints")
         self._counts = c
         # a fresh list each time: sub-step hooks may hold on to the previous one
-        self._u = [a.to_nm(x) for a, x in zip(acts, c, strict=True)]
+        drive = self._drive
+        self._u = drive(c) if drive is not None else [a.to_nm(x) for a, x in zip(acts, c, strict=True)]
 
     def apply_torque(self, u_nm: Sequence[float]) -> None:
         """Hold a float torque [N m] from now on, clipped to the actuator range if there is one."""
@@ -209,6 +266,8 @@ class Plant:
 
     def sample(self) -> tuple[list[int], list[int]]:
         """Encoder readings now: (position counts, velocity counts per second) per joint."""
+        if self._sample is not None:
+            return self._sample(self._q, self._dq)
         encs = self.encoders
         if encs is None:
             raise RuntimeError("plant has no encoder model")

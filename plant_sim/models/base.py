@@ -10,6 +10,7 @@ at its nominal estimate phi_hat while the plant uses the real phi.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 
@@ -54,11 +55,19 @@ class ArmModel:
         h = self.bias(phi, q, dq)
         return solve(self.mass_matrix(phi, q), [ui - hi for ui, hi in zip(u, h, strict=True)])
 
+    #: `accel` as straight-line source over flat floats, or None (see ThreeDof.kernel_source):
+    #: inputs X<i> for i in kernel_positions, V<j>, U<j>; outputs A<j>; constants from kernel_constants
+    kernel_positions: tuple[int, ...] = ()
+    kernel_source: str | None = None
+
+    def kernel_constants(self, phi: Vector) -> dict[str, float]:
+        return {}
+
     def accel_kernel(self, phi: Vector):
         """`accel` with phi bound and flat float arguments, bit-identical to it, for the integrator's
         inner loop; None if the model has none (the integrator then calls `accel`).  The argument list
-        is the model's own (see the subclasses); `plant_sim.integrators` knows both shipped ones."""
-        return None
+        is (X<i> for i in kernel_positions, V0.., U0..) -> (A0, ..)."""
+        return None if self.kernel_source is None else compile_kernel(self, phi)
 
     def E_times_y(self, phi: Vector, y: Vector) -> list[float]:
         return [sum(e * v for e, v in zip(row, y, strict=True)) for row in self.E(phi)]
@@ -122,3 +131,24 @@ def matvec(A: Matrix, x: Vector) -> list[float]:
 
 def norm(x: Vector) -> float:
     return math.sqrt(sum(v * v for v in x))
+
+
+def compile_kernel(model: ArmModel, phi: Vector):
+    """`acc(X.., V.., U..) -> (A..)` compiled from the model's kernel_source, its constants (and sin,
+    cos) bound as closure cells, as a hand-written closure would have them."""
+    consts = model.kernel_constants(phi)
+    make = _kernel_factory(model.name, model.n, tuple(model.kernel_positions), model.kernel_source.strip(), tuple(consts))
+    return make(*consts.values(), math.sin, math.cos)
+
+
+@functools.lru_cache(maxsize=16)
+def _kernel_factory(model_name: str, n: int, pos: tuple[int, ...], src: str, consts: tuple[str, ...]):
+    """`make(*constants, sin, cos) -> acc`, compiled once per process (a Plant is made per run)."""
+    args = [f"X{i}" for i in pos] + [f"V{j}" for j in range(n)] + [f"U{j}" for j in range(n)]
+    body = "".join(f"        {line}\n" for line in src.splitlines())
+    code = (f"def make({', '.join(consts)}, sin, cos):\n"
+            f"    def acc({', '.join(args)}):\n{body}        return {', '.join(f'A{j}' for j in range(n))}\n"
+            f"    return acc\n")  # fmt: skip
+    ns: dict = {}
+    exec(compile(code, f"<{model_name} accel kernel>", "exec"), ns)  # noqa: S102 (our own source text)
+    return ns["make"]
