@@ -77,6 +77,17 @@ def open_bus(transport: str, channel: str, cfg: RunConfig, fd: bool, *, name: st
         raise HilError(str(e)) from None
 
 
+def send_all(bus, msgs) -> None:
+    """Send frames that leave together, in order: as one burst where the bus takes them at once (the local
+    bus: one send, one hub wake-up, one read per receiver), else one by one (python-can's standard API)."""
+    burst = getattr(bus, "send_burst", None)
+    if burst is not None:
+        burst(msgs)
+        return
+    for m in msgs:
+        bus.send(m)
+
+
 def direct_option(mode: str, cfg: RunConfig) -> dict[str, bool]:
     """The control nodes' delivery on the local bus: direct (sender -> receiver, one hop) in real time, the
     hub's total order in lockstep (where the wall clock does not matter) and on the wire-accurate bus (the

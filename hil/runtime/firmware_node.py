@@ -28,6 +28,7 @@ they are ignored and counted by kind (`FirmwareLog.anomalies`), the first few al
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from array import array
@@ -208,15 +209,20 @@ class FirmwareNode:
                 return master.check_sdo_response(msg, req)
             self._foreign(msg)
 
-    def _housekeeping(self, t: int) -> None:
-        """Per tick, at its schedule time t: the master's heartbeat when due, the drives' heartbeats checked."""
+    def _housekeeping(self, t: int, out: list | None = None) -> None:
+        """Per tick, at its schedule time t: the master's heartbeat when due (sent, or appended to out: the
+        tick's burst), the drives' heartbeats checked."""
         if not self.drives:
             return
         hb = self.wd.heartbeat_ms * 1_000_000
         if t >= self.hb_next:
             from ..protocol import NMT_OPERATIONAL, encode_master_heartbeat
 
-            self.bus.send(encode_master_heartbeat(NMT_OPERATIONAL))
+            m = encode_master_heartbeat(NMT_OPERATIONAL)
+            if out is None:
+                self.bus.send(m)
+            else:
+                out.append(m)
             self.hb_next = t - t % hb + hb
         timeout = self.wd.heartbeat_timeout_ms * 1_000_000
         if timeout:
@@ -447,31 +453,49 @@ class FirmwareNode:
             self.run_lockstep_timeline(timeout_s)
             return
         ticker = VirtualTicker(s.period_ns, policy=lambda k, nominal: s.sample_instant(k))
-        for _ in range(self.n_ticks):
-            if self.stop_requested:
-                break
-            k, t, _woke = ticker.next()
-            self.t_bus = t
-            if (quiet := self._quiet(t)) is not None:
-                self._quiet_tick(t, quiet)
-                continue
-            _t, msgs = self.frames.sync(k)
-            self.bus.send(msgs[0])  # TIME(t_k)
-            self._housekeeping(t)
-            self.sync_tx.append(time.monotonic_ns())
-            self.tick_k.append(k)
-            self.bus.send(msgs[1])  # SYNC
-            self._owe()
-            got = self._collect(None, timeout_s)
-            if got is None:
-                break
-            if not got:  # a TPDO of this SYNC was lost (injected): no sample, no command this tick
-                self.missed_feedback += 1
-                continue
-            cmd = self._step(k, t)
-            _t_release, msgs = self.frames.release(k, cmd)
-            self._send(msgs)
-            self.stream.maybe_flush(t)
+        # a tick's TIME(release) + RPDOs leave with the next tick's TIME + SYNC, in that order, as one burst:
+        # nothing happens on the bus between them (the plant reads them in order, on the bus time they carry),
+        # and the plant and the hub wake once per tick for both. `carry` holds them until then (sent before
+        # anything else this node sends, and at the end)
+        carry: list = []
+        try:
+            for _ in range(self.n_ticks):
+                if self.stop_requested:
+                    break
+                k, t, _woke = ticker.next()
+                self.t_bus = t
+                if (quiet := self._quiet(t)) is not None:
+                    carry = self._flush(carry)
+                    self._quiet_tick(t, quiet)
+                    continue
+                _t, msgs = self.frames.sync(k)
+                carry.append(msgs[0])  # TIME(t_k), the heartbeat when due, SYNC
+                self._housekeeping(t, carry)
+                carry.append(msgs[1])
+                self.sync_tx.append(time.monotonic_ns())
+                self.tick_k.append(k)
+                carry = self._flush(carry)
+                self._owe()
+                got = self._collect(None, timeout_s)
+                if got is None:
+                    break
+                if not got:  # a TPDO of this SYNC was lost (injected): no sample, no command this tick
+                    self.missed_feedback += 1
+                    continue
+                cmd = self._step(k, t)
+                _t_release, carry = self.frames.release(k, cmd)  # TIME(release) + RPDOs
+                self.stream.maybe_flush(t)
+        except BaseException:
+            with contextlib.suppress(can.CanError):  # what is due before anything else (TIME before a failure)
+                self._flush(carry)
+            raise
+        self._flush(carry)  # the last command
+
+    def _flush(self, msgs: list) -> list:
+        """Send msgs as one burst (where the bus takes one); a new empty list."""
+        if msgs:
+            common.send_all(self.bus, msgs)
+        return []
 
     def run_lockstep_timeline(self, timeout_s: float) -> None:
         """Lockstep with the timing models: `hil.schedule.Timeline` decides every instant (the same
@@ -490,10 +514,9 @@ class FirmwareNode:
             if self.stop_requested:
                 raise _Stop
             self.t_bus = t
-            self.bus.send(lay.encode_time(t))
             self.sync_tx.append(time.monotonic_ns())
             self.tick_k.append(k)
-            self.bus.send(lay.encode_sync(s.sync_counter(k)))
+            common.send_all(self.bus, [lay.encode_time(t), lay.encode_sync(s.sync_counter(k))])
             self._owe()
             if not self._collect(None, timeout_s):
                 raise _Stop
@@ -509,8 +532,7 @@ class FirmwareNode:
 
         def command(k: int, t: int, counts) -> None:
             self.t_bus = t
-            self.bus.send(lay.encode_time(t))
-            self._send(lay.encode_command(counts))
+            common.send_all(self.bus, [lay.encode_time(t), *lay.encode_command(counts)])
 
         try:
             tl.run(sample, step, command)

@@ -143,11 +143,18 @@ class PlantNode:
             self.bus.send(msg)
 
     def _send_all(self, msgs, t: int | None = None) -> None:
-        """Send the drives' frames; t: the drives' time they were made at (an EMCY's event time)."""
-        for m in msgs:
-            self.send(m)
-            if self._emcy_lo <= m.arbitration_id <= self._emcy_hi and self.drives is not None:
-                self._emcy_event(m, self._drive_t(None) if t is None else t)
+        """Send the drives' frames (in lockstep as one burst where the bus takes one); t: the drives' time
+        they were made at (an EMCY's event time)."""
+        msgs = list(msgs)
+        if self.mode == "lockstep" and not self.dead and len(msgs) > 1:
+            common.send_all(self.bus, msgs)
+        else:
+            for m in msgs:
+                self.send(m)
+        if self.drives is not None:
+            for m in msgs:
+                if self._emcy_lo <= m.arbitration_id <= self._emcy_hi:
+                    self._emcy_event(m, self._drive_t(None) if t is None else t)
 
     def _emcy_event(self, m: can.Message, t: int) -> None:
         """A drive's EMCY (its fault reaction, or a PDO it ignored) as an event of the trace, with the
@@ -294,8 +301,11 @@ class PlantNode:
                 self.apply_wall.append(time.monotonic_ns())
                 self._event(self.applied_t, self.applied_seq, t)
             self._event(self.sample_t, self.sample_seq, t)
-            for m in self.layout.encode_feedback(pos, vel):
-                self.bus.send(m)
+            if self.mode == "lockstep":
+                common.send_all(self.bus, self.layout.encode_feedback(pos, vel))  # one burst on the local bus
+            else:
+                for m in self.layout.encode_feedback(pos, vel):
+                    self.bus.send(m)
             return
         length = self.command_ids.get(cid)
         if length is not None:

@@ -295,10 +295,11 @@ class LocalBus(can.BusABC):
 
     # --- receiving ------------------------------------------------------------------------------------
 
-    def _read_one(self) -> LocalMessage:
-        """One frame from the socket (raises BlockingIOError if none). Call with self._rlock held."""
+    def _read_packet(self) -> list[LocalMessage]:
+        """The frames of one packet from the socket (one, or a burst's; none for a LINK); raises
+        BlockingIOError if none waits. Call with self._rlock held."""
         try:
-            pkt, anc, _flags, _addr = self._sock.recvmsg(wire.MAX_PACKET, _ANC_SIZE)
+            pkt, anc, _flags, _addr = self._sock.recvmsg(wire.MAX_BURST_PACKET, _ANC_SIZE)
         except (ConnectionResetError, BrokenPipeError):
             pkt, anc = b"", []
         except OSError as e:
@@ -308,20 +309,24 @@ class LocalBus(can.BusABC):
         if not pkt:
             raise can.CanOperationError(f"{self.channel_info}: the hub closed the connection (hub stopped)")
         try:
-            kind, arb, fl, dlc, data, seq, dropped = wire.unpack_frame(pkt)
+            parts = wire.split_burst(pkt)
+            out = []
+            for part in parts:
+                kind, arb, fl, dlc, data, seq, dropped = wire.unpack_frame(part)
+                if kind == wire.LINK and self.direct and len(parts) == 1:
+                    self._release(dropped)  # aux: the sender whose hub-forwarded frames to us end here
+                    return out
+                if kind != wire.FRAME:
+                    raise can.CanOperationError(f"{self.channel_info}: unexpected packet kind {kind} from the hub")
+                out.append(self._message(arb, fl, dlc, data, seq, anc))
         except wire.WireError as e:
             raise can.CanOperationError(f"{self.channel_info}: {e} from the hub") from None
-        if kind == wire.LINK and self.direct:
-            self._release(dropped)  # aux: the sender whose hub-forwarded frames to us end here
-            return None
-        if kind != wire.FRAME:
-            raise can.CanOperationError(f"{self.channel_info}: unexpected packet kind {kind} from the hub")
-        self._read += 1
+        self._read += len(out)
         self._hub_dropped = dropped
         self.rx_dropped = dropped + self._peer_drops
         if self._read - self._credited >= self._credit_step:
             self._credit()
-        return self._message(arb, fl, dlc, data, seq, anc)
+        return out
 
     def _message(self, arb: int, fl: int, dlc: int, data: bytes, seq: int, anc) -> LocalMessage:
         ts_ns = 0
@@ -363,19 +368,24 @@ class LocalBus(can.BusABC):
         with self._rlock:
             while True:
                 try:
-                    self._pending.append(self._read_one())
+                    self._pending.extend(self._read_packet())
                 except BlockingIOError:
                     return
 
     def _take(self) -> can.Message | None:
         """A frame queued during a waiting send, else one from the socket, else None (no waiting)."""
         with self._rlock:
-            if self._pending:
-                return self._pending.popleft()
+            pending = self._pending
+            if pending:
+                return pending.popleft()
             try:
-                return self._read_one()
+                msgs = self._read_packet()
             except BlockingIOError:
                 return None
+            if len(msgs) == 1:
+                return msgs[0]
+            pending.extend(msgs)
+            return pending.popleft() if pending else None
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if self.direct:
@@ -391,7 +401,8 @@ class LocalBus(can.BusABC):
 
     # --- sending --------------------------------------------------------------------------------------
 
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+    def _pack(self, msg: can.Message) -> bytes:
+        """The node -> hub packet of a frame; ValueError / CanOperationError if it cannot be sent."""
         data = msg.data
         n = len(data)
         fd = msg.is_fd
@@ -405,10 +416,30 @@ class LocalBus(can.BusABC):
             | (F_ERR if msg.is_error_frame else 0)
             | (F_RTR if msg.is_remote_frame else 0)
         )
-        pkt = wire.pack_frame(msg.arbitration_id, flags, msg.dlc if msg.dlc <= 64 else n, bytes(data))
+        return wire.pack_frame(msg.arbitration_id, flags, msg.dlc if msg.dlc <= 64 else n, bytes(data))
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        pkt = self._pack(msg)
         if self._targets:
-            self._send_direct(pkt, fd)
+            self._send_direct(pkt, msg.is_fd)
         self._send_hub(pkt, timeout)
+
+    def send_burst(self, msgs, timeout: float | None = None) -> None:
+        """Send frames back to back as one packet (up to wire.MAX_BURST frames each): one send and one hub
+        wake-up for all of them, and every receiver gets them in this order, in one read. Each frame is
+        delivered, numbered and counted as if sent with `send` one after the other (what a lockstep tick
+        sends at once: TIME + SYNC, a drive's TPDOs, TIME + RPDOs). A local-bus extension: with any other
+        python-can bus, send the frames one by one (`hil.runtime.common.send_all` does either)."""
+        msgs = list(msgs)
+        for i in range(0, len(msgs), wire.MAX_BURST):
+            chunk = msgs[i:i + wire.MAX_BURST]
+            if len(chunk) == 1:
+                self.send(chunk[0], timeout)
+                continue
+            pkts = [self._pack(m) for m in chunk]  # all checked before any is sent
+            if self._targets:
+                self._send_direct_burst(pkts, [m.is_fd for m in chunk])
+            self._send_hub(b"".join(pkts), timeout)
 
     def _send_blocked(self, pkt: bytes, timeout: float | None) -> None:
         self.blocked_sends += 1
@@ -532,6 +563,22 @@ class LocalBus(can.BusABC):
             peer.target = False
             self._targets.remove(peer)
 
+    def _send_direct_burst(self, pkts: list[bytes], fds: list[bool]) -> None:
+        gone = None
+        for peer in self._targets:
+            parts = [p for p, fd in zip(pkts, fds) if peer.fd_ok or not fd]
+            if not parts:
+                continue
+            try:
+                peer.sock.send(b"".join(wire.direct_copy(p, peer.dropped) for p in parts))
+            except BlockingIOError:
+                peer.dropped += len(parts)  # its queue from us is full: lost for it alone, and it will know
+            except OSError:
+                gone = (gone or []) + [peer]
+        for peer in gone or ():
+            peer.target = False
+            self._targets.remove(peer)
+
     def _release(self, sender: int) -> None:
         self._released.add(sender)
         held = self._held.pop(sender, None)
@@ -574,11 +621,9 @@ class LocalBus(can.BusABC):
                 if fd == hub_fd:
                     for _ in range(_DIRECT_BATCH):
                         try:
-                            msg = self._read_one()
+                            self._pending.extend(self._read_packet())
                         except BlockingIOError:
                             break
-                        if msg is not None:
-                            self._pending.append(msg)
                 elif fd == listen_fd:
                     self._accept()
                 elif (peer := self._peers.get(fd)) is not None:
@@ -599,7 +644,7 @@ class LocalBus(can.BusABC):
         recvmsg = peer.sock.recvmsg
         for _ in range(_DIRECT_BATCH):
             try:
-                pkt, anc, _flags, _addr = recvmsg(wire.MAX_PACKET, _ANC_SIZE)
+                pkt, anc, _flags, _addr = recvmsg(wire.MAX_BURST_PACKET, _ANC_SIZE)
             except BlockingIOError:
                 return
             except ConnectionResetError:
@@ -610,26 +655,34 @@ class LocalBus(can.BusABC):
                 self._drop_peer(peer)
                 return
             try:
-                kind, arb, fl, dlc, data, _seq, aux = wire.unpack_frame(pkt)
+                parts = wire.split_burst(pkt)
+                if len(parts) == 1:
+                    kind, arb, fl, dlc, data, _seq, aux = wire.unpack_frame(pkt)
+                    if kind == wire.LINK:
+                        if peer.number is None and len(data) == 4:  # the first packet of an accepted connection
+                            peer.number, peer.fd_ok = aux, bool(fl & wire.F_FD)
+                            _direct_socket_setup(peer.sock, int.from_bytes(data, "little"))
+                            self._link(peer)
+                        continue
+                    if kind != wire.FRAME:
+                        continue
+                    frames = [(arb, fl, dlc, data, aux)]
+                else:
+                    frames = [wire.unpack_frame(part)[1:5] + (wire.unpack_frame(part)[6],) for part in parts]
             except wire.WireError:
                 self._drop_peer(peer)
                 return
-            if kind == wire.LINK:
-                if peer.number is None and len(data) == 4:  # the first packet of an accepted connection
-                    peer.number, peer.fd_ok = aux, bool(fl & wire.F_FD)
-                    _direct_socket_setup(peer.sock, int.from_bytes(data, "little"))
-                    self._link(peer)
+            if peer.number is None:
                 continue
-            if kind != wire.FRAME or peer.number is None:
-                continue
+            aux = frames[-1][4]
             self._peer_drops += aux - peer.their_drops
             peer.their_drops = aux
             self.rx_dropped = self._hub_dropped + self._peer_drops
-            msg = self._message(arb, fl, dlc, data, 0, anc)
+            msgs = [self._message(arb, fl, dlc, data, 0, anc) for arb, fl, dlc, data, _aux in frames]
             if peer.number in self._released:
-                self._pending.append(msg)
+                self._pending.extend(msgs)
             else:
-                self._held.setdefault(peer.number, collections.deque()).append(msg)
+                self._held.setdefault(peer.number, collections.deque()).extend(msgs)
 
     def _drop_peer(self, peer: _Peer) -> None:
         self._peers.pop(peer.fd, None)

@@ -327,7 +327,7 @@ class Hub:
         recv = src.sock.recv
         for _ in range(_BATCH):
             try:
-                pkt = recv(wire.MAX_PACKET)
+                pkt = recv(wire.MAX_BURST_PACKET)
             except BlockingIOError:
                 return
             except ConnectionResetError:
@@ -358,6 +358,20 @@ class Hub:
                 continue
             if kind != wire.FRAME:
                 continue  # a later version's control packet: nothing to forward
+            try:
+                frames = wire.split_burst(pkt)
+            except wire.WireError:
+                self._remove(src, "sent a malformed burst")
+                return
+            if len(frames) > 1:
+                src.sent += len(frames)
+                if self.wire is not None:
+                    for f in frames:  # the wire model sends frame by frame
+                        if not self.wire.submit(src, f):
+                            self._fanout(src, f)
+                else:
+                    self._fanout_burst(src, frames)
+                continue
             src.sent += 1
             if self.wire is not None and self.wire.submit(src, pkt):
                 continue  # delivered at its end of frame (_wire_step)
@@ -377,6 +391,31 @@ class Hub:
             if node.closing or (is_fd and not node.fd_ok) or node.cap == 0 or node.number in links:
                 continue
             self._deliver(node, wire.restamp(pkt, seq, node.dropped))
+
+    def _fanout_burst(self, src: _Node, frames: list[bytes]) -> None:
+        """A burst of src: each frame its next seq, as _fanout; one packet per receiver of the frames it gets."""
+        seq0 = self.seq + 1
+        self.seq += len(frames)
+        fds = [wire.peek(f)[1] & wire.F_FD for f in frames]
+        links = src.links
+        for node in list(self.nodes.values()):
+            echo = node is src
+            if echo:
+                if not node.own or node.closing:
+                    continue
+            elif node.closing or node.cap == 0 or node.number in links:
+                continue
+            parts = []
+            for i, f in enumerate(frames):
+                if fds[i] and not node.fd_ok and not echo:
+                    continue
+                if node.delivered - node.credited >= node.cap:
+                    node.dropped += 1
+                    continue
+                node.delivered += 1
+                parts.append(wire.restamp(f, seq0 + i, node.dropped, echo=echo))
+            if parts:
+                self._control(node, parts[0] if len(parts) == 1 else b"".join(parts))
 
     def _deliver(self, node: _Node, pkt: bytes) -> None:
         """Queue one packet for node, or drop it for node alone if its queue is full; never waits."""

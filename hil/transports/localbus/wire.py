@@ -20,6 +20,12 @@ kind:
 flags: 0x01 extended id, 0x02 FD, 0x04 BRS, 0x08 ESI, 0x10 error frame, 0x20 remote frame,
        0x40 echo of the receiver's own frame (set by the hub)
 
+A burst: one packet may carry up to MAX_BURST FRAME packets back to back (header + data each), in bus
+order, in both directions and on direct connections: a node's frames sent at once (`LocalBus.send_burst`,
+e.g. a lockstep tick's TIME + SYNC) cost one send, one hub wake-up and one write per receiver instead of
+one per frame. The hub gives each frame of it its own seq and drop count, as if sent one by one; a burst
+to a receiver holds only the frames that receiver gets. Control packets (CREDIT, BYE, LINK) stand alone.
+
 Handshake (the first packet of a connection, node -> hub):
     HELLO   b"HILB" | u16 version | u16 flags | u32 pid | u32 rx_queue | u8 len(name) | u8 len(run_id)
             | name (UTF-8) | run_id (UTF-8) [| u8 len(address) | address: direct mode only]
@@ -45,15 +51,17 @@ import json
 import struct
 from dataclasses import asdict, dataclass
 
-VERSION = 3
+VERSION = 4  # 4: bursts
 MAGIC = b"HILB"
 
 HEADER = struct.Struct("<IBBBBQQ")
 HEADER_SIZE = HEADER.size  # 24
 MAX_DATA = 64
 MAX_PACKET = HEADER_SIZE + MAX_DATA
+MAX_BURST = 64  # frames in one packet, at most
+MAX_BURST_PACKET = MAX_BURST * MAX_PACKET  # the receive size of every socket of the local bus
 _SEQ_AUX = struct.Struct("<QQ")
-_FLAGS_AT, _KIND_AT, _SEQ_AT = 4, 7, 8  # byte offsets inside HEADER (used only in this module)
+_FLAGS_AT, _LEN_AT, _KIND_AT, _SEQ_AT = 4, 6, 7, 8  # byte offsets inside HEADER (used only in this module)
 
 FRAME, CREDIT, BYE, LINK = 0, 1, 2, 3
 F_EXT, F_FD, F_BRS, F_ESI, F_ERR, F_RTR, F_ECHO = 0x01, 0x02, 0x04, 0x08, 0x10, 0x20, 0x40
@@ -88,6 +96,28 @@ def unpack_frame(pkt: bytes) -> tuple[int, int, int, int, bytes, int, int]:
         raise WireError(f"short packet of {len(pkt)} bytes")
     arb, flags, dlc, length, kind, seq, aux = HEADER.unpack_from(pkt)
     return kind, arb, flags, dlc, pkt[HEADER_SIZE:HEADER_SIZE + length], seq, aux
+
+
+def split_burst(pkt: bytes) -> list[bytes]:
+    """The FRAME packets of a packet (one, or a burst's); WireError if it is short or a burst's lengths
+    and kinds do not add up."""
+    n = len(pkt)
+    if n < HEADER_SIZE:
+        raise WireError(f"short packet of {n} bytes")
+    if HEADER_SIZE + pkt[_LEN_AT] >= n:
+        return [pkt]  # the usual single packet: no copy (a short one is unpack_frame's to judge)
+    out, at = [], 0
+    while at < n:
+        if at + HEADER_SIZE > n or pkt[at + _KIND_AT] != FRAME or pkt[at + _LEN_AT] > MAX_DATA:
+            raise WireError(f"malformed burst of {n} bytes")
+        end = at + HEADER_SIZE + pkt[at + _LEN_AT]
+        if end > n:
+            raise WireError(f"malformed burst of {n} bytes")
+        out.append(pkt[at:end])
+        at = end
+    if len(out) > MAX_BURST:
+        raise WireError(f"burst of {len(out)} frames (at most {MAX_BURST})")
+    return out
 
 
 def pack_control(kind: int, aux: int = 0, flags: int = 0) -> bytes:
