@@ -98,12 +98,22 @@ class FrameCounter(threading.Thread):
         self.counts: Counter[tuple[int, bool]] = Counter()
         self.stop_flag = False
 
+    #: after a frame, let this long of traffic gather in its receive queue (deep: the bus's default) before
+    #: reading it all: a few wake-ups of this process per millisecond of traffic instead of one per frame
+    #: (or per lockstep burst), which on 2 CPUs took CPU from the nodes (as the recorder's BURST_WINDOW_S)
+    WINDOW_S = 0.005
+
     def run(self) -> None:
+        counts, recv = self.counts, self.bus.recv
         try:
             while not self.stop_flag:
-                msg = self.bus.recv(0.2)
-                if msg is not None:
-                    self.counts[(msg.arbitration_id, bool(msg.is_extended_id))] += 1
+                msg = recv(0.2)
+                if msg is None:
+                    continue
+                time.sleep(self.WINDOW_S)
+                while msg is not None:
+                    counts[(msg.arbitration_id, bool(msg.is_extended_id))] += 1
+                    msg = recv(0.0)
         except Exception:  # noqa: BLE001 - the bus went away (hub died): the supervisor reports that
             return
 
