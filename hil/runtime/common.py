@@ -124,12 +124,28 @@ def start_node(role: str, cfg: RunConfig, transport: str, channel: str, mode: st
 
 
 def realtime_setup(mode: str, cpu: int | None, fifo: int | None) -> list[str]:
+    if mode == "lockstep":
+        lockstep_setup()
+        return []
     if mode != "realtime":
         return []
     from . import rt
 
     # cpu_latency_us=0: keep idle CPUs out of deep halt; waking a halted vCPU costs 20-65 us here
     return list(rt.configure(cpu=cpu, fifo_priority=fifo, cpu_latency_us=0).warnings)
+
+
+def lockstep_setup() -> None:
+    """Lockstep: keep idle CPUs out of deep halt for the node's life where permitted (root), silently
+    otherwise. A lockstep tick is a chain of process wake-ups (firmware -> hub -> plant -> hub -> firmware)
+    with the CPUs idle in between, and on a VM waking a halted vCPU costs 20-65 us each time (the real-time
+    nodes hold the same request). Wall-clock speed only: what the run computes does not change."""
+    from . import rt
+
+    try:
+        rt.hold_cpu_latency(0)
+    except OSError:
+        pass
 
 
 # --- the CiA 402 drives of a run (hil.drive: per joint, or one multi-axis drive), the master's side ---------
