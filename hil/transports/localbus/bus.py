@@ -26,6 +26,11 @@ hub queued the frame to this node) and the raw ``timestamp_ns`` (int), plus ``se
 total-order sequence number (1, 2, ... per hub lifetime; a gap is a frame this node did not get: its
 own, FD frames on a bus opened with ``fd=False``, or frames dropped because its queue was full).
 
+``send_burst(msgs)`` (an extension of the python-can API) sends frames back to back in one packet: one
+send, one hub wake-up, one read per receiver; each frame is numbered, filtered and counted as if sent
+alone, and arrives with the same kernel stamp as the rest of its burst (the lockstep nodes send a tick's
+frames this way; `hil.runtime.common.send_all` falls back to `send` on other buses).
+
 Filters: python-can's software filtering (BusABC), `_recv_internal` returns ``filtered=False``.
 ``fileno()`` is the socket: readable when a frame waits in the socket; frames queued locally during a
 waiting send are not signalled on it, so with select-based readers call ``recv(0)`` until None.

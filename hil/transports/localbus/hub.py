@@ -15,6 +15,9 @@ Semantics (see also `hil.transports.localbus.bus`; the bytes: `hil.transports.lo
   (CREDIT packets), which is how the hub knows what is still queued in the socket;
 - delivery on close: a node leaves when the hub has read everything it sent (its BYE, or the end of
   its socket): a reset (the node closed with unread frames) is not taken as the end;
+- bursts (`LocalBus.send_burst`: several frames in one packet): each frame gets its seq, its place in
+  the order, its FD filtering and its queue check as if sent alone; each receiver gets the frames it
+  takes in one packet (one wake-up per burst instead of per frame);
 - own frames go back to the sender only if it asked for them (receive_own_messages), flagged as echo;
   FD frames are not delivered to nodes opened with fd=False (like a CAN_RAW socket without FD frames);
 - a query connection (HELLO flag) gets the list of nodes (`channel_nodes`) and is closed: no frame;
