@@ -131,3 +131,34 @@ def test_a_long_burst_goes_in_chunks_in_order(hub, channel):
         got = recv_n(rx, n)
         assert [counter_of(m) for m in got] == list(range(n)) and rx.recv(0) is None
         assert len({m.timestamp_ns for m in got}) <= 3
+
+
+def test_the_hub_hands_a_frame_to_the_senders_before_the_listeners(channel):
+    """Fan-out order (a lockstep tick's next node is written to before the recorder and the frame counter);
+    what every receiver gets, and in which order, is the same either way."""
+    import os
+    import threading
+
+    from hil.transports.localbus.hub import Hub
+
+    hub = Hub(channel)
+    hub.open()
+    sr, sw = os.pipe()
+    t = threading.Thread(target=hub.serve, args=(sr,))
+    t.start()
+    try:
+        with (LocalBus(channel, name="listener") as listener, LocalBus(channel, name="a") as a,
+              LocalBus(channel, name="b") as b):
+            assert [n.name for n in hub._receivers()] == ["listener", "a", "b"]
+            a.send(numbered_frame(0))
+            assert counter_of(b.recv(30)) == 0 and counter_of(listener.recv(30)) == 0
+            assert [n.name for n in hub._receivers()] == ["a", "listener", "b"]
+            b.send_burst([numbered_frame(1), numbered_frame(2)])
+            assert [counter_of(m) for m in recv_n(listener, 2)] == [1, 2] and [counter_of(m) for m in recv_n(a, 2)] == [1, 2]
+            assert [n.name for n in hub._receivers()] == ["a", "b", "listener"]
+    finally:
+        os.write(sw, b"x")
+        t.join(30)
+        hub.close()
+        os.close(sr)
+        os.close(sw)

@@ -128,6 +128,11 @@ class Hub:
         self._srv: socket.socket | None = None
         self._ino: int | None = None
         self._poller = select.poll()
+        #: the receivers in the order a frame is handed out: the nodes that send frames first, the pure
+        #: listeners (recorder, frame counters, loggers) after them, each group in joining order. Every
+        #: receiver gets the same sequence either way; this only wakes a lockstep tick's next node before
+        #: the listeners' writes. None: to be rebuilt (a node joined, left, or sent its first frame)
+        self._fan: list[_Node] | None = None
 
     def log(self, text: str) -> None:
         if self.verbose:
@@ -305,12 +310,14 @@ class Hub:
             return
         node = _Node(s, self._count, flags, pid, cap, name, run_id, address)
         self.nodes[fd] = node
+        self._fan = None
         self.by_number[node.number] = node
         self.log(f"{node.label()} joined (rx_queue {cap}), {len(self.nodes)} connected")
 
     def _remove(self, node: _Node, why: str) -> None:
         if self.nodes.pop(node.fd, None) is None:
             return
+        self._fan = None
         self.by_number.pop(node.number, None)
         with contextlib.suppress(KeyError, ValueError):
             self._poller.unregister(node.fd)
@@ -366,6 +373,8 @@ class Hub:
             except wire.WireError:
                 self._remove(src, "sent a malformed burst")
                 return
+            if not src.sent:
+                self._fan = None  # a sender now: it goes before the listeners
             if len(frames) > 1:
                 src.sent += len(frames)
                 if self.wire is not None:
@@ -380,13 +389,20 @@ class Hub:
                 continue  # delivered at its end of frame (_wire_step)
             self._fanout(src, pkt, flags)
 
+    def _receivers(self) -> list[_Node]:
+        fan = self._fan
+        if fan is None:
+            nodes = list(self.nodes.values())
+            fan = self._fan = [n for n in nodes if n.sent] + [n for n in nodes if not n.sent]
+        return fan
+
     def _fanout(self, src: _Node, pkt: bytes, flags: int | None = None) -> None:
         """Hand one frame of src to every other node (its next seq), to src itself if it asked for echoes."""
         self.seq += 1
         seq = self.seq
         is_fd = (wire.peek(pkt)[1] if flags is None else flags) & wire.F_FD
         links = src.links
-        for node in list(self.nodes.values()):
+        for node in self._receivers():
             if node is src:
                 if node.own and not node.closing:
                     self._deliver(node, wire.restamp(pkt, seq, node.dropped, echo=True))
@@ -401,7 +417,7 @@ class Hub:
         self.seq += len(frames)
         fds = [wire.peek(f)[1] & wire.F_FD for f in frames]
         links = src.links
-        for node in list(self.nodes.values()):
+        for node in self._receivers():
             echo = node is src
             if echo:
                 if not node.own or node.closing:
