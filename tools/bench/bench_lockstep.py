@@ -14,11 +14,14 @@ wall time mostly measures waiting for a CPU, the CPU time what each tick costs.
 
 Variants (the local bus):
   default  as `hil run` opens it: in lockstep every frame goes through the hub process (its total order
-           is what the recorder and any listener read)
+           is what the recorder and any listener read), a tick's frames as two bursts (one packet each:
+           the firmware's previous TIME + RPDOs with this TIME + SYNC, the plant's TPDOs)
   notrace  the same without the recorder (`--no-trace`): what recording costs the loop
   direct   bus.options.direct = true: sender -> receiver without the hub hop, as real-time runs deliver
            (the torque digest is still the simulate one, tested; but the recorder reads the two senders'
-           frames through the hub with no order across them, so the trace may differ from simulate's)
+           frames through the hub with no order across them, so the trace may differ from simulate's; and
+           on 2 CPUs it is not faster: the hub still wakes for every packet, for the recorder and the
+           launcher's frame counter, and every burst goes to two sockets)
   thintruth run.trace_truth_decimation = 10: the plant streams one truth sample per 1 ms tick to the
            recorder instead of every 0.1 ms sub-step
 Medians of the repetitions (min and max beside them): the machine may be shared.
