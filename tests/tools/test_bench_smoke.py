@@ -35,3 +35,18 @@ def test_table_names_the_machine_and_every_row():
     assert "CPUs" in lines[0] and "kernel" in lines[0] and "SCHED_FIFO" in lines[0]
     assert lines[1].split()[:3] == ["figure", "value", "unit"]
     assert [ln.split()[0] for ln in lines[2:]] == ["plant_step_three_dof", "plant_step_two_link_planar"]
+
+
+def test_table_reports_a_cross_process_rows_ratio_to_the_in_process_loop():
+    sys.path.insert(0, str(ROOT))
+    from tools.bench.__main__ import table
+
+    machine = {"date": "now", "cpus": 2, "cpus_allowed": 2, "cpu_model": "cpu", "kernel": "k", "python": "3",
+               "fifo_allowed": False, "json_encoder": "json", "load_avg_1min": 0.5}  # fmt: skip
+    loop, inproc = 2.5, 0.3125
+    row = {"name": "lockstep_x_default", "value": 6.0 / loop, "unit": "simulated s / loop wall s", "baseline": 1.0,
+           "ratio": 6.0 / loop, "target": ">= 2x", "met": True, "vs_in_process": loop / inproc, "bit_identical": True,
+           "detail": {"loop_s": {"median": loop}, "in_process_loop_s": inproc}}  # fmt: skip
+    lines = table({"machine": machine, "rows": [row]}).splitlines()
+    assert lines[2].split()[:2] == ["lockstep_x_default", "2.4"]
+    assert lines[3] == "lockstep_x_default: loop 2.50 s = 8.0x the in-process loop (0.31 s), same torque digest: yes"

@@ -287,6 +287,11 @@ def table(report: dict[str, Any]) -> str:
     widths = [max(len(str(row[i])) for row in rows) for i in range(len(head))]
     for row in rows:
         lines.append("  ".join(str(c).ljust(w) for c, w in zip(row, widths, strict=True)).rstrip())
+    for r in report["rows"]:  # the cross-process rows: their loop against the in-process one
+        if "vs_in_process" in r:
+            d = r["detail"]
+            lines.append(f"{r['name']}: loop {d['loop_s']['median']:.2f} s = {r['vs_in_process']:.1f}x the in-process "
+                         f"loop ({d['in_process_loop_s']:.2f} s), same torque digest: {_fmt(r['bit_identical'])}")  # fmt: skip
     return "\n".join(lines)
 
 
