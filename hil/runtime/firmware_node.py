@@ -465,7 +465,7 @@ class FirmwareNode:
                 k, t, _woke = ticker.next()
                 self.t_bus = t
                 if (quiet := self._quiet(t)) is not None:
-                    carry = self._flush(carry)
+                    carry = self._send_now(carry)
                     self._quiet_tick(t, quiet)
                     continue
                 _t, msgs = self.frames.sync(k)
@@ -474,7 +474,7 @@ class FirmwareNode:
                 carry.append(msgs[1])
                 self.sync_tx.append(time.monotonic_ns())
                 self.tick_k.append(k)
-                carry = self._flush(carry)
+                carry = self._send_now(carry)
                 self._owe()
                 got = self._collect(None, timeout_s)
                 if got is None:
@@ -487,11 +487,11 @@ class FirmwareNode:
                 self.stream.maybe_flush(t)
         except BaseException:
             with contextlib.suppress(can.CanError):  # what is due before anything else (TIME before a failure)
-                self._flush(carry)
+                self._send_now(carry)
             raise
-        self._flush(carry)  # the last command
+        self._send_now(carry)  # the last command
 
-    def _flush(self, msgs: list) -> list:
+    def _send_now(self, msgs: list) -> list:
         """Send msgs as one burst (where the bus takes one); a new empty list."""
         if msgs:
             common.send_all(self.bus, msgs)

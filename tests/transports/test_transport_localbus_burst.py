@@ -149,6 +149,8 @@ def test_the_hub_hands_a_frame_to_the_senders_before_the_listeners(channel):
     try:
         with (LocalBus(channel, name="listener") as listener, LocalBus(channel, name="a") as a,
               LocalBus(channel, name="b") as b):
+            # the hub registers a node right after its ACK: a later query's answer comes after that
+            assert [n.name for n in channel_nodes(channel)] == ["listener", "a", "b"]
             assert [n.name for n in hub._receivers()] == ["listener", "a", "b"]
             a.send(numbered_frame(0))
             assert counter_of(b.recv(30)) == 0 and counter_of(listener.recv(30)) == 0

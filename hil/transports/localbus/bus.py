@@ -673,7 +673,10 @@ class LocalBus(can.BusABC):
                         continue
                     frames = [(arb, fl, dlc, data, aux)]
                 else:
-                    frames = [wire.unpack_frame(part)[1:5] + (wire.unpack_frame(part)[6],) for part in parts]
+                    frames = []
+                    for part in parts:
+                        _kind, arb, fl, dlc, data, _seq, aux = wire.unpack_frame(part)
+                        frames.append((arb, fl, dlc, data, aux))
             except wire.WireError:
                 self._drop_peer(peer)
                 return
