@@ -15,6 +15,9 @@ Semantics (see also `hil.transports.localbus.bus`; the bytes: `hil.transports.lo
   (CREDIT packets), which is how the hub knows what is still queued in the socket;
 - delivery on close: a node leaves when the hub has read everything it sent (its BYE, or the end of
   its socket): a reset (the node closed with unread frames) is not taken as the end;
+- bursts (`LocalBus.send_burst`: several frames in one packet): each frame gets its seq, its place in
+  the order, its FD filtering and its queue check as if sent alone; each receiver gets the frames it
+  takes in one packet (one wake-up per burst instead of per frame);
 - own frames go back to the sender only if it asked for them (receive_own_messages), flagged as echo;
   FD frames are not delivered to nodes opened with fd=False (like a CAN_RAW socket without FD frames);
 - a query connection (HELLO flag) gets the list of nodes (`channel_nodes`) and is closed: no frame;
@@ -125,6 +128,11 @@ class Hub:
         self._srv: socket.socket | None = None
         self._ino: int | None = None
         self._poller = select.poll()
+        #: the receivers in the order a frame is handed out: the nodes that send frames first, the pure
+        #: listeners (recorder, frame counters, loggers) after them, each group in joining order. Every
+        #: receiver gets the same sequence either way; this only wakes a lockstep tick's next node before
+        #: the listeners' writes. None: to be rebuilt (a node joined, left, or sent its first frame)
+        self._fan: list[_Node] | None = None
 
     def log(self, text: str) -> None:
         if self.verbose:
@@ -302,12 +310,14 @@ class Hub:
             return
         node = _Node(s, self._count, flags, pid, cap, name, run_id, address)
         self.nodes[fd] = node
+        self._fan = None
         self.by_number[node.number] = node
         self.log(f"{node.label()} joined (rx_queue {cap}), {len(self.nodes)} connected")
 
     def _remove(self, node: _Node, why: str) -> None:
         if self.nodes.pop(node.fd, None) is None:
             return
+        self._fan = None
         self.by_number.pop(node.number, None)
         with contextlib.suppress(KeyError, ValueError):
             self._poller.unregister(node.fd)
@@ -327,7 +337,7 @@ class Hub:
         recv = src.sock.recv
         for _ in range(_BATCH):
             try:
-                pkt = recv(wire.MAX_PACKET)
+                pkt = recv(wire.MAX_BURST_PACKET)
             except BlockingIOError:
                 return
             except ConnectionResetError:
@@ -358,10 +368,33 @@ class Hub:
                 continue
             if kind != wire.FRAME:
                 continue  # a later version's control packet: nothing to forward
+            try:
+                frames = wire.split_burst(pkt)
+            except wire.WireError:
+                self._remove(src, "sent a malformed burst")
+                return
+            if not src.sent:
+                self._fan = None  # a sender now: it goes before the listeners
+            if len(frames) > 1:
+                src.sent += len(frames)
+                if self.wire is not None:
+                    for f in frames:  # the wire model sends frame by frame
+                        if not self.wire.submit(src, f):
+                            self._fanout(src, f)
+                else:
+                    self._fanout_burst(src, frames)
+                continue
             src.sent += 1
             if self.wire is not None and self.wire.submit(src, pkt):
                 continue  # delivered at its end of frame (_wire_step)
             self._fanout(src, pkt, flags)
+
+    def _receivers(self) -> list[_Node]:
+        fan = self._fan
+        if fan is None:
+            nodes = list(self.nodes.values())
+            fan = self._fan = [n for n in nodes if n.sent] + [n for n in nodes if not n.sent]
+        return fan
 
     def _fanout(self, src: _Node, pkt: bytes, flags: int | None = None) -> None:
         """Hand one frame of src to every other node (its next seq), to src itself if it asked for echoes."""
@@ -369,7 +402,7 @@ class Hub:
         seq = self.seq
         is_fd = (wire.peek(pkt)[1] if flags is None else flags) & wire.F_FD
         links = src.links
-        for node in list(self.nodes.values()):
+        for node in self._receivers():
             if node is src:
                 if node.own and not node.closing:
                     self._deliver(node, wire.restamp(pkt, seq, node.dropped, echo=True))
@@ -377,6 +410,31 @@ class Hub:
             if node.closing or (is_fd and not node.fd_ok) or node.cap == 0 or node.number in links:
                 continue
             self._deliver(node, wire.restamp(pkt, seq, node.dropped))
+
+    def _fanout_burst(self, src: _Node, frames: list[bytes]) -> None:
+        """A burst of src: each frame its next seq, as _fanout; one packet per receiver of the frames it gets."""
+        seq0 = self.seq + 1
+        self.seq += len(frames)
+        fds = [wire.peek(f)[1] & wire.F_FD for f in frames]
+        links = src.links
+        for node in self._receivers():
+            echo = node is src
+            if echo:
+                if not node.own or node.closing:
+                    continue
+            elif node.closing or node.cap == 0 or node.number in links:
+                continue
+            parts = []
+            for i, f in enumerate(frames):
+                if fds[i] and not node.fd_ok and not echo:
+                    continue
+                if node.delivered - node.credited >= node.cap:
+                    node.dropped += 1
+                    continue
+                node.delivered += 1
+                parts.append(wire.restamp(f, seq0 + i, node.dropped, echo=echo))
+            if parts:
+                self._control(node, parts[0] if len(parts) == 1 else b"".join(parts))
 
     def _deliver(self, node: _Node, pkt: bytes) -> None:
         """Queue one packet for node, or drop it for node alone if its queue is full; never waits."""
