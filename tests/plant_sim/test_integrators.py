@@ -179,10 +179,8 @@ def test_accel_kernel_is_bit_identical_to_accel(name, data):
     assert list(got) == want  # exact: same operations in the same order
 
 
-@pytest.mark.parametrize("name", MODEL_NAMES)
-@settings(max_examples=200, deadline=None)
-@given(data=st.data())
-def test_kernel_stepper_is_bit_identical_to_rk4_step(name, data):
+def _draw_step_case(name: str, data) -> tuple:
+    """A model, random physical parameters, a state, a torque and a step size, drawn for a stepper test."""
     model = get_model(name)
     n = model.n
     phi = model.phi_from_physical(random_physical(name, np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))))
@@ -190,6 +188,14 @@ def test_kernel_stepper_is_bit_identical_to_rk4_step(name, data):
     dq = data.draw(st.lists(_rate, min_size=n, max_size=n))
     u = data.draw(st.lists(_torque, min_size=n, max_size=n))
     h = data.draw(st.sampled_from([1e-5, 4e-5, 1e-4, 3.7e-4, 1e-3]))
+    return model, phi, q, dq, u, h
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+@settings(max_examples=200, deadline=None)
+@given(data=st.data())
+def test_kernel_stepper_is_bit_identical_to_rk4_step(name, data):
+    model, phi, q, dq, u, h = _draw_step_case(name, data)
     step = make_stepper("rk4", model, phi)
     assert step.__qualname__.startswith(("_rk4_three_dof", "_rk4_two_link"))  # the kernel path is the one tested
     assert step(q, dq, u, h) == rk4_step(model, phi, q, dq, u, h)
@@ -201,13 +207,7 @@ def test_kernel_stepper_is_bit_identical_to_rk4_step(name, data):
 def test_fused_multistep_is_bit_identical_to_the_kernel_stepper(name, data):
     from plant_sim.integrators import make_multistep
 
-    model = get_model(name)
-    n = model.n
-    phi = model.phi_from_physical(random_physical(name, np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))))
-    q = data.draw(st.lists(_angle, min_size=n, max_size=n))
-    dq = data.draw(st.lists(_rate, min_size=n, max_size=n))
-    u = data.draw(st.lists(_torque, min_size=n, max_size=n))
-    h = data.draw(st.sampled_from([1e-5, 4e-5, 1e-4, 3.7e-4, 1e-3]))
+    model, phi, q, dq, u, h = _draw_step_case(name, data)
     steps = data.draw(st.integers(1, 12))
     step = make_stepper("rk4", model, phi)
     want, a, b = [], q, dq
