@@ -17,7 +17,17 @@ def switching_function(s: Sequence[float]) -> list[float]:
     ns = norm(s)
     if ns == 0.0:
         return [0.0] * len(s)
+    if ns < _SCALE_BELOW:
+        # subnormal components have too few bits for s/||s|| to be a unit vector (s = [5e-324, 5e-324] gave
+        # [1.0, 1.0]): scale by the largest component first (never taken by a normal-sized s, so the
+        # closed loops' numbers are unchanged)
+        m = max(abs(x) for x in s)
+        s = [x / m for x in s]
+        ns = norm(s)
     return [x / ns for x in s]
+
+
+_SCALE_BELOW = 1e-290  # well above the subnormal range (< 2.2e-308), where the division loses bits
 
 
 def weight_z(norm_e: float, zeta: float, kappa: float) -> float:

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from firmware_model.base import TELEMETRY_KEYS
@@ -169,6 +169,8 @@ def test_deterministic_and_reset():
 
 
 @given(st.lists(st.floats(-1e3, 1e3), min_size=1, max_size=6))
+@example([5e-324, 5e-324])  # subnormal: found by this test (s/||s|| was [1.0, 1.0] before scaling)
+@example([1e-310, -3e-320, 0.0])
 def test_switching_function(s):
     psi = switching_function(s)
     if nrm(s) == 0.0:
