@@ -90,6 +90,7 @@ class _Stream:
         self.closed = False
         self.events: list[dict[str, Any]] = []  # /run/event payloads (with t_ns) to go out with the next flush
         self.kept_events: list[dict[str, Any]] = []  # without a recorder: kept for the caller (in-process runs)
+        self._pending: tuple | None = None  # a started flush's second step (`_start_flush`)
 
     def event(self, payload: dict[str, Any]) -> None:
         """A /run/event of this node (e.g. `hil.faults.fault_event`), with its `t_ns` (run time); it goes
@@ -111,13 +112,40 @@ class _Stream:
         if flush:
             side.flush()
 
+    # A flush goes in two steps that a node may run at two moments of its loop (`_start_flush`, then
+    # `_finish_flush`): the spool (the log's arrays), then what goes to the recorder. A whole flush took
+    # longer than a node's slack in a 0.5 ms tick (see PlantStream.after_frame, FirmwareStream.maybe_flush).
+
+    def _spool_part(self) -> tuple:
+        """The first step: the logs since the last flush into the spool; returns the second step's input."""
+        raise NotImplementedError
+
+    def _send_part(self, *part) -> None:
+        """The second step: `_spool_part`'s output to the recorder."""
+        raise NotImplementedError
+
+    def _start_flush(self, t_ns: int) -> None:
+        self._pending = self._spool_part()
+        self.next_ns = t_ns + self.flush_ns
+
+    def _finish_flush(self) -> bool:
+        """Run a started flush's second step; False if none was pending."""
+        if self._pending is None:
+            return False
+        part, self._pending = self._pending, None
+        self._send_part(*part)
+        return True
+
     def maybe_flush(self, t_ns: int) -> None:
+        """A whole flush if FLUSH_NS of run time passed since the last one."""
         if t_ns >= self.next_ns:
             self.flush()
             self.next_ns = t_ns + self.flush_ns
 
     def flush(self) -> None:
-        raise NotImplementedError
+        """Both steps now (and the second step of a started flush first)."""
+        self._finish_flush()
+        self._send_part(*self._spool_part())
 
     def close(self) -> tuple[int, int]:
         """Final flush (unless the spool was closed: its log is saved), then the side channel is closed (its
@@ -169,7 +197,6 @@ class PlantStream(_Stream):
         self._final = False
         self._said_below = 0  # the last final_below sent
         self.apply_stamps = bool(apply_stamps)
-        self._half: tuple | None = None  # a flush's second step, due after the next actuation
         self.instants = dict(instants or {})
 
     def save(self, path: Path, kind: type, scalars: dict[str, Any]) -> None:
@@ -207,20 +234,12 @@ class PlantStream(_Stream):
         channel's messages after the next actuation. Measured in a ch6_case_ii real-time run (0.5 ms
         ticks, flush every 5 ms): a whole flush took p50 260 / p99 376 us, about half each; at an
         actuation ~220 us after its SYNC, all of it at once ran into the next SYNC."""
-        if self._half is not None:
+        if self._pending is not None:
             if actuated or t_ns >= self.next_ns:
-                half, self._half = self._half, None
-                self._send_truth(*half)
+                self._finish_flush()
             return
         if t_ns >= self.next_ns and (actuated or t_ns >= self.next_ns + STALL_FLUSHES * self.flush_ns):
-            self._half = self._spool_part()
-            self.next_ns = t_ns + self.flush_ns
-
-    def flush(self) -> None:
-        if self._half is not None:
-            half, self._half = self._half, None
-            self._send_truth(*half)
-        self._send_truth(*self._spool_part())
+            self._start_flush(t_ns)
 
     def _spool_part(self) -> tuple:
         """The first step of a flush: the drained truth and stamps into the spool; returns what the second
@@ -246,7 +265,7 @@ class PlantStream(_Stream):
             self.applied_t.clear()
         return t, q, dq, u, rx, ap
 
-    def _send_truth(self, t, q, dq, u, rx, ap) -> None:
+    def _send_part(self, t, q, dq, u, rx, ap) -> None:
         """The second step: the application stamps and the (decimated) truth to the recorder."""
         side = self.side
         if side is not None and self.apply_stamps:
@@ -284,24 +303,13 @@ class FirmwareStream(_Stream):
         self.d = cfg.computation_delay_ns
         self.T = cfg.lower_period_ns
         self.prev_k = -1
-        self._half: tuple | None = None  # a flush's second step, due at the next tick
 
     def maybe_flush(self, t_ns: int) -> None:
         """After a tick's commands went out: a due flush goes in two steps on two ticks, the spool (the log's
         arrays) on this one, the rows for the recorder on the next (a whole flush took p50 209 / p99 269 us
         in a ch6_case_ii real-time run, on 0.5 ms ticks whose feedback comes back ~0.2 ms after the SYNC)."""
-        if self._half is not None:
-            half, self._half = self._half, None
-            self._send_rows(*half)
-        elif t_ns >= self.next_ns:
-            self._half = self._spool_part()
-            self.next_ns = t_ns + self.flush_ns
-
-    def flush(self) -> None:
-        if self._half is not None:
-            half, self._half = self._half, None
-            self._send_rows(*half)
-        self._send_rows(*self._spool_part())
+        if not self._finish_flush() and t_ns >= self.next_ns:
+            self._start_flush(t_ns)
 
     def _spool_part(self) -> tuple:
         """The first step of a flush: the logs since the last one into the spool; returns the second's input."""
@@ -338,7 +346,7 @@ class FirmwareStream(_Stream):
         sp.sync()
         return ks, ts, cmd_a, telemetry, tick_k, lateness, computed, compute, sync_tx
 
-    def _send_rows(self, ks, ts, cmd_a, telemetry, tick_k, lateness, computed, compute, sync_tx) -> None:
+    def _send_part(self, ks, ts, cmd_a, telemetry, tick_k, lateness, computed, compute, sync_tx) -> None:
         """The second step: /firmware/internals and /timing/firmware rows to the recorder."""
         node = self.node
         side = self.side
