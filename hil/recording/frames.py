@@ -16,7 +16,7 @@ import numpy as np
 from ..protocol import CodecError, Layout, Record, Scaling
 from . import schemas as sc
 from .writer import NUMPY_JSON as _NUMPY_JSON
-from .writer import encode_json
+from .writer import encode_json, json_rows
 
 
 def split_ns(t_ns: int) -> dict[str, int]:
@@ -46,22 +46,6 @@ _FRAME_JSON = (
     '"is_error":%s,"is_fd":%s,"bitrate_switch":%s,"error_state_indicator":%s,"dlc":%d,"data":"%s"}'
 )
 _BOOL = ("false", "true")
-
-
-def frame_json(msg: can.Message, stamp_ns: int, frame_id_json: str) -> bytes:
-    """The /can/frames message as `encode_json(frame_payload(msg, stamp_ns, frame_id))` encodes it, byte for
-    byte (tested), without building the payload dict: the recorder's per-frame path. `frame_id_json` is
-    `json.dumps(frame_id)`, encoded once by the caller."""
-    t = int(stamp_ns)
-    if t < 0:
-        t = 0
-    data = bytes(msg.data)
-    return (_FRAME_JSON % (
-        t // 1_000_000_000, t % 1_000_000_000, frame_id_json, msg.arbitration_id,
-        _BOOL[bool(msg.is_remote_frame)], _BOOL[bool(msg.is_extended_id)], _BOOL[bool(msg.is_error_frame)],
-        _BOOL[bool(msg.is_fd)], _BOOL[bool(msg.bitrate_switch)], _BOOL[bool(msg.error_state_indicator)],
-        len(data), base64.b64encode(data).decode(),
-    )).encode()  # fmt: skip
 
 
 def message_from_payload(p: dict[str, Any], timestamp: float, channel: str | None = None) -> can.Message:
@@ -100,7 +84,7 @@ class _FrameEncoder:
     /can/frames JSON with everything but the stamp and the data filled in, and, if the layout decodes it,
     the /can/decoded/<kind> topic and JSON template (raw values by %d, SI values as orjson/json spells them)."""
 
-    __slots__ = ("frame", "topic", "unpack", "si", "decoded", "spec_si")
+    __slots__ = ("frame", "topic", "spec", "scaling", "unpack", "si", "decoded")
 
     def __init__(self, msg: can.Message, frame_id_json: str, layout: Layout | None, scaling: Scaling | None) -> None:
         data = bytes(msg.data)
@@ -111,7 +95,7 @@ class _FrameEncoder:
         head = head.replace("%", "%%")
         head = head.replace('{"sec":0,"nsec":0}', '{"sec":%d,"nsec":%d}', 1)
         self.frame = (head[:-2] + '%s"}').encode()
-        self.topic = self.unpack = self.si = self.decoded = self.spec_si = None
+        self.topic = self.spec = self.scaling = self.unpack = self.si = self.decoded = None
         if layout is None:
             return
         try:
@@ -120,12 +104,11 @@ class _FrameEncoder:
             return
         if rec is None:
             return
-        spec = rec.spec
+        spec = self.spec = rec.spec
+        self.scaling = scaling
         self.topic = sc.DECODED_PREFIX + rec.kind
         self.unpack = spec.packer.unpack
         self.si = scaling.si_of(spec) if scaling is not None else None
-        if scaling is not None:
-            self.spec_si = lambda raw, _spec=spec, _scaling=scaling: _scaling.si_columns(_spec, raw)
         names = [json.dumps(n) for n in spec.names]
         template = (json.dumps({"frame": spec.name, "cob_id": spec.cob_id, "node": spec.node}, separators=(",", ":"))[:-1]
                     + "".join(f",{n}:%s" for n in names) + ',"raw":{' + ",".join(f"{n}:%d" for n in names) + "}}")  # fmt: skip
@@ -142,9 +125,9 @@ class _FrameEncoder:
             return None
         if raw.ndim != 2 or raw.shape[1] == 0:
             return [self.decoded] * len(datas) if raw.ndim == 2 else None
-        cols = self.spec_si(raw) if self.si is not None else [raw[:, i] for i in range(raw.shape[1])]
-        parts = [_NUMPY_JSON(np.ascontiguousarray(c))[1:-1].split(_SPLIT) for c in cols]
-        parts += [_NUMPY_JSON(np.ascontiguousarray(raw[:, i]))[1:-1].split(_SPLIT) for i in range(raw.shape[1])]
+        raw_cols = [raw[:, i] for i in range(raw.shape[1])]
+        cols = self.scaling.si_columns(self.spec, raw) if self.scaling is not None else raw_cols
+        parts = [json_rows(c) for c in (*cols, *raw_cols)]
         tmpl = self.decoded.replace(b"%d", b"%s")
         return [tmpl % row for row in zip(*parts)]
 
@@ -201,26 +184,30 @@ class FrameRecorder:
             return
         w.write(sc.DECODED_PREFIX + rec.kind, log_time_ns, decoded_payload(rec, self.scaling))
 
+    def _raw_frame(self, msg: can.Message, stamp_ns: int) -> tuple[_FrameEncoder, bytes, tuple[str, bytes]]:
+        """The frame kind's encoder, the data and the /can/frames message of one frame."""
+        data = bytes(msg.data)
+        key = (msg.arbitration_id, msg.is_extended_id, msg.is_error_frame, msg.is_remote_frame, msg.is_fd,
+               msg.bitrate_switch, msg.error_state_indicator, len(data))  # fmt: skip
+        enc = self._encoders.get(key)
+        if enc is None:
+            if len(self._encoders) >= ENCODERS:  # foreign ids on a busy bus: keep it bounded
+                self._encoders.clear()
+            enc = self._encoders[key] = _FrameEncoder(msg, self._frame_id_json, self.layout, self.scaling)
+        t = int(stamp_ns)
+        if t < 0:
+            t = 0
+        return enc, data, (sc.FRAMES, enc.frame % (t // 1_000_000_000, t % 1_000_000_000, base64.b64encode(data)))
+
     def encoded_many(self, frames: list[tuple[can.Message, int]]) -> list[tuple[tuple[str, bytes], ...]]:
         """`encoded(msg, stamp_ns)` of each (msg, stamp_ns) of `frames` (int arbitration ids), in order, the
         decoded JSON of each frame kind built a column at a time (`_FrameEncoder.decoded_json_many`): a
         simulated run's trace, whose frames are all known at once."""
         out: list = []
         groups: dict[int, tuple[_FrameEncoder, list[int], list[bytes]]] = {}
-        b64 = base64.b64encode
+        raw_frame = self._raw_frame
         for msg, stamp_ns in frames:
-            data = bytes(msg.data)
-            key = (msg.arbitration_id, msg.is_extended_id, msg.is_error_frame, msg.is_remote_frame, msg.is_fd,
-                   msg.bitrate_switch, msg.error_state_indicator, len(data))  # fmt: skip
-            enc = self._encoders.get(key)
-            if enc is None:
-                if len(self._encoders) >= ENCODERS:
-                    self._encoders.clear()
-                enc = self._encoders[key] = _FrameEncoder(msg, self._frame_id_json, self.layout, self.scaling)
-            t = int(stamp_ns)
-            if t < 0:
-                t = 0
-            frame = (sc.FRAMES, enc.frame % (t // 1_000_000_000, t % 1_000_000_000, b64(data)))
+            enc, data, frame = raw_frame(msg, stamp_ns)
             if enc.topic is None:
                 out.append((frame,))
                 continue
@@ -245,18 +232,7 @@ class FrameRecorder:
         """The (topic, JSON) messages `record` writes for one frame (an int arbitration id): /can/frames and,
         if the layout decodes it, /can/decoded/<kind>."""
         self.frames += 1
-        data = bytes(msg.data)
-        key = (msg.arbitration_id, msg.is_extended_id, msg.is_error_frame, msg.is_remote_frame, msg.is_fd,
-               msg.bitrate_switch, msg.error_state_indicator, len(data))  # fmt: skip
-        enc = self._encoders.get(key)
-        if enc is None:
-            if len(self._encoders) >= ENCODERS:  # foreign ids on a busy bus: keep it bounded
-                self._encoders.clear()
-            enc = self._encoders[key] = _FrameEncoder(msg, self._frame_id_json, self.layout, self.scaling)
-        t = int(stamp_ns)
-        if t < 0:
-            t = 0
-        frame = (sc.FRAMES, enc.frame % (t // 1_000_000_000, t % 1_000_000_000, base64.b64encode(data)))
+        enc, data, frame = self._raw_frame(msg, stamp_ns)
         if enc.topic is None:
             if self.layout is not None:
                 self.undecoded += 1

@@ -40,7 +40,7 @@ from . import schemas as sc
 from .frames import FrameRecorder
 from .layouts import bitrates_for_config, protocol_metadata, scaling_for_config
 from .meta import write_run_facts
-from .writer import DEFAULT_CHUNK_SIZE, TraceWriter, _finite, encode_json
+from .writer import DEFAULT_CHUNK_SIZE, TraceWriter, _finite, encode_json, json_rows
 from .writer import NUMPY_JSON as _NUMPY_JSON
 
 FRAME_ID = "virtual"
@@ -243,13 +243,8 @@ def _row_json(fields: list[tuple[str, Any]], n: int) -> list[bytes] | None:
             return None
         if n == 0:
             return []
-        text = _NUMPY_JSON(np.ascontiguousarray(col))
-        if col.ndim == 1:
-            cols.append(text[1:-1].split(b","))
-            template.append(f"{key}:%s")
-        else:
-            cols.append(text[2:-2].split(b"],["))
-            template.append(f"{key}:[%s]")
+        cols.append(json_rows(col))
+        template.append(f"{key}:%s" if col.ndim == 1 else f"{key}:[%s]")
     if n == 0:
         return []
     fmt = ("{" + ",".join(template) + "}").encode()

@@ -134,6 +134,14 @@ else:  # pragma: no cover - depends on the environment
 NUMPY_JSON = (lambda a: orjson.dumps(a, option=orjson.OPT_SERIALIZE_NUMPY)) if orjson is not None else None
 
 
+def json_rows(col) -> list[bytes]:
+    """Each row's JSON of a non-empty (n,) or (n, m) numeric numpy array, from one NUMPY_JSON call (numbers
+    have no commas): the value of an (n,) row, the comma-separated values without brackets of an (n, m)
+    row. Callers check NUMPY_JSON is not None, finiteness and the shape."""
+    text = NUMPY_JSON(np.ascontiguousarray(col))
+    return text[1:-1].split(b",") if col.ndim == 1 else text[2:-2].split(b"],[")
+
+
 def encode_json(payload: Any) -> bytes:
     """Compact UTF-8 JSON of a payload: numpy values become plain numbers; non-finite numbers become
     None, and None members of objects are left out (Foxglove's schemas have no null type).

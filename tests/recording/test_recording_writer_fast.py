@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from hil.recording import TraceWriter, read_trace
 from hil.recording import schemas as sc
-from hil.recording.frames import frame_json, frame_payload
+from hil.recording.frames import FrameRecorder, frame_payload
 from hil.recording.writer import _drop_none, _dumps_json, _finite, encode_json
 
 TOPICS = (sc.TRUTH, sc.INTERNALS, sc.FRAMES, sc.EVENT, "/custom/topic", "/timing/firmware")
@@ -65,10 +65,13 @@ _bool = st.booleans()
     frame_id=st.sampled_from(["can0", "virtual", "vcan0", "hil0", "bus \"x\"", "caf\u00e9"]),
 )  # fmt: skip
 def test_frame_json_is_the_json_of_frame_payload(arb, ext, rtr, err, fd, brs, esi, data, stamp, frame_id):
+    """The /can/frames JSON of a frame kind's compiled encoder, for any id, flags, data, stamp and frame id."""
     msg = can.Message(arbitration_id=arb, is_extended_id=ext, is_remote_frame=rtr, is_error_frame=err, is_fd=fd,
                       bitrate_switch=brs, error_state_indicator=esi, data=data, check=False)  # fmt: skip
     want = _dumps_json(frame_payload(msg, stamp, frame_id))  # the standard library, byte for byte
-    assert frame_json(msg, stamp, json.dumps(frame_id)) == want
+    rec = FrameRecorder(None, None, None, frame_id)
+    assert rec.encoded(msg, stamp) == ((sc.FRAMES, want),)
+    assert rec.encoded_many([(msg, stamp)]) == [((sc.FRAMES, want),)]
 
 
 def _reference_encode(payload) -> bytes:
