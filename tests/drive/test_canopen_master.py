@@ -123,6 +123,18 @@ def _wait_emcy(node, code: int) -> None:
         node.emcy.wait(timeout=0.05)
 
 
+def map_status_tpdo(node, n: int) -> None:
+    """Remap the node's TPDO n to statusword + modes of operation display at every SYNC and save it (what a
+    master does for canopen's BaseNode402, which tracks the state through them)."""
+    tp = node.tpdo[n]
+    tp.clear()
+    tp.add_variable(0x6041)  # statusword
+    tp.add_variable(0x6061)  # modes of operation display
+    tp.trans_type = 1
+    tp.enabled = True
+    node.tpdo.save()
+
+
 def _bring_up(network, nodes, *, heartbeat_ms: int = 0):
     """What a master does: discover, read identity, remap TPDO2 to statusword + mode, NMT start, SYNC, 402."""
     hb_task = None
@@ -131,14 +143,8 @@ def _bring_up(network, nodes, *, heartbeat_ms: int = 0):
         assert node.nmt.state == "PRE-OPERATIONAL"
         node.tpdo.read()
         node.rpdo.read()
-        tp2 = node.tpdo[2]
-        assert not tp2.enabled and tp2.cob_id == 0x280 + node.id
-        tp2.clear()
-        tp2.add_variable(0x6041)  # statusword
-        tp2.add_variable(0x6061)  # modes of operation display
-        tp2.trans_type = 1
-        tp2.enabled = True
-        node.tpdo.save()
+        assert not node.tpdo[2].enabled and node.tpdo[2].cob_id == 0x280 + node.id
+        map_status_tpdo(node, 2)
         if heartbeat_ms:
             node.sdo[0x1016][1].raw = MASTER_ID << 16 | heartbeat_ms
     if heartbeat_ms:

@@ -15,7 +15,7 @@ import uuid
 import can
 import canopen
 import pytest
-from test_canopen_master import WAIT_S, Pump
+from test_canopen_master import WAIT_S, Pump, map_status_tpdo
 
 from hil.drive import Drive, write_eds
 from hil.protocol import Layout
@@ -69,14 +69,8 @@ def test_stock_master_drives_the_packed_multi_axis_drive(tmp_path):
         assert [(v.index, v.length, v.offset) for v in node.rpdo[1].map] == [
             (0x6071, 12, 0), (0x6871, 12, 12), (0x7071, 12, 24)]
         # remap the free TPDO4 to axis 1's statusword + mode display (what BaseNode402 tracks)
-        tp4 = node.tpdo[4]
-        assert not tp4.enabled
-        tp4.clear()
-        tp4.add_variable(0x6041)
-        tp4.add_variable(0x6061)
-        tp4.trans_type = 1
-        tp4.enabled = True
-        node.tpdo.save()
+        assert not node.tpdo[4].enabled
+        map_status_tpdo(node, 4)
         node.setup_402_state_machine(read_pdos=True)
         node.nmt.state = "OPERATIONAL"
         network.sync.start(0.002)

@@ -22,6 +22,7 @@ import canopen
 import numpy as np
 import pytest
 import yaml
+from test_canopen_master import map_status_tpdo
 
 from hil import results
 from hil.drive import EDS_PATH
@@ -88,13 +89,7 @@ def test_stock_canopen_master_brings_up_and_drives_the_plant_process(plant):
         assert node.sdo[0x608F][1].raw == 131_072  # the config's encoder increments per revolution
         node.tpdo.read()
         node.rpdo.read()
-        tp2 = node.tpdo[2]  # remap: statusword + mode display at every SYNC
-        tp2.clear()
-        tp2.add_variable(0x6041)
-        tp2.add_variable(0x6061)
-        tp2.trans_type = 1
-        tp2.enabled = True
-        node.tpdo.save()
+        map_status_tpdo(node, 2)
         node.setup_402_state_machine(read_pdos=True)
         node.nmt.state = "OPERATIONAL"
     network.sync.start(0.002)
