@@ -164,6 +164,26 @@ class LockstepFrames:
             for m in msgs:
                 yield phase, t, m
 
+    def columns(self, ks: Sequence[int], pos: Any, vel: Any, cmd: Any) -> list[tuple[Phase, list[int], Any, Any]]:
+        """`tick` of every tick of `ks` at once (pos, vel, cmd: (ticks, joints) counts), frame slot by frame
+        slot in the same bus order: [(phase, log time per tick, FrameSpec, raw values (ticks, fields))], to
+        be packed with `FrameSpec.packer.pack_many` (what a simulated run's trace does instead of making
+        every frame a can.Message; tests check both give the same frames)."""
+        import numpy as np  # noqa: PLC0415
+
+        s, lo = self.schedule, self.layout
+        t_sample = [s.sample_instant(k) for k in ks]
+        t_release = [s.release_instant(k, t) for k, t in zip(ks, t_sample, strict=True)]
+
+        def one(values: list[int]) -> Any:
+            return np.array(values, dtype=np.int64).reshape(-1, 1)
+
+        return [(Phase.SAMPLE, t_sample, lo.time_frame, one(t_sample)),
+                (Phase.SAMPLE, t_sample, lo.sync_frame, one([s.sync_counter(k) for k in ks])),
+                *((Phase.SAMPLE, t_sample, spec, raw) for spec, raw in lo.feedback_columns(pos, vel)),
+                (Phase.RELEASE, t_release, lo.time_frame, one(t_release)),
+                *((Phase.RELEASE, t_release, spec, raw) for spec, raw in lo.command_columns(cmd))]  # fmt: skip
+
 
 # --- the tick in virtual time, with the timing models ------------------------------------------------------
 

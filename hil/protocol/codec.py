@@ -215,12 +215,13 @@ _STRUCT_CODES = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): 
 class _Packer:
     """Compiled encoder/decoder of one FrameSpec (values in field order)."""
 
-    __slots__ = ("spec", "struct", "pack", "unpack", "_bitfields", "length")
+    __slots__ = ("spec", "struct", "pack", "unpack", "_bitfields", "length", "_dtype")
 
     def __init__(self, spec: FrameSpec) -> None:
         self.spec = spec
         self.length = spec.length
         self.struct: struct.Struct | None = None
+        self._dtype = None
         fmt = self._struct_format(spec)
         if fmt is not None:
             self.struct = struct.Struct(fmt)
@@ -286,6 +287,42 @@ class _Packer:
                 v -= span
             out.append(v)
         return tuple(out)
+
+    # many frames at once (a simulated run's trace: every frame of a kind is known at once)
+    def pack_many(self, raw: Any) -> bytes:
+        """`pack` of each row of `raw` (an (n, fields) integer numpy array), the n payloads concatenated:
+        the same bytes as ``b"".join(pack(row) for row in raw)`` (tested), range-checked the same way (the
+        first row outside a field's range raises `pack`'s CodecError)."""
+        import numpy as np  # noqa: PLC0415 (the per-frame path needs no numpy)
+
+        raw = np.asarray(raw)
+        fields = self.spec.fields
+        if raw.ndim != 2 or raw.shape[1] != len(fields) or raw.dtype.kind not in "iu":
+            raise CodecError(f"frame {self.spec.name}: pack_many needs an (n, {len(fields)}) integer array, "
+                             f"got {raw.dtype} {raw.shape}")  # fmt: skip
+        n = raw.shape[0]
+        if n == 0:
+            return b""
+        for i, f in enumerate(fields):
+            col = raw[:, i]
+            bad = (col < f.minimum) | (col > f.maximum)
+            if bad.any():
+                self.pack(raw[int(np.argmax(bad))].tolist())  # raises, naming the field
+        if self.struct is not None:
+            if self._dtype is None:
+                self._dtype = np.dtype({"names": [f"f{i}" for i in range(len(fields))],
+                                        "formats": [f"<{'i' if f.signed else 'u'}{f.bits // 8}" for f in fields],
+                                        "offsets": [f.start // 8 for f in fields], "itemsize": self.length})  # fmt: skip
+            out = np.zeros(n, dtype=self._dtype)
+            for i in range(len(fields)):
+                out[f"f{i}"] = raw[:, i]
+            return out.tobytes()
+        if self.length <= 8:
+            acc = np.zeros(n, dtype=np.uint64)
+            for (start, mask, *_), i in zip(self._bitfields, range(len(fields)), strict=True):
+                acc |= (raw[:, i].astype(np.uint64) & np.uint64(mask)) << np.uint64(start)
+            return np.ascontiguousarray(acc.astype("<u8").view(np.uint8).reshape(n, 8)[:, : self.length]).tobytes()
+        return b"".join(self.pack(row) for row in raw.tolist())
 
     def _raise_for(self, values: Sequence[int]) -> None:
         """Raise a CodecError that names the offending field (only called on the error path)."""

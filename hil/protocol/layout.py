@@ -246,9 +246,10 @@ class Layout:
         self._check_coverage()
         # per feedback frame: getter picking its values from (*pos, *vel); per command frame from torque
         n = n_joints
-        self._fb_plan = [(f, f.packer.pack, _getter([(n if q.quantity == VEL else 0) + q.joint for q in f.fields]))
-                         for f in self.feedback_frames]
-        self._cmd_plan = [(f, f.packer.pack, _getter([q.joint for q in f.fields])) for f in self.command_frames]
+        self._fb_index = [[(n if q.quantity == VEL else 0) + q.joint for q in f.fields] for f in self.feedback_frames]
+        self._cmd_index = [[q.joint for q in f.fields] for f in self.command_frames]
+        self._fb_plan = [(f, f.packer.pack, _getter(ix)) for f, ix in zip(self.feedback_frames, self._fb_index)]
+        self._cmd_plan = [(f, f.packer.pack, _getter(ix)) for f, ix in zip(self.command_frames, self._cmd_index)]
         self._sync_pack = self.sync_frame.packer.pack
         self._time_pack = self.time_frame.packer.pack
         if reuse:
@@ -436,6 +437,30 @@ class Layout:
                 m.data = bytearray(pack(get(torque_counts)))
             return msgs
         return [_new_message(spec, pack(get(torque_counts))) for spec, pack, get in self._cmd_plan]
+
+    # the same frames for many samples at once (a simulated run's trace): per frame, its raw values as an
+    # (samples, fields) integer array, for FrameSpec.packer.pack_many; the same plans as the encoders above
+    def feedback_columns(self, pos_counts: Any, vel_counts: Any) -> list[tuple[FrameSpec, Any]]:
+        """`encode_feedback` of each row of the (samples, joints) count arrays: [(TPDO spec, raw values)]."""
+        import numpy as np  # noqa: PLC0415
+
+        both = np.concatenate([np.asarray(pos_counts, dtype=np.int64), np.asarray(vel_counts, dtype=np.int64)], axis=1)
+        if both.ndim != 2 or both.shape[1] != 2 * self.n_joints:
+            raise CodecError(f"feedback_columns: {both.shape[1]} columns for {self.n_joints} joints")
+        return [(f, both[:, ix]) for f, ix in zip(self.feedback_frames, self._fb_index, strict=True)]
+
+    def command_columns(self, torque_counts: Any) -> list[tuple[FrameSpec, Any]]:
+        """`encode_command` of each row of the (samples, joints) torque counts: [(RPDO spec, raw values)]."""
+        import numpy as np  # noqa: PLC0415
+
+        cmd = np.asarray(torque_counts, dtype=np.int64)
+        if cmd.ndim != 2 or cmd.shape[1] != self.n_joints:
+            raise CodecError(f"command_columns: {cmd.shape} torques for {self.n_joints} joints")
+        return [(f, cmd[:, ix]) for f, ix in zip(self.command_frames, self._cmd_index, strict=True)]
+
+    def frame_message(self, spec: FrameSpec, data: bytes) -> can.Message:
+        """The can.Message the encoders send for `spec` with payload `data`."""
+        return _new_message(spec, data)
 
     def encode_nmt(self, command: int, node: int = NMT_ALL_NODES) -> can.Message:
         """NMT module control frame (0x000): `command` (NMT_START, NMT_STOP, ...) to `node` (0 = all nodes)."""

@@ -75,6 +75,29 @@ def decoded_payload(rec: Record, scaling: Scaling | None) -> dict[str, Any]:
     return {"frame": spec.name, "cob_id": spec.cob_id, "node": spec.node, **values, "raw": dict(rec.values)}
 
 
+_B64 = np.frombuffer(b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/", dtype=np.uint8)
+
+
+def b64_rows(data: bytes, width: int, n: int) -> list[bytes]:
+    """base64.b64encode of each `width`-byte row of `data` (n rows), all rows at once: the same bytes."""
+    if n == 0:
+        return []
+    if width == 0:
+        return [b""] * n
+    groups = -(-width // 3)
+    rows = np.zeros((n, 3 * groups), dtype=np.uint8)
+    rows[:, :width] = np.frombuffer(data, dtype=np.uint8).reshape(n, width)
+    g = rows.reshape(n, groups, 3).astype(np.uint32)
+    bits = (g[:, :, 0] << 16) | (g[:, :, 1] << 8) | g[:, :, 2]
+    chars = _B64[np.stack([(bits >> s) & 63 for s in (18, 12, 6, 0)], axis=2).reshape(n, 4 * groups)]
+    pad = 3 * groups - width  # the last group's missing bytes are spelled "="
+    if pad:
+        chars[:, 4 * groups - pad :] = ord("=")
+    out = chars.tobytes()
+    w = 4 * groups
+    return [out[i : i + w] for i in range(0, n * w, w)]
+
+
 ENCODERS = 4096  # compiled frame kinds kept at most
 _SPLIT = b","
 
@@ -123,8 +146,15 @@ class _FrameEncoder:
             raw = np.array([self.unpack(d) for d in datas], dtype=np.int64)
         except OverflowError:  # an unsigned 64-bit field beyond int64: frame by frame
             return None
+        return self.decoded_json_raw(raw)
+
+    def decoded_json_raw(self, raw: np.ndarray) -> list[bytes] | None:
+        """decoded_json of frames of this kind given their raw values (an (n, fields) int64 array, as
+        `unpack` gives them); None without orjson."""
+        if _NUMPY_JSON is None:
+            return None
         if raw.ndim != 2 or raw.shape[1] == 0:
-            return [self.decoded] * len(datas) if raw.ndim == 2 else None
+            return [self.decoded] * len(raw) if raw.ndim == 2 else None
         raw_cols = [raw[:, i] for i in range(raw.shape[1])]
         cols = self.scaling.si_columns(self.spec, raw) if self.scaling is not None else raw_cols
         parts = [json_rows(c) for c in (*cols, *raw_cols)]
@@ -191,9 +221,7 @@ class FrameRecorder:
                msg.bitrate_switch, msg.error_state_indicator, len(data))  # fmt: skip
         enc = self._encoders.get(key)
         if enc is None:
-            if len(self._encoders) >= ENCODERS:  # foreign ids on a busy bus: keep it bounded
-                self._encoders.clear()
-            enc = self._encoders[key] = _FrameEncoder(msg, self._frame_id_json, self.layout, self.scaling)
+            enc = self._encoder(msg)
         t = int(stamp_ns)
         if t < 0:
             t = 0
@@ -227,6 +255,41 @@ class FrameRecorder:
             for i, j in zip(where, js, strict=True):
                 out[i] = (out[i], (enc.topic, j))
         return out
+
+    def encoded_columns(self, msg: can.Message, data: bytes, raw: np.ndarray, stamps_ns: np.ndarray,
+                        ) -> tuple[list[bytes], str | None, list[bytes] | None]:  # fmt: skip
+        """`encoded` of n frames of one kind at once, without a can.Message each: `msg` one of them (its id
+        and flags), `data` the n payloads concatenated (`FrameSpec.packer.pack_many(raw)`), `raw` their
+        values ((n, fields) int64), `stamps_ns` their header stamps. Returns the /can/frames JSON of each,
+        and the /can/decoded topic and JSON of each (None, None if the layout does not decode the kind)."""
+        enc = self._encoder(msg)
+        n = len(stamps_ns)
+        width = len(msg.data)
+        if len(data) != n * width:
+            raise ValueError(f"encoded_columns: {len(data)} bytes for {n} frames of {width}")
+        t = np.maximum(np.asarray(stamps_ns, dtype=np.int64), 0)
+        b64 = b64_rows(data, width, n)
+        frames = [enc.frame % row for row in zip((t // 1_000_000_000).tolist(), (t % 1_000_000_000).tolist(), b64)]
+        self.frames += n
+        if enc.topic is None:
+            if self.layout is not None:
+                self.undecoded += n
+            return frames, None, None
+        decoded = enc.decoded_json_raw(raw) if n else []
+        if decoded is None:
+            decoded = [enc.decoded_json(data[i : i + width]) for i in range(0, n * width, width)] if width else \
+                [enc.decoded_json(b"") for _ in range(n)]  # fmt: skip
+        return frames, enc.topic, decoded
+
+    def _encoder(self, msg: can.Message) -> _FrameEncoder:
+        key = (msg.arbitration_id, msg.is_extended_id, msg.is_error_frame, msg.is_remote_frame, msg.is_fd,
+               msg.bitrate_switch, msg.error_state_indicator, len(msg.data))  # fmt: skip
+        enc = self._encoders.get(key)
+        if enc is None:
+            if len(self._encoders) >= ENCODERS:  # foreign ids on a busy bus: keep it bounded
+                self._encoders.clear()
+            enc = self._encoders[key] = _FrameEncoder(msg, self._frame_id_json, self.layout, self.scaling)
+        return enc
 
     def encoded(self, msg: can.Message, stamp_ns: int) -> tuple[tuple[str, bytes], ...]:
         """The (topic, JSON) messages `record` writes for one frame (an int arbitration id): /can/frames and,

@@ -184,6 +184,25 @@ def channel_messages(cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | N
     lockstep timing model) are encoded a column at a time (one orjson call per column, then one bytes
     template per row) instead of building and encoding one dict per row, most of a trace's cost besides the
     frames; rows without a fixed shape (modelled timing, non-finite values) take the per-row path."""
+    return list(heapq.merge(*_channel_lists(cfg, ts, summary, truth_decimation), key=lambda e: (e[0], e[1])))
+
+
+def channel_columns(cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | None, *,
+                    truth_decimation: int = 1) -> tuple[list[int], list[int], list[str], list[bytes]]:  # fmt: skip
+    """`channel_messages` as (log times, orders, topics, JSON) columns, topic after topic, each in its own
+    (log_time, order) order but not merged: a stable sort by (log_time, order) gives `channel_messages`'s
+    order (each topic has an order of its own, so no two topics tie)."""
+    out: tuple[list, list, list, list] = ([], [], [], [])
+    for rows in _channel_lists(cfg, ts, summary, truth_decimation):
+        if rows:
+            for col, part in zip(out, zip(*rows, strict=True), strict=True):
+                col += part
+    return out
+
+
+def _channel_lists(cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | None,
+                   truth_decimation: int) -> list[list[tuple[int, int, str, bytes]]]:  # fmt: skip
+    """Per channel, its (log_time, order, topic, JSON) rows sorted by (log_time, order)."""
     if truth_decimation < 1:
         raise ValueError(f"truth_decimation must be >= 1, got {truth_decimation}")
     s = _finite(summary) if summary is not None else None
@@ -215,7 +234,7 @@ def channel_messages(cfg, ts: dict[str, np.ndarray], summary: dict[str, Any] | N
                  sorted(((t, P_TIMING, topic, b) for t, b in zip(fw_t.tolist(), timing)), key=lambda e: e[0]))  # fmt: skip
     if s is not None:
         lists.append([(_end_ns(cfg, summary), P_SUMMARY, sc.SUMMARY, encode_json({k: v for k, v in s.items() if k != "design"}))])
-    return list(heapq.merge(*lists, key=lambda e: (e[0], e[1])))
+    return lists
 
 
 
@@ -268,6 +287,41 @@ def frame_events(cfg, ts: dict[str, np.ndarray], layout: Layout) -> Iterator[tup
     for i, k in enumerate(_ticks(cfg, ts)):
         for phase, t, m in frames.tick(k, pos[i], vel[i], cmd[i]):
             yield t, order[phase], m
+
+
+def frame_messages(cfg, ts: dict[str, np.ndarray], layout: Layout, frames: FrameRecorder,
+                   ) -> tuple[list[int], list[int], list[str], list[bytes]] | None:  # fmt: skip
+    """(log times, orders, topics, JSON) of the trace messages of `frame_events`'s frames, in the same order,
+    made a frame slot at a time (`LockstepFrames.columns`, `pack_many`, `FrameRecorder.encoded_columns`)
+    instead of a can.Message per frame: about a quarter of the cost. None with timing models (their frames
+    depend on each tick's modelled events: `frame_events` makes them)."""
+    if "tick_k" in ts:
+        return None
+    ks = _ticks(cfg, ts)
+    n = len(ks)
+    cols = LockstepFrames(Schedule.of(cfg), layout).columns(ks, ts["pos_counts"], ts["vel_counts"], ts["torque_counts"])
+    order = {Phase.SAMPLE: P_SAMPLE_FRAMES, Phase.RELEASE: P_COMMAND_FRAMES}
+    slots = []  # per frame slot of a tick: (log times, order, [(topic, JSON of each tick)..])
+    for phase, t, spec, raw in cols:
+        data = spec.packer.pack_many(raw)
+        js, topic, decoded = frames.encoded_columns(layout.frame_message(spec, data[: spec.length]), data, raw,
+                                                    np.asarray(t, dtype=np.int64))  # fmt: skip
+        slots.append((t, order[phase], [(sc.FRAMES, js)] + ([(topic, decoded)] if topic is not None else [])))
+    per_tick = sum(len(parts) for *_, parts in slots)  # messages of one tick, in bus order
+    total = n * per_tick
+    times_a = np.empty(total, dtype=np.int64)
+    orders_a = np.empty(total, dtype=np.int64)
+    topics: list[Any] = [None] * total
+    datas: list[Any] = [None] * total
+    at = 0
+    for t, o, parts in slots:
+        for topic, js in parts:
+            times_a[at::per_tick] = t
+            orders_a[at::per_tick] = o
+            topics[at::per_tick] = [topic] * n
+            datas[at::per_tick] = js
+            at += 1
+    return times_a.tolist(), orders_a.tolist(), topics, datas
 
 
 def _modelled_frame_events(cfg, ts: dict[str, np.ndarray], layout: Layout) -> Iterator[tuple[int, int, Any]]:
@@ -347,23 +401,23 @@ def write_simulation_trace(path: str | Path, cfg, ts: dict[str, np.ndarray], sum
         for text in notes or []:
             w.write(sc.EVENT, 0, {"level": "warning", "source": "recorder", "text": text})
         frames = FrameRecorder(w, layout, scaling, FRAME_ID)
-        fe = list(frame_events(cfg, ts, layout))
-        times, orders, topics, datas = [], [], [], []
-        for (t, o, _), pair in zip(fe, frames.encoded_many([(m, t) for t, _, m in fe]), strict=True):
-            for topic, data in pair:
-                times.append(t)
-                orders.append(o)
-                topics.append(topic)
-                datas.append(data)
-        cm = channel_messages(cfg, ts, summary, truth_decimation=truth_decimation)
-        if cm:
-            ct, co, ctop, cdat = zip(*cm)
-            times += ct
-            orders += co
-            topics += ctop
-            datas += cdat
-        # the frames and the channels are each sorted by (log_time, order): a stable sort of both by it, the
-        # frames first on a tie (as merging the two did)
+        fm = frame_messages(cfg, ts, layout, frames)
+        if fm is None:  # with timing models: the frames one by one (frame_events)
+            fe = list(frame_events(cfg, ts, layout))
+            times, orders, topics, datas = [], [], [], []
+            for (t, o, _), pair in zip(fe, frames.encoded_many([(m, t) for t, _, m in fe]), strict=True):
+                for topic, data in pair:
+                    times.append(t)
+                    orders.append(o)
+                    topics.append(topic)
+                    datas.append(data)
+        else:
+            times, orders, topics, datas = fm
+        for col, part in zip((times, orders, topics, datas),
+                             channel_columns(cfg, ts, summary, truth_decimation=truth_decimation), strict=True):  # fmt: skip
+            col += part
+        # the frames in bus order and each channel sorted by (log_time, order): a stable sort of all by it, the
+        # frames first on a tie (as merging them did; the channels' orders differ from the frames' and each other's)
         perm = np.lexsort((np.array(orders, dtype=np.int64), np.array(times, dtype=np.int64)))
         if len(perm) > 1:
             take = operator.itemgetter(*perm.tolist())

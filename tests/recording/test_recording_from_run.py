@@ -172,7 +172,7 @@ def test_channel_messages_are_the_encoded_channel_events(example, overrides):
     from hil import compose
     from hil import config as cfgmod
     from hil import simulate as simmod
-    from hil.recording.from_run import channel_events, channel_messages, truth_decimation_for
+    from hil.recording.from_run import channel_columns, channel_events, channel_messages, truth_decimation_for
     from hil.recording.writer import encode_json
 
     cfg = cfgmod.load(cfgmod.resolve_path(example)).with_overrides({"duration_s": 2.5, **overrides})
@@ -188,6 +188,10 @@ def test_channel_messages_are_the_encoded_channel_events(example, overrides):
         for d in (1, truth_decimation_for(cfg)):
             want = [(t, o, topic, encode_json(p)) for t, o, topic, p in channel_events(cfg, series, summary, truth_decimation=d)]
             assert channel_messages(cfg, series, summary, truth_decimation=d) == want
+            # the columns the trace writer sorts itself: a stable sort by (log_time, order) is that order
+            t, o, topics, datas = channel_columns(cfg, series, summary, truth_decimation=d)
+            perm = np.lexsort((np.array(o), np.array(t))).tolist()
+            assert [(t[i], o[i], topics[i], datas[i]) for i in perm] == want
 
 
 def test_simulate_no_trace_writes_every_output_but_the_trace(tmp_path, capsys):
