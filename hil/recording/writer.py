@@ -42,8 +42,9 @@ except ImportError:  # pragma: no cover - depends on the environment
 import mcap.writer as _mcap_writer
 import numpy as np
 import zstandard
+from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import MessageIndex
+from mcap.records import ChunkIndex, MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from .. import __version__
@@ -362,6 +363,20 @@ class _ChunkAppender:
             a = b
 
 
+class _PackedRecord:
+    """An MCAP record kept as its bytes: `write` (what the Writer's finish calls) writes them as is."""
+
+    __slots__ = ("data",)
+
+    def __init__(self, record) -> None:
+        builder = RecordBuilder()
+        record.write(builder)
+        self.data = builder.end()
+
+    def write(self, stream: RecordBuilder) -> None:
+        stream.write(self.data)
+
+
 class TraceWriter:
     """An MCAP trace being written. `path` is created (parents too) and overwritten."""
 
@@ -391,6 +406,7 @@ class TraceWriter:
         self.finished = False
         self._flush_interval = flush_interval_s
         self._last_flush = time.monotonic()
+        self._packed_indexes = 0
         for topic in sc.standard_topics(timing_loops):
             self.channel(topic)
 
@@ -478,7 +494,20 @@ class TraceWriter:
         if not self.finished:
             self._mcap.flush()
             self._stream.flush()
+            self._pack_chunk_indexes()
         self._last_flush = time.monotonic()
+
+    def _pack_chunk_indexes(self) -> None:
+        # the summary needs one ChunkIndex per chunk, which mcap keeps as objects until finish: ~1 KiB each
+        # (a dict of channel offsets), i.e. a recorder flushing every 0.5 s grows by ~0.1 MiB a minute for
+        # nothing but the summary. Kept as their record bytes instead (~6x smaller; finish writes them as is)
+        indexes = getattr(self._mcap, "_Writer__chunk_indices", None)
+        if indexes is None:  # another mcap version's internals: leave them
+            return
+        for i in range(self._packed_indexes, len(indexes)):
+            if isinstance(indexes[i], ChunkIndex):
+                indexes[i] = _PackedRecord(indexes[i])
+        self._packed_indexes = len(indexes)
 
     def maybe_flush(self) -> None:
         """Flush if the flush interval has passed since the last flush (for idle periods)."""

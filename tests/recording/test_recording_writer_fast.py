@@ -274,3 +274,40 @@ def test_write_columns_is_write_encoded_one_at_a_time(tmp_path):
             wb.write_encoded(*item)
     assert a.read_bytes() == b.read_bytes()
     assert wa.counts == wb.counts
+
+
+def test_flushed_chunk_indexes_are_kept_as_bytes_and_the_file_is_the_same(tmp_path, monkeypatch):
+    """A flushing writer (the recorder) keeps each chunk's ChunkIndex as its record bytes: the same file
+    as keeping mcap's objects, its summary read back with every chunk, and the indexes held in memory
+    at most a third of the objects' size."""
+    import tracemalloc
+
+    from mcap.reader import make_reader
+
+    from hil.recording.writer import TraceWriter
+
+    topics = sc.standard_topics(("firmware",))
+
+    def write(path):
+        w = TraceWriter(path)
+        tracemalloc.start()
+        before = tracemalloc.take_snapshot()
+        for k in range(200):
+            for i in range(12):
+                w.write_encoded(topics[(k + i) % len(topics)], 1000 * k + i, b'{"i":%d}' % i)
+            w.flush()
+        grown = sum(d.size_diff for d in tracemalloc.take_snapshot().compare_to(before, "filename"))
+        tracemalloc.stop()
+        w.finish()
+        return path.read_bytes(), grown
+
+    packed, packed_grown = write(tmp_path / "packed.mcap")
+    monkeypatch.setattr(TraceWriter, "_pack_chunk_indexes", lambda self: None)
+    plain, plain_grown = write(tmp_path / "plain.mcap")
+    assert packed == plain
+    assert packed_grown < plain_grown / 3
+    with open(tmp_path / "packed.mcap", "rb") as f:
+        reader = make_reader(f)
+        assert len(reader.get_summary().chunk_indexes) == 200
+        got = [(m.log_time, m.data) for _s, _c, m in reader.iter_messages(starting_at=50_000, ending_before=60_000)]
+    assert got == [(1000 * k + i, b'{"i":%d}' % i) for k in range(50, 60) for i in range(12)]
