@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import operator
+import re
 from collections.abc import Sequence
 
 TWO_PI = 2.0 * math.pi
@@ -147,70 +148,73 @@ def per_joint(x, n: int, what: str) -> list:
 # Whole-vector forms of the conversions above, for the per-tick hot paths (the plant's SYNC sample, the
 # firmware's decode and its torque command): the per-joint constants are bound once and the per-joint
 # method calls go away. Each gives exactly the numbers of the per-joint methods (tests/plant_sim/test_sensors).
+# They are unrolled per joint (source generated for the number of joints, the constants bound as keyword
+# defaults): a tick calls each once, and the zip/loop form spent about half of its time on the iteration.
+# Unpacking a vector of the wrong length raises ValueError, as the strict zip did.
+
+
+_JOINTS = re.compile(r"\{J\((.*?)\)\}")
+
+
+def _unrolled(name: str, args: str, n: int, head: str, per_joint: list[str], ret: str,
+              consts: dict[str, float | int], env: dict | None = None):  # fmt: skip
+    """Compile `def name(args, *, consts): head; the per-joint lines for j = 0..n-1; ret`, where `{j}` in a
+    line is the joint index and `{J(pattern)}` in head / ret the pattern for every joint, comma-joined."""
+    if n < 1:
+        raise ValueError(f"{name}: no joints")
+    J = range(n)
+
+    def expand(text: str) -> str:
+        return _JOINTS.sub(lambda m: ", ".join(m.group(1).replace("{j}", str(j)) for j in J) + ",", text)
+
+    kw = ", ".join(f"{k}={k}" for k in consts)
+    lines = [expand(line) for line in head.splitlines()]
+    lines += [line.replace("{j}", str(j)) for j in J for line in per_joint]
+    lines.append(expand(ret))
+    code = f"def {name}({args}, *, {kw}):\n" + "".join(f"    {line}\n" for line in lines)
+    ns = dict(env or {})
+    ns.update(consts)
+    exec(compile(code, f"<{name} for {n} joints>", "exec"), ns)  # noqa: S102 (our own source text)
+    fn = ns[name]
+    fn.source = code
+    return fn
 
 
 def sampler(encoders: Sequence[Encoder]):
     """`sample(q, dq) -> (position counts, velocity counts/s)`: rad_to_counts / rad_s_to_counts_s per joint."""
-    cpr = tuple(e._counts_per_rad for e in encoders)
-    floor = math.floor
-
-    def sample(q: Sequence[float], dq: Sequence[float]) -> tuple[list[int], list[int]]:
-        pos = [floor(x * c) for x, c in zip(q, cpr, strict=True)]
-        vel = []
-        for v, c in zip(dq, cpr, strict=True):
-            x = v * c
-            # round_half_away inlined
-            a = abs(x)
-            f = floor(a)
-            r = f + 1 if a - f >= 0.5 else f
-            vel.append(r if x >= 0.0 else -r)
-        return pos, vel
-
-    return sample
+    consts = {f"c{j}": e._counts_per_rad for j, e in enumerate(encoders)}
+    # round_half_away inlined for the velocity
+    return _unrolled("sample", "q, dq", len(encoders), "{J(q{j})} = q\n{J(v{j})} = dq",
+                     ["x{j} = v{j} * c{j}", "a{j} = abs(x{j})", "f{j} = floor(a{j})",
+                      "r{j} = f{j} + 1 if a{j} - f{j} >= 0.5 else f{j}"],
+                     "return [{J(floor(q{j} * c{j}))}], [{J(r{j} if x{j} >= 0.0 else -r{j})}]",
+                     consts, {"floor": math.floor})  # fmt: skip
 
 
 def decoder(encoders: Sequence[Encoder]):
     """`decode(pos, vel) -> (q, dq)`: counts_to_rad(centre=True) / counts_s_to_rad_s per joint."""
-    rpc = tuple(e._rad_per_count for e in encoders)
-
-    def decode(pos: Sequence[int], vel: Sequence[int]) -> tuple[list[float], list[float]]:
-        return ([(c + 0.5) * r for c, r in zip(pos, rpc, strict=True)],
-                [v * r for v, r in zip(vel, rpc, strict=True)])  # fmt: skip
-
-    return decode
+    consts = {f"r{j}": e._rad_per_count for j, e in enumerate(encoders)}
+    return _unrolled("decode", "pos, vel", len(encoders), "{J(p{j})} = pos\n{J(v{j})} = vel", [],
+                     "return [{J((p{j} + 0.5) * r{j})}], [{J(v{j} * r{j})}]", consts)  # fmt: skip
 
 
 def torque_drive(actuators: Sequence[TorqueActuator]):
     """`drive(counts) -> u_nm`: TorqueActuator.to_nm per joint (saturated at +-max_counts, then scaled)."""
-    consts = tuple((a.max_counts, a._nm_per_count) for a in actuators)
-
-    def drive(counts: Sequence[int]) -> list[float]:
-        return [(m if c > m else -m if c < -m else c) * k for c, (m, k) in zip(counts, consts, strict=True)]
-
-    return drive
+    consts: dict[str, float | int] = {}
+    for j, a in enumerate(actuators):
+        consts[f"m{j}"], consts[f"k{j}"] = a.max_counts, a._nm_per_count
+    return _unrolled("drive", "counts", len(actuators), "{J(c{j})} = counts", [],
+                     "return [{J((m{j} if c{j} > m{j} else -m{j} if c{j} < -m{j} else c{j}) * k{j})}]", consts)  # fmt: skip
 
 
 def torque_quantizer(actuators: Sequence[TorqueActuator]):
     """`quantize(u_nm) -> counts`: TorqueActuator.from_nm per joint (NaN refused, clamped, rounded half away)."""
-    consts = tuple((a._counts_per_nm, a.max_counts) for a in actuators)
-    floor = math.floor
-
-    def quantize(u: Sequence[float]) -> list[int]:
-        out = []
-        for un, (k, m) in zip(u, consts, strict=True):
-            if un != un:
-                raise ValueError("torque is NaN")
-            x = un * k
-            if x >= m:
-                out.append(m)
-            elif x <= -m:
-                out.append(-m)
-            else:
-                a = abs(x)
-                f = floor(a)
-                r = f + 1 if a - f >= 0.5 else f
-                r = r if x >= 0.0 else -r
-                out.append(m if r > m else -m if r < -m else r)
-        return out
-
-    return quantize
+    consts: dict[str, float | int] = {}
+    for j, a in enumerate(actuators):
+        consts[f"k{j}"], consts[f"m{j}"] = a._counts_per_nm, a.max_counts
+    return _unrolled("quantize", "u", len(actuators), "{J(u{j})} = u",
+                     ["if u{j} != u{j}:", "    raise ValueError('torque is NaN')", "x = u{j} * k{j}",
+                      "if x >= m{j}:", "    c{j} = m{j}", "elif x <= -m{j}:", "    c{j} = -m{j}", "else:",
+                      "    a = abs(x)", "    f = floor(a)", "    r = f + 1 if a - f >= 0.5 else f",
+                      "    r = r if x >= 0.0 else -r", "    c{j} = m{j} if r > m{j} else -m{j} if r < -m{j} else r"],
+                     "return [{J(c{j})}]", consts, {"floor": math.floor})  # fmt: skip

@@ -306,3 +306,17 @@ def test_torque_drive_equals_to_nm(joints):
     counts = [c for _, _, c in joints] + [acts[0].max_counts, -acts[0].max_counts - 1]
     acts = acts + [acts[0], acts[0]]
     assert torque_drive(acts)(counts) == [a.to_nm(c) for a, c in zip(acts, counts)]
+
+
+def test_vector_forms_refuse_a_vector_of_the_wrong_length():
+    """The unrolled forms unpack their arguments: a vector for another number of joints is a ValueError (the
+    strict zip of the loop form), never a silently truncated or padded result."""
+    encs = [Encoder(4096)] * 3
+    acts = [TorqueActuator(10.0, max_counts=1000)] * 3
+    for call in (lambda: sampler(encs)([0.0, 0.0], [0.0, 0.0, 0.0]), lambda: sampler(encs)([0.0] * 3, [0.0] * 4),
+                 lambda: decoder(encs)([1, 2, 3], [1, 2]), lambda: torque_quantizer(acts)([0.0] * 4),
+                 lambda: torque_drive(acts)([1, 2])):  # fmt: skip
+        with pytest.raises(ValueError):
+            call()
+    with pytest.raises(ValueError, match="no joints"):
+        sampler([])
