@@ -47,6 +47,17 @@ def weight_W(norm_s: float, delta: float, p: float) -> float:
 def matvec_sum(M: Sequence[Sequence[float]], v: Sequence[float]) -> list[float]:
     """[sum(M[r][c] * v[c] for c) for r]: the same additions in the same order as that built-in sum()
     (0.0 + M[r][0] v[0] + M[r][1] v[1] + ..., left to right), without a generator per row."""
+    n = len(v)
+    # 2x2 and 3x3 (the arms here) written out: a controller tick takes one or two, and the loop form spent
+    # two thirds of its time iterating (tests/firmware_model/test_common_matvec checks both forms)
+    if n == 3 and len(M) == 3:
+        a, b, c = v
+        (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = M
+        return [0.0 + m00 * a + m01 * b + m02 * c, 0.0 + m10 * a + m11 * b + m12 * c, 0.0 + m20 * a + m21 * b + m22 * c]
+    if n == 2 and len(M) == 2:
+        a, b = v
+        (m00, m01), (m10, m11) = M
+        return [0.0 + m00 * a + m01 * b, 0.0 + m10 * a + m11 * b]
     out = []
     for row in M:
         acc = 0.0
