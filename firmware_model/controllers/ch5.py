@@ -103,10 +103,8 @@ class Ch5DigitalRobust:
         self._cache_t_ns: int | None = None  # x_d at the next sample, evaluated last tick
         self._cache_xd: tuple[list[float], list[float]] | None = None
         z = [0.0] * self.n
-        self._tel: dict[str, Any] = {
-            "e": z, "de": z, "s": z, "switching_gain": 0.0, "weight": 0.0,
-            "u_linearizing": z, "u_robust": z, "u": z, "theta_M": z, "dtheta_M": z, "u_M": z,
-        }  # fmt: skip
+        # (e, de, s, switching_gain, weight, u_linearizing, u_robust, u, theta_M, dtheta_M, u_M): telemetry()
+        self._tel: tuple = (z, z, z, 0.0, 0.0, z, z, z, z, z, z)
 
     def _xd(self, t_ns: int) -> tuple[list[float], list[float]]:
         if t_ns == self._cache_t_ns:
@@ -135,12 +133,31 @@ class Ch5DigitalRobust:
 
         c1, c2 = self._c
         k1, k2 = self._k1, self._k2
-        uM = self._u_M(qd0, vd0, qd1, vd1)
-        e = [x - m for x, m in zip(q, thM)]
-        ev = [lam * v - m for v, m in zip(dq, vM)]  # lambda (dtheta - dtheta_M)
-        s = [c1 * a + c2 * b for a, b in zip(e, ev)]  # (5.39)
-        # u_M,i + K x_i: the acceleration the reference model asks for
-        acc = [um + k1 * x + k2 * lam * v for um, x, v in zip(uM, q, dq)]
+        a11, a12, a21, a22 = self._A_M
+        b1, b2 = self._b1, self._b2
+        inv_den = 1.0 / (b1 * b1 + b2 * b2)
+        inv_lam = 1.0 / lam
+        # one pass over the joints for everything joint by joint (the Kronecker structure): u_M (_u_M), e, the
+        # scaled velocity error, s, the reference model's acceleration, x_M,i+1 (_step_M) and the telemetry's
+        # scaled-back velocities, each the same expression as the per-vector forms (tests/firmware_model/
+        # test_hot_paths checks it bit for bit): a tick of a 2-joint arm spent half its time on the
+        # comprehensions' own overhead
+        uM, e, ev, s, acc, thM1, vM1, de, dthM = [], [], [], [], [], [], [], [], []
+        for j in range(n):
+            q0, v0, q1, v1 = qd0[j], vd0[j], qd1[j], vd1[j]
+            um = (b1 * (q1 - (a11 * q0 + a12 * v0)) + b2 * (v1 - (a21 * q0 + a22 * v0))) * inv_den
+            x, v, t, w = q[j], dq[j], thM[j], vM[j]
+            ej = x - t
+            evj = lam * v - w  # lambda (dtheta - dtheta_M)
+            uM.append(um)
+            e.append(ej)
+            ev.append(evj)
+            s.append(c1 * ej + c2 * evj)  # (5.39)
+            acc.append(um + k1 * x + k2 * lam * v)  # u_M,i + K x_i: the acceleration the reference model asks for
+            thM1.append(a11 * t + a12 * w + b1 * um)  # (5.32): x_M,i+1 = A_M x_M,i + B u_M,i
+            vM1.append(a21 * t + a22 * w + b2 * um)
+            de.append(evj * inv_lam)
+            dthM.append(w * inv_lam)
         norm_e = norm(e + ev)
 
         M = self.model.mass_matrix(self.phi_hat, q)
@@ -158,23 +175,10 @@ class Ch5DigitalRobust:
             u_R = [f * x for x in matvec_sum(M, s)]  # (5.106)
         u = [a + b for a, b in zip(u_L, u_R)]  # (5.37)
 
-        self._thM, self._vM = self._step_M(thM, vM, uM)
+        self._thM, self._vM = thM1, vM1
         self._kM = k + 1
-
-        inv_lam = 1.0 / lam
-        self._tel = {
-            "e": e,
-            "de": [v * inv_lam for v in ev],
-            "s": s,
-            "switching_gain": switching_gain,
-            "weight": z,
-            "u_linearizing": u_L,
-            "u_robust": u_R,
-            "u": u,
-            "theta_M": list(thM),
-            "dtheta_M": [v * inv_lam for v in vM],
-            "u_M": uM,
-        }
+        # the telemetry's dict is built by telemetry(), where it is asked for (thM: x_M,i, no longer the state)
+        self._tel = (e, de, s, switching_gain, z, u_L, u_R, u, thM, dthM, uM)
         return list(u)
 
     def _u_M(self, qd0, vd0, qd1, vd1) -> list[float]:
@@ -204,4 +208,6 @@ class Ch5DigitalRobust:
 
     def telemetry(self) -> dict[str, Any]:
         """Values of the last sample i; theta_M, dtheta_M are x_M,i (the model state e_i refers to)."""
-        return dict(self._tel)
+        e, de, s, switching_gain, z, u_L, u_R, u, thM, dthM, uM = self._tel
+        return {"e": e, "de": de, "s": s, "switching_gain": switching_gain, "weight": z, "u_linearizing": u_L,
+                "u_robust": u_R, "u": u, "theta_M": thM, "dtheta_M": dthM, "u_M": uM}  # fmt: skip

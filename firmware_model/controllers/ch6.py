@@ -205,20 +205,27 @@ class Ch6Hierarchical:
         return [qd0[j] + dq_[j] * frac for j in range(n)], [dqd0[j] + ddq_[j] * frac for j in range(n)]
 
     def update_lower(self, k: int, t_ns: int, q: Sequence[float], dq: Sequence[float]) -> list[float]:
-        lam = self._lam
-        if self._t_up_ns is None:
+        t_up = self._t_up_ns
+        if t_up is None:
             raise RuntimeError("update_upper must run before the lower loop (no upper sample yet)")
+        lam = self._lam
         # desired_interpolated inlined (the lower loop's hot path): theta~_d = qd0 + dq_ frac,
         # dtheta~_d = dqd0 + ddq_ frac (6.11)-(6.12), then s~ (6.21), the same operations in the same order
-        frac = (t_ns - self._t_up_ns) / self.upper_period_ns
+        frac = (t_ns - t_up) / self.upper_period_ns
         (qd0, dqd0), (dq_, ddq_) = self._xd0, self._dxd  # type: ignore[misc]
         s = [(v - (b + db * frac)) + lam * (x - (a + da * frac))
              for x, v, a, da, b, db in zip(q, dq, qd0, dq_, dqd0, ddq_)]  # fmt: skip
         u_L, M, g = self._active  # type: ignore[misc]
         ns = norm(s)
-        W = weight_W(ns, self._delta, self._p)  # (6.22)
+        # weight_W (6.22) and _robust (6.23) inlined: the same operations (tests/firmware_model/test_controllers)
+        delta = self._delta
+        W = 1.0 if ns > delta else (ns / delta) ** self._p
         W_gain = W * (g + self._k) * self._inv_alpha
-        u_R = _robust(M, s, ns, W_gain, self.n)  # (6.23)
+        if ns == 0.0:  # psi(0) = 0 (6.25)
+            u_R = [0.0] * self.n
+        else:
+            f = -W_gain / ns
+            u_R = [f * x for x in matvec_sum(M, s)]
         u = [a + b for a, b in zip(u_L, u_R)]  # (6.13)
         self._last_meas = (t_ns, list(q), list(dq))
         self._last = (s, W_gain, W, u_L, u_R, u)
@@ -227,15 +234,17 @@ class Ch6Hierarchical:
     def telemetry(self) -> dict[str, Any]:
         """e, de against the true theta_d(t) (not the interpolation), evaluated here and not in the
         lower loop, which the interpolation exists to keep cheap."""
-        n = self.n
-        if self._last_meas is None:
-            e = de = [0.0] * n
+        meas = self._last_meas
+        if meas is None:
+            e = de = [0.0] * self.n
         else:
-            t_ns, q, dq = self._last_meas
+            t_ns, q, dq = meas
             qd, dqd, _ = self.trajectory.eval(t_ns * 1e-9)
             e = [a - b for a, b in zip(q, qd)]
             de = [a - b for a, b in zip(dq, dqd)]
-        return _telemetry(e, de, self._last)
+        # no copies: s, u_R and u are new lists every lower tick and u_L every upper tick, never changed afterwards
+        s, W_gain, W, u_L, u_R, u = self._last
+        return {"e": e, "de": de, "s": s, "switching_gain": W_gain, "weight": W, "u_linearizing": u_L, "u_robust": u_R, "u": u}
 
 
 def _telemetry(e: list[float], de: list[float], last: tuple) -> dict[str, Any]:

@@ -1,0 +1,145 @@
+"""The controllers' unrolled lower loops equal their plain per-vector forms bit for bit (signed zeros included).
+
+The references below are the per-vector forms the hot paths replaced, written with the module's own
+helpers (weight_W, the _robust law, _u_M, _step_M, desired_interpolated) and a generator-sum matvec: the
+same operations in the same order, so every output and every telemetry value must have the same bits.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from firmware_model.controllers import ch5 as ch5_mod
+from firmware_model.controllers import ch6 as ch6_mod
+from firmware_model.controllers.common import norm, weight_W, weight_z
+
+
+def _bits(x):
+    if isinstance(x, dict):
+        return {k: _bits(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_bits(v) for v in x]
+    return float(x).hex()
+
+
+def _matvec(M, v):
+    return [sum(M[r][c] * v[c] for c in range(len(v))) for r in range(len(M))]
+
+
+def _ch6_lower_reference(ctl, k, t_ns, q, dq):
+    """Ch6Hierarchical.update_lower as (6.11)-(6.13), (6.21)-(6.25) read, through the helpers."""
+    n, lam = ctl.n, ctl._lam
+    qd, dqd = ctl.desired_interpolated(t_ns)
+    s = [(dq[j] - dqd[j]) + lam * (q[j] - qd[j]) for j in range(n)]
+    u_L, M, g = ctl._active
+    ns = norm(s)
+    W = weight_W(ns, ctl._delta, ctl._p)
+    W_gain = W * (g + ctl._k) * ctl._inv_alpha
+    u_R = [0.0] * n if ns == 0.0 else [(-W_gain / ns) * x for x in _matvec(M, s)]
+    u = [a + b for a, b in zip(u_L, u_R, strict=True)]
+    ctl._last_meas = (t_ns, list(q), list(dq))
+    ctl._last = (s, W_gain, W, u_L, u_R, u)
+    return list(u)
+
+
+def _ch5_lower_reference(ctl, k, t_ns, q, dq):
+    """Ch5DigitalRobust.update_lower in its per-vector form (one comprehension per quantity)."""
+    n, lam = ctl.n, ctl._lam
+    qd0, vd0 = ctl._xd(t_ns)
+    t_next = t_ns + ctl.lower_period_ns
+    qd1, vd1 = ctl._xd(t_next)
+    ctl._cache_t_ns, ctl._cache_xd = t_next, (qd1, vd1)
+    if ctl._thM is None:
+        thM, vM = list(qd0), list(vd0)
+    else:
+        thM, vM = ctl._thM, ctl._vM
+        if k > ctl._kM:
+            thM, vM = ctl._catch_up(thM, vM, ctl._kM, k, t_ns)
+    c1, c2 = ctl._c
+    k1, k2 = ctl._k1, ctl._k2
+    uM = ctl._u_M(qd0, vd0, qd1, vd1)
+    e = [x - m for x, m in zip(q, thM, strict=True)]
+    ev = [lam * v - m for v, m in zip(dq, vM, strict=True)]
+    s = [c1 * a + c2 * b for a, b in zip(e, ev, strict=True)]
+    acc = [um + k1 * x + k2 * lam * v for um, x, v in zip(uM, q, dq, strict=True)]
+    norm_e = norm(e + ev)
+    M = ctl.model.mass_matrix(ctl.phi_hat, q)
+    h = ctl.model.bias(ctl.phi_hat, q, dq)
+    u_L = [hr + x for hr, x in zip(h, _matvec(M, acc), strict=True)]
+    z = weight_z(norm_e, ctl._zeta, ctl._kappa)
+    sg = z * ctl._gain
+    ns = norm(s)
+    u_R = [0.0] * n if ns == 0.0 else [(-sg * ctl._inv_alpha / ns) * x for x in _matvec(M, s)]
+    u = [a + b for a, b in zip(u_L, u_R, strict=True)]
+    ctl._thM, ctl._vM = ctl._step_M(thM, vM, uM)
+    ctl._kM = k + 1
+    inv_lam = 1.0 / lam
+    tel = {"e": e, "de": [v * inv_lam for v in ev], "s": s, "switching_gain": sg, "weight": z, "u_linearizing": u_L,
+           "u_robust": u_R, "u": u, "theta_M": list(thM), "dtheta_M": [v * inv_lam for v in vM], "u_M": uM}  # fmt: skip
+    return list(u), tel
+
+
+def _inputs(ctl, ticks, rng, scale):
+    """(k, t_ns, q, dq) near the desired path: noise of `scale`, exact desired values on some ticks (s = 0)
+    and an exact negative-zero velocity error, and a few skipped ticks (k jumps)."""
+    T = ctl.lower_period_ns
+    k = 0
+    out = []
+    for i in range(ticks):
+        t = k * T
+        qd, dqd, _ = ctl.trajectory.eval(t * 1e-9)
+        if i % 7 == 3:
+            q, dq = list(qd), list(dqd)
+        else:
+            q = (np.array(qd) + rng.normal(scale=scale, size=len(qd))).tolist()
+            dq = (np.array(dqd) + rng.normal(scale=10 * scale, size=len(qd))).tolist()
+        out.append((k, t, q, dq))
+        k += 1 + (i % 11 == 5)  # a skipped tick now and then
+    return out
+
+
+@pytest.mark.parametrize("example", ["ch6_case_ii", "ch6_case_iii"])
+@pytest.mark.parametrize("scale", [0.0, 1e-6, 1e-4, 1e-2])
+def test_ch6_lower_loop_equals_its_plain_form(example, scale):
+    from hil import compose, config
+
+    cfg = config.load(example)
+    design = compose.design_of(cfg)
+    fast, plain = compose.firmware_of(cfg, design).controller, compose.firmware_of(cfg, design).controller
+    assert type(fast) is ch6_mod.Ch6Hierarchical
+    R = fast.upper_ratio
+    seen_zero = seen_inner = 0
+    for k, t, q, dq in _inputs(fast, 200, np.random.default_rng(1), scale):
+        for c in (fast, plain):
+            if k % R == 0 or c._t_up_ns is None:
+                c.update_upper(k // R, (k // R) * c.upper_period_ns, q, dq)
+        got = fast.update_lower(k, t, q, dq)
+        want = _ch6_lower_reference(plain, k, t, q, dq)
+        assert _bits(got) == _bits(want)
+        assert _bits(fast.telemetry()) == _bits(plain.telemetry())
+        ns = norm(plain._last[0])
+        seen_zero += ns == 0.0
+        seen_inner += 0.0 < ns <= plain._delta
+    assert seen_inner or scale >= 1e-2  # both branches of W (6.22) and psi(0) (6.25) were taken
+    assert seen_zero or scale > 0.0
+
+
+@pytest.mark.parametrize("example", ["ch5_fig5_4", "ch5_fig5_5"])
+@pytest.mark.parametrize("scale", [0.0, 1e-6, 1e-3])
+def test_ch5_lower_loop_equals_its_plain_form(example, scale):
+    from hil import compose, config
+
+    cfg = config.load(example)
+    design = compose.design_of(cfg)
+    fast, plain = compose.firmware_of(cfg, design).controller, compose.firmware_of(cfg, design).controller
+    assert type(fast) is ch5_mod.Ch5DigitalRobust
+    for k, t, q, dq in _inputs(fast, 200, np.random.default_rng(2), scale):
+        got = fast.update_lower(k, t, q, dq)
+        want, tel = _ch5_lower_reference(plain, k, t, q, dq)
+        assert _bits(got) == _bits(want)
+        assert _bits(fast.telemetry()) == _bits(tel)
+        assert _bits([fast._thM, fast._vM]) == _bits([plain._thM, plain._vM])
+    assert math.isfinite(fast._thM[0])
