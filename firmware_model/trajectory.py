@@ -16,6 +16,11 @@ class Trajectory:
     def eval(self, t: float) -> tuple[list[float], list[float], list[float]]:
         raise NotImplementedError
 
+    def position_velocity(self, t: float) -> tuple[list[float], list[float]]:
+        """(q, dq) of eval(t), the same numbers (a controller's telemetry needs no acceleration)."""
+        q, dq, _ = self.eval(t)
+        return q, dq
+
 
 @dataclass(frozen=True)
 class Cosine(Trajectory):
@@ -52,6 +57,12 @@ class Cosine(Trajectory):
             dq.append(aw * sin(x))
             ddq.append(aww * c)
         return q, dq, ddq
+
+    def position_velocity(self, t: float) -> tuple[list[float], list[float]]:
+        wt = self.omega * t
+        cos, sin = math.cos, math.sin
+        return ([o + a * cos(wt + ph) for o, a, _aw, _aww, ph in self._terms],
+                [aw * sin(wt + ph) for _o, _a, aw, _aww, ph in self._terms])  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -109,7 +109,7 @@ class Ch5DigitalRobust:
     def _xd(self, t_ns: int) -> tuple[list[float], list[float]]:
         if t_ns == self._cache_t_ns:
             return self._cache_xd  # type: ignore[return-value]
-        qd, dqd, _ = self.trajectory.eval(t_ns * 1e-9)
+        qd, dqd = self.trajectory.position_velocity(t_ns * 1e-9)
         lam = self._lam
         return qd, [lam * v for v in dqd]
 

@@ -239,7 +239,7 @@ class Ch6Hierarchical:
             e = de = [0.0] * self.n
         else:
             t_ns, q, dq = meas
-            qd, dqd, _ = self.trajectory.eval(t_ns * 1e-9)
+            qd, dqd = self.trajectory.position_velocity(t_ns * 1e-9)
             e = [a - b for a, b in zip(q, qd)]
             de = [a - b for a, b in zip(dq, dqd)]
         # no copies: s, u_R and u are new lists every lower tick and u_L every upper tick, never changed afterwards

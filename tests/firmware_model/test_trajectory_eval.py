@@ -7,7 +7,7 @@ import math
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_model.trajectory import Cosine
+from firmware_model.trajectory import Cosine, TwoLinkCartesianCosine
 
 _f = st.floats(-10.0, 10.0, allow_nan=False)
 
@@ -31,6 +31,14 @@ def test_cosine_eval_is_bit_identical_to_the_formula(data, n, omega, t, with_pha
     phase = data.draw(vec) if with_phase else ()
     traj = Cosine(data.draw(vec), data.draw(vec), omega, phase)
     assert traj.eval(t) == _reference(traj, t)
+    assert traj.position_velocity(t) == _reference(traj, t)[:2]
+
+
+@settings(max_examples=100, deadline=None)
+@given(t=st.floats(0.0, 100.0))
+def test_position_velocity_of_the_other_trajectories_is_eval(t):
+    traj = TwoLinkCartesianCosine(0.4, 0.4, 0.0, 0.35, 0.35, 0.0, math.pi)
+    assert traj.position_velocity(t) == traj.eval(t)[:2]
 
 
 def test_folded_constants_are_not_part_of_equality():
