@@ -123,7 +123,10 @@ class PlantCore:
         if self.at_next_sync:
             self.held = list(counts)
             return False
-        self._apply(t_ns, counts)
+        plant = self.plant  # _apply written out: the per-tick path
+        plant.advance_to(t_ns)
+        plant.apply_torque_counts(counts)
+        self.applied_t.append(t_ns)
         return True
 
     def set_joint_limits(self, theta_max: Sequence[float] | None) -> None:
@@ -224,8 +227,18 @@ class FirmwareCore:
         ctrl = self.controller
         if k % self.ratio == 0:
             ctrl.update_upper(k // self.ratio, t_ns, q, dq)
-        cmd = self._command(k, t_ns, ctrl.update_lower(k, t_ns, q, dq))
-        self._log(k, t_ns, pos, vel, cmd)
+        u = ctrl.update_lower(k, t_ns, q, dq)
+        # _command and _log written out (hil simulate's per-tick path): the same check, command and records
+        if not all(map(_isfinite, u)):
+            raise FloatingPointError(f"controller produced a non-finite torque {u} at t={t_ns} ns")
+        cmd = self._quantize(u)
+        if self.keep:
+            self.log_k.append(k)
+            self.log_t.append(t_ns)
+            self.log_pos.append(tuple(pos))
+            self.log_vel.append(tuple(vel))
+            self.log_cmd.append(cmd)
+            self.log_telemetry.append(ctrl.telemetry())
         return cmd
 
     def _command(self, k: int, t_ns: int, u: list[float]) -> list[int]:

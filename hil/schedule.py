@@ -115,6 +115,11 @@ class Schedule:
     def is_identity(self) -> bool:
         return self.model is None
 
+    @property
+    def release_delay_ns(self) -> int | None:
+        """release_instant(k, t) - t where it is the same on every tick (the identity model), else None."""
+        return self.computation_delay_ns if self.model is None else None
+
     def overrun(self, k: int, ready_ns: int) -> Overrun:
         """A command ready at ready_ns for tick k: applied, or skipped if it is not ready by tick k + 1."""
         return Overrun.APPLY if ready_ns < self.sample_instant(k + 1) else Overrun.SKIP

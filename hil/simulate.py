@@ -66,12 +66,16 @@ def run_virtual(cfg: RunConfig, design: Design | None = None, progress=None) -> 
     sched = Schedule.of(cfg)
     n_ticks = sched.n_ticks
     if sched.is_identity:
-        ticker = VirtualTicker(sched.period_ns, policy=lambda k, nominal: sched.sample_instant(k))
+        # the identity schedule: sample_instant(k) is the ticker's own nominal deadline k * period (no policy
+        # to map it) and release_instant(k, t) is t + a constant delay; the per-tick calls are bound once
+        ticker = VirtualTicker(sched.period_ns)
+        delay = sched.release_delay_ns
+        next_tick, on_sync, compute, on_command = ticker.next, plant.on_sync, fw.compute, plant.on_command
         for i in range(n_ticks):
-            k, t, _woke = ticker.next()
-            pos, vel = plant.on_sync(t)
-            cmd = fw.compute(k, t, pos, vel)  # fw.step without the clock reads (virtual time)
-            plant.on_command(sched.release_instant(k, t), cmd)
+            k, t, _woke = next_tick()
+            pos, vel = on_sync(t)
+            cmd = compute(k, t, pos, vel)  # fw.step without the clock reads (virtual time)
+            on_command(t + delay, cmd)
             if progress is not None:
                 progress(i + 1, n_ticks, t, cfg.duration_ns)
     else:

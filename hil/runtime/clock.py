@@ -442,6 +442,20 @@ class VirtualTicker(PeriodicTicker):
     ) -> None:
         super().__init__(clock if clock is not None else VirtualClock(start_ns), period_ns, start_ns, policy)
 
+    def next(self) -> tuple[int, int, int]:
+        """wait(k + 1), with its common case written out (`hil simulate` takes one tick per lower-loop period):
+        no policy and the deadline not passed; anything else takes the general path."""
+        k = self.k + 1
+        d = self.start_ns + k * self.period_ns
+        clock = self.clock
+        if self.policy is not None or clock._now > d:
+            return self.wait(k)
+        self._last_deadline = d
+        self.k = k
+        self.last_skipped = 0
+        clock._now = d
+        return k, d, d
+
 
 # --- statistics ------------------------------------------------------------------------------------
 

@@ -80,6 +80,21 @@ def test_virtual_ticker_deadlines_are_absolute_integers():
     assert tk.deadline(10**9) == start + 10**9 * period
 
 
+@settings(max_examples=200, deadline=None)
+@given(start=st.integers(0, 10**6), period=st.integers(1, 10**6),
+       stalls=st.lists(st.integers(0, 5 * 10**6), min_size=1, max_size=40), policy=st.booleans())  # fmt: skip
+def test_virtual_ticker_next_is_the_general_wait(start, period, stalls, policy):
+    """VirtualTicker.next's written-out common case returns, counts and leaves what PeriodicTicker.wait does."""
+    pol = (lambda k, t: 2 * t + 1) if policy else None  # a strictly increasing policy: the general path
+    fast, plain = VirtualTicker(period, start, policy=pol), PeriodicTicker(VirtualClock(start), period, start, pol)
+    for stall in stalls:
+        assert fast.next() == PeriodicTicker.wait(plain, plain.k + 1)
+        assert (fast.k, fast.last_skipped, fast.overruns, fast._last_deadline) == (
+            plain.k, plain.last_skipped, plain.overruns, plain._last_deadline)  # fmt: skip
+        for tk in (fast, plain):
+            tk.clock.advance_to(tk.clock.now_ns() + stall)
+
+
 def test_period_and_times_must_be_integers():
     with pytest.raises(TypeError):
         VirtualTicker(0.5e6)

@@ -203,3 +203,25 @@ def test_empirical_file_is_relative_to_the_config(tmp_path):
     assert cfg.timing.sync_jitter.samples_ns == (0, 10_000, -10_000, 5_000)
     again = cfg.with_overrides({"timing.seed": 4})  # overrides keep resolving relative to the file
     assert again.timing.seed == 4 and again.timing.sync_jitter.samples_ns == cfg.timing.sync_jitter.samples_ns
+
+
+@pytest.mark.parametrize("actuation", ["on_receipt", "next_sync"])
+def test_hil_simulate_identity_loop_is_the_plain_tick(base, actuation):
+    """run_virtual's identity loop (ticker without a policy, release at t + release_delay_ns) makes the
+    calls of the plain tick: sample_instant(k) = k T, release_instant(k, t) = t + the delay."""
+    from hil.simulate import run_virtual
+
+    cfg = base.with_overrides({"bus.actuation": actuation})
+    sched = Schedule.of(cfg)
+    assert sched.is_identity and sched.release_delay_ns == cfg.computation_delay_ns > 0
+    for k in range(0, cfg.ticks, 7):
+        t = sched.sample_instant(k)
+        assert t == k * sched.period_ns and sched.release_instant(k, t) == t + sched.release_delay_ns
+    jitter = {"timing": {"seed": 5, "sync_jitter": {"kind": "uniform", "low_s": -1e-4, "high_s": 1e-4}}}
+    assert Schedule.of(cfg.with_overrides(jitter)).release_delay_ns is None
+    legacy, digest = _legacy_calls(cfg)
+    plant, fw, _ = run_virtual(cfg)
+    assert torque_digest(fw.log_cmd) == digest and fw.log_t == [t for kind, _k, t in legacy if kind == "sample"]
+    want_applied = [t for kind, _k, t in legacy if kind == "command"]
+    if actuation == "on_receipt":
+        assert plant.applied_t == want_applied
