@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from math import hypot as _hypot
 from typing import Any
 
 from firmware_model.trajectory import Trajectory
@@ -213,12 +214,14 @@ class Ch6Hierarchical:
         # dtheta~_d = dqd0 + ddq_ frac (6.11)-(6.12), then s~ (6.21), the same operations in the same order
         frac = (t_ns - t_up) / self.upper_period_ns
         (qd0, dqd0), (dq_, ddq_) = self._xd0, self._dxd  # type: ignore[misc]
+        u_L, M, g = self._active  # type: ignore[misc]
+        delta = self._delta
+        if self.n == 3:
+            return self._lower3(t_ns, q, dq, lam, frac, qd0, dqd0, dq_, ddq_, u_L, M, g, delta)
         s = [(v - (b + db * frac)) + lam * (x - (a + da * frac))
              for x, v, a, da, b, db in zip(q, dq, qd0, dq_, dqd0, ddq_)]  # fmt: skip
-        u_L, M, g = self._active  # type: ignore[misc]
         ns = norm(s)
-        # weight_W (6.22) and _robust (6.23) inlined: the same operations (tests/firmware_model/test_controllers)
-        delta = self._delta
+        # weight_W (6.22) and _robust (6.23) inlined: the same operations (tests/firmware_model/test_hot_paths)
         W = 1.0 if ns > delta else (ns / delta) ** self._p
         W_gain = W * (g + self._k) * self._inv_alpha
         if ns == 0.0:  # psi(0) = 0 (6.25)
@@ -231,6 +234,36 @@ class Ch6Hierarchical:
         self._last = (s, W_gain, W, u_L, u_R, u)
         return list(u)
 
+    def _lower3(self, t_ns, q, dq, lam, frac, qd0, dqd0, dq_, ddq_, u_L, M, g, delta) -> list[float]:
+        """update_lower's vector part written out for 3 joints (the 3-DOF arm of sec. 6.6): the zip
+        comprehensions took half of the lower loop. Expression for expression the general form above
+        (tests/firmware_model/test_hot_paths checks both against the plain law bit for bit)."""
+        x0, x1, x2 = q
+        v0, v1, v2 = dq
+        a0, a1, a2 = qd0
+        da0, da1, da2 = dq_
+        b0, b1, b2 = dqd0
+        db0, db1, db2 = ddq_
+        s0 = (v0 - (b0 + db0 * frac)) + lam * (x0 - (a0 + da0 * frac))
+        s1 = (v1 - (b1 + db1 * frac)) + lam * (x1 - (a1 + da1 * frac))
+        s2 = (v2 - (b2 + db2 * frac)) + lam * (x2 - (a2 + da2 * frac))
+        ns = _hypot(s0, s1, s2)
+        W = 1.0 if ns > delta else (ns / delta) ** self._p
+        W_gain = W * (g + self._k) * self._inv_alpha
+        l0, l1, l2 = u_L
+        if ns == 0.0:  # psi(0) = 0 (6.25)
+            u_R = [0.0, 0.0, 0.0]
+        else:
+            f = -W_gain / ns
+            (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = M
+            u_R = [f * (0.0 + m00 * s0 + m01 * s1 + m02 * s2), f * (0.0 + m10 * s0 + m11 * s1 + m12 * s2),
+                   f * (0.0 + m20 * s0 + m21 * s1 + m22 * s2)]  # fmt: skip
+        r0, r1, r2 = u_R
+        u = [l0 + r0, l1 + r1, l2 + r2]  # (6.13)
+        self._last_meas = (t_ns, [x0, x1, x2], [v0, v1, v2])
+        self._last = ([s0, s1, s2], W_gain, W, u_L, u_R, u)
+        return [l0 + r0, l1 + r1, l2 + r2]
+
     def telemetry(self) -> dict[str, Any]:
         """e, de against the true theta_d(t) (not the interpolation), evaluated here and not in the
         lower loop, which the interpolation exists to keep cheap."""
@@ -240,8 +273,12 @@ class Ch6Hierarchical:
         else:
             t_ns, q, dq = meas
             qd, dqd = self.trajectory.position_velocity(t_ns * 1e-9)
-            e = [a - b for a, b in zip(q, qd)]
-            de = [a - b for a, b in zip(dq, dqd)]
+            if self.n == 3:  # written out as in _lower3 (the comprehensions' overhead was most of the cost)
+                (x0, x1, x2), (v0, v1, v2), (a0, a1, a2), (b0, b1, b2) = q, dq, qd, dqd
+                e, de = [x0 - a0, x1 - a1, x2 - a2], [v0 - b0, v1 - b1, v2 - b2]
+            else:
+                e = [a - b for a, b in zip(q, qd)]
+                de = [a - b for a, b in zip(dq, dqd)]
         # no copies: s, u_R and u are new lists every lower tick and u_L every upper tick, never changed afterwards
         s, W_gain, W, u_L, u_R, u = self._last
         return {"e": e, "de": de, "s": s, "switching_gain": W_gain, "weight": W, "u_linearizing": u_L, "u_robust": u_R, "u": u}

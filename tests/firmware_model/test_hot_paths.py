@@ -45,6 +45,15 @@ def _ch6_lower_reference(ctl, k, t_ns, q, dq):
     return list(u)
 
 
+def _ch6_telemetry_reference(ctl):
+    """Ch6Hierarchical.telemetry: e, de against the full trajectory evaluation at the last lower tick."""
+    t_ns, q, dq = ctl._last_meas
+    qd, dqd, _ = ctl.trajectory.eval(t_ns * 1e-9)
+    s, W_gain, W, u_L, u_R, u = ctl._last
+    return {"e": [a - b for a, b in zip(q, qd, strict=True)], "de": [a - b for a, b in zip(dq, dqd, strict=True)],
+            "s": s, "switching_gain": W_gain, "weight": W, "u_linearizing": u_L, "u_robust": u_R, "u": u}  # fmt: skip
+
+
 def _ch5_lower_reference(ctl, k, t_ns, q, dq):
     """Ch5DigitalRobust.update_lower in its per-vector form (one comprehension per quantity)."""
     n, lam = ctl.n, ctl._lam
@@ -101,30 +110,49 @@ def _inputs(ctl, ticks, rng, scale):
     return out
 
 
-@pytest.mark.parametrize("example", ["ch6_case_ii", "ch6_case_iii"])
-@pytest.mark.parametrize("scale", [0.0, 1e-6, 1e-4, 1e-2])
-def test_ch6_lower_loop_equals_its_plain_form(example, scale):
-    from hil import compose, config
-
-    cfg = config.load(example)
-    design = compose.design_of(cfg)
-    fast, plain = compose.firmware_of(cfg, design).controller, compose.firmware_of(cfg, design).controller
+def _check_ch6(fast, plain, scale):
     assert type(fast) is ch6_mod.Ch6Hierarchical
     R = fast.upper_ratio
     seen_zero = seen_inner = 0
     for k, t, q, dq in _inputs(fast, 200, np.random.default_rng(1), scale):
         for c in (fast, plain):
-            if k % R == 0 or c._t_up_ns is None:
-                c.update_upper(k // R, (k // R) * c.upper_period_ns, q, dq)
+            if k % R == 0:
+                c.update_upper(k // R, t, q, dq)
         got = fast.update_lower(k, t, q, dq)
         want = _ch6_lower_reference(plain, k, t, q, dq)
         assert _bits(got) == _bits(want)
-        assert _bits(fast.telemetry()) == _bits(plain.telemetry())
+        assert _bits(fast.telemetry()) == _bits(_ch6_telemetry_reference(plain))
         ns = norm(plain._last[0])
         seen_zero += ns == 0.0
         seen_inner += 0.0 < ns <= plain._delta
     assert seen_inner or scale >= 1e-2  # both branches of W (6.22) and psi(0) (6.25) were taken
     assert seen_zero or scale > 0.0
+
+
+@pytest.mark.parametrize("example", ["ch6_case_ii", "ch6_case_iii"])
+@pytest.mark.parametrize("scale", [0.0, 1e-6, 1e-4, 1e-2])
+def test_ch6_lower_loop_equals_its_plain_form(example, scale):
+    """The 3-DOF examples: the written-out 3-joint path (Ch6Hierarchical._lower3)."""
+    from hil import compose, config
+
+    cfg = config.load(example)
+    design = compose.design_of(cfg)
+    _check_ch6(compose.firmware_of(cfg, design).controller, compose.firmware_of(cfg, design).controller, scale)
+
+
+@pytest.mark.parametrize("scale", [0.0, 1e-6, 1e-4, 1e-2])
+def test_ch6_lower_loop_of_other_joint_counts_equals_its_plain_form(scale):
+    """A 2-joint arm: the general path of Ch6Hierarchical.update_lower."""
+    from firmware_model.trajectory import Cosine
+    from plant_sim.models import TwoLinkPlanar
+
+    two = TwoLinkPlanar()
+    phi = two.phi_from_physical(dict(m1=5.0, I1=0.104, l1=0.5, lg1=0.25, l2=0.5, lg2=0.25, m2=6.0, I2=0.125))
+    traj = Cosine((0.0, -1.0), (-0.5, -0.5), math.pi / 3.0)
+    params = ch6_mod.Ch6Params(500_000, 16, 1.0, 0.58, (1.0, 0.5, 0.7, 0.2), 0.3, 0.0045, 8e-6, 1.0)
+    fast, plain = (ch6_mod.Ch6Hierarchical(two, phi, traj, params) for _ in range(2))
+    assert fast.n == 2
+    _check_ch6(fast, plain, scale)
 
 
 @pytest.mark.parametrize("example", ["ch5_fig5_4", "ch5_fig5_5"])
