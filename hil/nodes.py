@@ -63,9 +63,10 @@ class GroundTruth:
         if d == 1:
             self.n = len(u)
             self.t_ns.extend(range(t0_ns + sub_ns, t0_ns + m * sub_ns + 1, sub_ns))
-            self.q.extend(_chain(qs))
-            self.dq.extend(_chain(dqs))
-            self.u.extend(list(u) * m)
+            # array.fromlist copies a list in one loop; extend iterates its argument generically (twice the time)
+            self.q.fromlist([*_chain(qs)])
+            self.dq.fromlist([*_chain(dqs)])
+            self.u.fromlist(list(u) * m)
             return
         for j in range(m):
             c = c0 + 1 + j
