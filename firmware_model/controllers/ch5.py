@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from math import hypot as _hypot
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -130,6 +131,8 @@ class Ch5DigitalRobust:
                 # ticks were skipped (real-time overruns): the reference model (5.32) runs on the
                 # sample grid, not per executed update, so step it through the missed samples
                 thM, vM = self._catch_up(thM, vM, self._kM, k, t_ns)
+        if n == 2:
+            return self._lower2(k, q, dq, qd0, vd0, qd1, vd1, thM, vM)
 
         c1, c2 = self._c
         k1, k2 = self._k1, self._k2
@@ -179,6 +182,45 @@ class Ch5DigitalRobust:
         self._kM = k + 1
         # the telemetry's dict is built by telemetry(), where it is asked for (thM: x_M,i, no longer the state)
         self._tel = (e, de, s, switching_gain, z, u_L, u_R, u, thM, dthM, uM)
+        return list(u)
+
+    def _lower2(self, k, q, dq, qd0, vd0, qd1, vd1, thM, vM) -> list[float]:
+        """update_lower's vector part written out for 2 joints (the 2-link arm of sec. 5.5): the per-joint
+        loop and the comprehensions took half of the update. Expression for expression the general form
+        (tests/firmware_model/test_hot_paths checks both against the per-vector law bit for bit)."""
+        lam = self._lam
+        c1, c2 = self._c
+        k1, k2 = self._k1, self._k2
+        a11, a12, a21, a22 = self._A_M
+        b1, b2 = self._b1, self._b2
+        inv_den = 1.0 / (b1 * b1 + b2 * b2)
+        inv_lam = 1.0 / lam
+        (x0, x1), (v0, v1), (t0, t1), (w0, w1) = q, dq, thM, vM
+        (p0, p1), (r0, r1), (P0, P1), (R0, R1) = qd0, vd0, qd1, vd1  # x_d,i and x_d,i+1 per joint
+        um0 = (b1 * (P0 - (a11 * p0 + a12 * r0)) + b2 * (R0 - (a21 * p0 + a22 * r0))) * inv_den  # _u_M
+        um1 = (b1 * (P1 - (a11 * p1 + a12 * r1)) + b2 * (R1 - (a21 * p1 + a22 * r1))) * inv_den
+        e0, e1 = x0 - t0, x1 - t1
+        ev0, ev1 = lam * v0 - w0, lam * v1 - w1  # lambda (dtheta - dtheta_M)
+        s0, s1 = c1 * e0 + c2 * ev0, c1 * e1 + c2 * ev1  # (5.39)
+        acc0, acc1 = um0 + k1 * x0 + k2 * lam * v0, um1 + k1 * x1 + k2 * lam * v1
+        norm_e = _hypot(e0, e1, ev0, ev1)
+        (m00, m01), (m10, m11) = self.model.mass_matrix(self.phi_hat, q)
+        h0, h1 = self.model.bias(self.phi_hat, q, dq)
+        u_L = [h0 + (0.0 + m00 * acc0 + m01 * acc1), h1 + (0.0 + m10 * acc0 + m11 * acc1)]  # (5.38)
+        z = weight_z(norm_e, self._zeta, self._kappa)  # (5.107)
+        switching_gain = z * self._gain  # z w g (5.106)
+        ns = _hypot(s0, s1)
+        if ns == 0.0:  # psi(0) = 0 (5.43)
+            u_R = [0.0, 0.0]
+        else:
+            f = -switching_gain * self._inv_alpha / ns
+            u_R = [f * (0.0 + m00 * s0 + m01 * s1), f * (0.0 + m10 * s0 + m11 * s1)]  # (5.106)
+        u = [u_L[0] + u_R[0], u_L[1] + u_R[1]]  # (5.37)
+        self._thM = [a11 * t0 + a12 * w0 + b1 * um0, a11 * t1 + a12 * w1 + b1 * um1]  # (5.32), _step_M
+        self._vM = [a21 * t0 + a22 * w0 + b2 * um0, a21 * t1 + a22 * w1 + b2 * um1]
+        self._kM = k + 1
+        self._tel = ([e0, e1], [ev0 * inv_lam, ev1 * inv_lam], [s0, s1], switching_gain, z, u_L, u_R, u, thM,
+                     [w0 * inv_lam, w1 * inv_lam], [um0, um1])  # fmt: skip
         return list(u)
 
     def _u_M(self, qd0, vd0, qd1, vd1) -> list[float]:

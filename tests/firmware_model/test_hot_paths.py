@@ -155,14 +155,7 @@ def test_ch6_lower_loop_of_other_joint_counts_equals_its_plain_form(scale):
     _check_ch6(fast, plain, scale)
 
 
-@pytest.mark.parametrize("example", ["ch5_fig5_4", "ch5_fig5_5"])
-@pytest.mark.parametrize("scale", [0.0, 1e-6, 1e-3])
-def test_ch5_lower_loop_equals_its_plain_form(example, scale):
-    from hil import compose, config
-
-    cfg = config.load(example)
-    design = compose.design_of(cfg)
-    fast, plain = compose.firmware_of(cfg, design).controller, compose.firmware_of(cfg, design).controller
+def _check_ch5(fast, plain, scale):
     assert type(fast) is ch5_mod.Ch5DigitalRobust
     for k, t, q, dq in _inputs(fast, 200, np.random.default_rng(2), scale):
         got = fast.update_lower(k, t, q, dq)
@@ -171,3 +164,32 @@ def test_ch5_lower_loop_equals_its_plain_form(example, scale):
         assert _bits(fast.telemetry()) == _bits(tel)
         assert _bits([fast._thM, fast._vM]) == _bits([plain._thM, plain._vM])
     assert math.isfinite(fast._thM[0])
+
+
+@pytest.mark.parametrize("example", ["ch5_fig5_4", "ch5_fig5_5"])
+@pytest.mark.parametrize("scale", [0.0, 1e-6, 1e-3])
+def test_ch5_lower_loop_equals_its_plain_form(example, scale):
+    """The 2-link examples: the written-out 2-joint path (Ch5DigitalRobust._lower2)."""
+    from hil import compose, config
+
+    cfg = config.load(example)
+    design = compose.design_of(cfg)
+    fast, plain = compose.firmware_of(cfg, design).controller, compose.firmware_of(cfg, design).controller
+    assert fast.n == 2
+    _check_ch5(fast, plain, scale)
+
+
+@pytest.mark.parametrize("scale", [0.0, 1e-6, 1e-3])
+def test_ch5_lower_loop_of_other_joint_counts_equals_its_plain_form(scale):
+    """A 3-DOF arm: the general path of Ch5DigitalRobust.update_lower."""
+    from firmware_model.trajectory import Cosine
+    from plant_sim.models import ThreeDof
+
+    three = ThreeDof()
+    known = dict(I1z=0.4, m2=8.0, I2x=0.4, I2y=0.4, I2z=0.4, lg2=0.25, la=0.5, lg3=0.25)
+    phi = three.phi_from_physical({**known, "m3": 9.0, "I3x": 0.6, "I3y": 0.6, "I3z": 0.6})
+    traj = Cosine((-1.0, 0.0, -1.0), (0.5, -0.5, -0.5), math.pi / 3.0)
+    params = ch5_mod.Ch5Params(1_000_000, 1.0, -1.0, -1.0, 0.01, 0.0, 0.01, 1.032, 0.47, 0.992, 0.01, 1.0)
+    fast, plain = (ch5_mod.Ch5DigitalRobust(three, phi, traj, params) for _ in range(2))
+    assert fast.n == 3
+    _check_ch5(fast, plain, scale)
