@@ -61,8 +61,13 @@ class Cosine(Trajectory):
     def position_velocity(self, t: float) -> tuple[list[float], list[float]]:
         wt = self.omega * t
         cos, sin = math.cos, math.sin
-        return ([o + a * cos(wt + ph) for o, a, _aw, _aww, ph in self._terms],
-                [aw * sin(wt + ph) for _o, _a, aw, _aww, ph in self._terms])  # fmt: skip
+        terms = self._terms
+        if len(terms) == 3:  # the 3-DOF arm written out (a controller's telemetry takes one per tick)
+            (o0, a0, w0, _, p0), (o1, a1, w1, _, p1), (o2, a2, w2, _, p2) = terms
+            x0, x1, x2 = wt + p0, wt + p1, wt + p2
+            return [o0 + a0 * cos(x0), o1 + a1 * cos(x1), o2 + a2 * cos(x2)], [w0 * sin(x0), w1 * sin(x1), w2 * sin(x2)]
+        return ([o + a * cos(wt + ph) for o, a, _aw, _aww, ph in terms],
+                [aw * sin(wt + ph) for _o, _a, aw, _aww, ph in terms])  # fmt: skip
 
 
 @dataclass(frozen=True)
