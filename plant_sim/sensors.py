@@ -184,11 +184,11 @@ def sampler(encoders: Sequence[Encoder]):
     """`sample(q, dq) -> (position counts, velocity counts/s)`: rad_to_counts / rad_s_to_counts_s per joint."""
     consts = {f"c{j}": e._counts_per_rad for j, e in enumerate(encoders)}
     # round_half_away inlined for the velocity
-    return _unrolled("sample", "q, dq", len(encoders), "{J(q{j})} = q\n{J(v{j})} = dq",
+    # the positions first, then the velocities, as the per-joint form (so a bad state raises the same error)
+    return _unrolled("sample", "q, dq", len(encoders), "{J(q{j})} = q\n{J(v{j})} = dq\npos = [{J(floor(q{j} * c{j}))}]",
                      ["x{j} = v{j} * c{j}", "a{j} = abs(x{j})", "f{j} = floor(a{j})",
                       "r{j} = f{j} + 1 if a{j} - f{j} >= 0.5 else f{j}"],
-                     "return [{J(floor(q{j} * c{j}))}], [{J(r{j} if x{j} >= 0.0 else -r{j})}]",
-                     consts, {"floor": math.floor})  # fmt: skip
+                     "return pos, [{J(r{j} if x{j} >= 0.0 else -r{j})}]", consts, {"floor": math.floor})  # fmt: skip
 
 
 def decoder(encoders: Sequence[Encoder]):
