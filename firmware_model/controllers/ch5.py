@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from math import hypot as _hypot
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -103,15 +104,13 @@ class Ch5DigitalRobust:
         self._cache_t_ns: int | None = None  # x_d at the next sample, evaluated last tick
         self._cache_xd: tuple[list[float], list[float]] | None = None
         z = [0.0] * self.n
-        self._tel: dict[str, Any] = {
-            "e": z, "de": z, "s": z, "switching_gain": 0.0, "weight": 0.0,
-            "u_linearizing": z, "u_robust": z, "u": z, "theta_M": z, "dtheta_M": z, "u_M": z,
-        }  # fmt: skip
+        # (e, de, s, switching_gain, weight, u_linearizing, u_robust, u, theta_M, dtheta_M, u_M): telemetry()
+        self._tel: tuple = (z, z, z, 0.0, 0.0, z, z, z, z, z, z)
 
     def _xd(self, t_ns: int) -> tuple[list[float], list[float]]:
         if t_ns == self._cache_t_ns:
             return self._cache_xd  # type: ignore[return-value]
-        qd, dqd, _ = self.trajectory.eval(t_ns * 1e-9)
+        qd, dqd = self.trajectory.position_velocity(t_ns * 1e-9)
         lam = self._lam
         return qd, [lam * v for v in dqd]
 
@@ -132,15 +131,36 @@ class Ch5DigitalRobust:
                 # ticks were skipped (real-time overruns): the reference model (5.32) runs on the
                 # sample grid, not per executed update, so step it through the missed samples
                 thM, vM = self._catch_up(thM, vM, self._kM, k, t_ns)
+        if n == 2:
+            return self._lower2(k, q, dq, qd0, vd0, qd1, vd1, thM, vM)
 
         c1, c2 = self._c
         k1, k2 = self._k1, self._k2
-        uM = self._u_M(qd0, vd0, qd1, vd1)
-        e = [x - m for x, m in zip(q, thM)]
-        ev = [lam * v - m for v, m in zip(dq, vM)]  # lambda (dtheta - dtheta_M)
-        s = [c1 * a + c2 * b for a, b in zip(e, ev)]  # (5.39)
-        # u_M,i + K x_i: the acceleration the reference model asks for
-        acc = [um + k1 * x + k2 * lam * v for um, x, v in zip(uM, q, dq)]
+        a11, a12, a21, a22 = self._A_M
+        b1, b2 = self._b1, self._b2
+        inv_den = 1.0 / (b1 * b1 + b2 * b2)
+        inv_lam = 1.0 / lam
+        # one pass over the joints for everything joint by joint (the Kronecker structure): u_M (_u_M), e, the
+        # scaled velocity error, s, the reference model's acceleration, x_M,i+1 (_step_M) and the telemetry's
+        # scaled-back velocities, each the same expression as the per-vector forms (tests/firmware_model/
+        # test_hot_paths checks it bit for bit): a tick of a 2-joint arm spent half its time on the
+        # comprehensions' own overhead
+        uM, e, ev, s, acc, thM1, vM1, de, dthM = [], [], [], [], [], [], [], [], []
+        for j in range(n):
+            q0, v0, q1, v1 = qd0[j], vd0[j], qd1[j], vd1[j]
+            um = (b1 * (q1 - (a11 * q0 + a12 * v0)) + b2 * (v1 - (a21 * q0 + a22 * v0))) * inv_den
+            x, v, t, w = q[j], dq[j], thM[j], vM[j]
+            ej = x - t
+            evj = lam * v - w  # lambda (dtheta - dtheta_M)
+            uM.append(um)
+            e.append(ej)
+            ev.append(evj)
+            s.append(c1 * ej + c2 * evj)  # (5.39)
+            acc.append(um + k1 * x + k2 * lam * v)  # u_M,i + K x_i: the acceleration the reference model asks for
+            thM1.append(a11 * t + a12 * w + b1 * um)  # (5.32): x_M,i+1 = A_M x_M,i + B u_M,i
+            vM1.append(a21 * t + a22 * w + b2 * um)
+            de.append(evj * inv_lam)
+            dthM.append(w * inv_lam)
         norm_e = norm(e + ev)
 
         M = self.model.mass_matrix(self.phi_hat, q)
@@ -158,23 +178,49 @@ class Ch5DigitalRobust:
             u_R = [f * x for x in matvec_sum(M, s)]  # (5.106)
         u = [a + b for a, b in zip(u_L, u_R)]  # (5.37)
 
-        self._thM, self._vM = self._step_M(thM, vM, uM)
+        self._thM, self._vM = thM1, vM1
         self._kM = k + 1
+        # the telemetry's dict is built by telemetry(), where it is asked for (thM: x_M,i, no longer the state)
+        self._tel = (e, de, s, switching_gain, z, u_L, u_R, u, thM, dthM, uM)
+        return list(u)
 
+    def _lower2(self, k, q, dq, qd0, vd0, qd1, vd1, thM, vM) -> list[float]:
+        """update_lower's vector part written out for 2 joints (the 2-link arm of sec. 5.5): the per-joint
+        loop and the comprehensions took half of the update. Expression for expression the general form
+        (tests/firmware_model/test_hot_paths checks both against the per-vector law bit for bit)."""
+        lam = self._lam
+        c1, c2 = self._c
+        k1, k2 = self._k1, self._k2
+        a11, a12, a21, a22 = self._A_M
+        b1, b2 = self._b1, self._b2
+        inv_den = 1.0 / (b1 * b1 + b2 * b2)
         inv_lam = 1.0 / lam
-        self._tel = {
-            "e": e,
-            "de": [v * inv_lam for v in ev],
-            "s": s,
-            "switching_gain": switching_gain,
-            "weight": z,
-            "u_linearizing": u_L,
-            "u_robust": u_R,
-            "u": u,
-            "theta_M": list(thM),
-            "dtheta_M": [v * inv_lam for v in vM],
-            "u_M": uM,
-        }
+        (x0, x1), (v0, v1), (t0, t1), (w0, w1) = q, dq, thM, vM
+        (p0, p1), (r0, r1), (P0, P1), (R0, R1) = qd0, vd0, qd1, vd1  # x_d,i and x_d,i+1 per joint
+        um0 = (b1 * (P0 - (a11 * p0 + a12 * r0)) + b2 * (R0 - (a21 * p0 + a22 * r0))) * inv_den  # _u_M
+        um1 = (b1 * (P1 - (a11 * p1 + a12 * r1)) + b2 * (R1 - (a21 * p1 + a22 * r1))) * inv_den
+        e0, e1 = x0 - t0, x1 - t1
+        ev0, ev1 = lam * v0 - w0, lam * v1 - w1  # lambda (dtheta - dtheta_M)
+        s0, s1 = c1 * e0 + c2 * ev0, c1 * e1 + c2 * ev1  # (5.39)
+        acc0, acc1 = um0 + k1 * x0 + k2 * lam * v0, um1 + k1 * x1 + k2 * lam * v1
+        norm_e = _hypot(e0, e1, ev0, ev1)
+        (m00, m01), (m10, m11) = self.model.mass_matrix(self.phi_hat, q)
+        h0, h1 = self.model.bias(self.phi_hat, q, dq)
+        u_L = [h0 + (0.0 + m00 * acc0 + m01 * acc1), h1 + (0.0 + m10 * acc0 + m11 * acc1)]  # (5.38)
+        z = weight_z(norm_e, self._zeta, self._kappa)  # (5.107)
+        switching_gain = z * self._gain  # z w g (5.106)
+        ns = _hypot(s0, s1)
+        if ns == 0.0:  # psi(0) = 0 (5.43)
+            u_R = [0.0, 0.0]
+        else:
+            f = -switching_gain * self._inv_alpha / ns
+            u_R = [f * (0.0 + m00 * s0 + m01 * s1), f * (0.0 + m10 * s0 + m11 * s1)]  # (5.106)
+        u = [u_L[0] + u_R[0], u_L[1] + u_R[1]]  # (5.37)
+        self._thM = [a11 * t0 + a12 * w0 + b1 * um0, a11 * t1 + a12 * w1 + b1 * um1]  # (5.32), _step_M
+        self._vM = [a21 * t0 + a22 * w0 + b2 * um0, a21 * t1 + a22 * w1 + b2 * um1]
+        self._kM = k + 1
+        self._tel = ([e0, e1], [ev0 * inv_lam, ev1 * inv_lam], [s0, s1], switching_gain, z, u_L, u_R, u, thM,
+                     [w0 * inv_lam, w1 * inv_lam], [um0, um1])  # fmt: skip
         return list(u)
 
     def _u_M(self, qd0, vd0, qd1, vd1) -> list[float]:
@@ -204,4 +250,6 @@ class Ch5DigitalRobust:
 
     def telemetry(self) -> dict[str, Any]:
         """Values of the last sample i; theta_M, dtheta_M are x_M,i (the model state e_i refers to)."""
-        return dict(self._tel)
+        e, de, s, switching_gain, z, u_L, u_R, u, thM, dthM, uM = self._tel
+        return {"e": e, "de": de, "s": s, "switching_gain": switching_gain, "weight": z, "u_linearizing": u_L,
+                "u_robust": u_R, "u": u, "theta_M": thM, "dtheta_M": dthM, "u_M": uM}  # fmt: skip
