@@ -201,6 +201,13 @@ def channel_nodes(channel: str, timeout: float = _QUERY_TIMEOUT_S) -> list[NodeI
         sock.close()
 
 
+def _flags_of(msg: can.Message) -> int:
+    """The wire flags of a received message (`LocalBus.recv_raw`'s form of it)."""
+    return ((F_EXT if msg.is_extended_id else 0) | (F_FD if msg.is_fd else 0) | (F_BRS if msg.bitrate_switch else 0)
+            | (F_ESI if msg.error_state_indicator else 0) | (F_ERR if msg.is_error_frame else 0)
+            | (F_RTR if msg.is_remote_frame else 0) | (0 if msg.is_rx else F_ECHO))  # fmt: skip
+
+
 class LocalMessage(can.Message):
     """A received local-bus frame: can.Message plus the raw kernel stamp and the hub's sequence number."""
 
@@ -300,9 +307,9 @@ class LocalBus(can.BusABC):
 
     # --- receiving ------------------------------------------------------------------------------------
 
-    def _read_packet(self) -> list[LocalMessage]:
-        """The frames of one packet from the socket (one, or a burst's; none for a LINK); raises
-        BlockingIOError if none waits. Call with self._rlock held."""
+    def _recv_packet(self) -> tuple[bytes, list]:
+        """One packet from the hub's socket and its ancillary data; raises BlockingIOError if none waits,
+        CanOperationError if the hub is gone. Call with self._rlock held."""
         try:
             pkt, anc, _flags, _addr = self._sock.recvmsg(wire.MAX_BURST_PACKET, _ANC_SIZE)
         except (ConnectionResetError, BrokenPipeError):
@@ -313,6 +320,20 @@ class LocalBus(can.BusABC):
             raise can.CanOperationError(f"{self.channel_info}: receive failed: {e.strerror}", e.errno) from None
         if not pkt:
             raise can.CanOperationError(f"{self.channel_info}: the hub closed the connection (hub stopped)")
+        return pkt, anc
+
+    def _account(self, n: int, dropped: int) -> None:
+        """n frames read from the hub, the last with the hub's drop count `dropped`: counts and credit."""
+        self._read += n
+        self._hub_dropped = dropped
+        self.rx_dropped = dropped + self._peer_drops
+        if self._read - self._credited >= self._credit_step:
+            self._credit()
+
+    def _read_packet(self) -> list[LocalMessage]:
+        """The frames of one packet from the socket (one, or a burst's; none for a LINK); raises
+        BlockingIOError if none waits. Call with self._rlock held."""
+        pkt, anc = self._recv_packet()
         try:
             parts = wire.split_burst(pkt)
             out = []
@@ -326,11 +347,60 @@ class LocalBus(can.BusABC):
                 out.append(self._message(arb, fl, dlc, data, seq, anc))
         except wire.WireError as e:
             raise can.CanOperationError(f"{self.channel_info}: {e} from the hub") from None
-        self._read += len(out)
-        self._hub_dropped = dropped
-        self.rx_dropped = dropped + self._peer_drops
-        if self._read - self._credited >= self._credit_step:
-            self._credit()
+        self._account(len(out), dropped)
+        return out
+
+    @property
+    def raw_receive(self) -> bool:
+        """Whether `recv_raw` may be used: a hub node (not direct) with no software filters."""
+        return not self.direct and not self._filters
+
+    def recv_raw(self, timeout: float | None, max_frames: int = wire.MAX_BURST) -> list[tuple[int, int, bytes, int]]:
+        """A recorder's bulk receive (a local-bus extension; only where `raw_receive`): the frames waiting
+        (at least one packet's, waiting up to `timeout` s for it; at most about `max_frames`: whole packets
+        are taken) as (arbitration id, wire flags, data, kernel stamp ns) tuples, without building a
+        can.Message per frame; [] if none came. Frames are counted and credited as `recv` does; the wire
+        flags are `wire.F_*` (F_ECHO on own frames)."""
+        out: list[tuple[int, int, bytes, int]] = []
+        with self._rlock:
+            pending = self._pending  # frames a waiting send queued (a recorder never sends: rare)
+            while pending and len(out) < max_frames:
+                m = pending.popleft()
+                out.append((m.arbitration_id, _flags_of(m), bytes(m.data), m.timestamp_ns))
+            waited = bool(out) or (timeout is not None and timeout <= 0)
+            unpack, hs, frame = wire.HEADER.unpack_from, wire.HEADER_SIZE, wire.FRAME
+            while len(out) < max_frames:
+                try:
+                    pkt, anc = self._recv_packet()
+                except BlockingIOError:
+                    if waited:
+                        break
+                    waited = True
+                    try:
+                        events = self._rpoll.poll(None if timeout is None else timeout * 1000.0)
+                    except OSError as e:
+                        raise can.CanOperationError(f"{self.channel_info}: poll failed: {e.strerror}", e.errno) from None
+                    if not events:
+                        break
+                    continue
+                waited = True
+                ts_ns = 0
+                for level, kind_, cdata in anc:
+                    if level == socket.SOL_SOCKET and kind_ == SO_TIMESTAMPNS:
+                        sec, nsec = _TIMESPEC.unpack_from(cdata)
+                        ts_ns = sec * 1_000_000_000 + nsec
+                try:
+                    parts = wire.split_burst(pkt)
+                    for part in parts:
+                        if len(part) < hs:
+                            raise wire.WireError(f"short packet of {len(part)} bytes")
+                        arb, fl, _dlc, length, kind, _seq, dropped = unpack(part)
+                        if kind != frame:
+                            raise can.CanOperationError(f"{self.channel_info}: unexpected packet kind {kind} from the hub")
+                        out.append((arb, fl, part[hs:hs + length], ts_ns))
+                except wire.WireError as e:
+                    raise can.CanOperationError(f"{self.channel_info}: {e} from the hub") from None
+                self._account(len(parts), dropped)
         return out
 
     def _message(self, arb: int, fl: int, dlc: int, data: bytes, seq: int, anc) -> LocalMessage:
