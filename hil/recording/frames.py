@@ -14,6 +14,7 @@ import can
 import numpy as np
 
 from ..protocol import CodecError, Layout, Record, Scaling
+from ..transports.localbus import wire
 from . import schemas as sc
 from .writer import NUMPY_JSON as _NUMPY_JSON
 from .writer import encode_json, json_rows
@@ -76,6 +77,7 @@ def decoded_payload(rec: Record, scaling: Scaling | None) -> dict[str, Any]:
 
 
 ENCODERS = 4096  # compiled frame kinds kept at most
+_WIRE_KIND = wire.F_EXT | wire.F_FD | wire.F_BRS | wire.F_ESI | wire.F_ERR | wire.F_RTR  # the flags of a frame kind
 _SPLIT = b","
 
 
@@ -161,6 +163,7 @@ class FrameRecorder:
         self._frame_id_json = json.dumps(frame_id)
         self._write_encoded = getattr(writer, "write_encoded", None)
         self._encoders: dict[tuple, _FrameEncoder] = {}
+        self._wire_encoders: dict[tuple, _FrameEncoder] = {}  # by (id, wire flags, length): encoded_wire
 
     def record(self, msg: can.Message, log_time_ns: int, stamp_ns: int | None = None) -> None:
         """Record one frame at `log_time_ns`; `stamp_ns` (default: the message's timestamp) goes to header.stamp."""
@@ -203,11 +206,40 @@ class FrameRecorder:
         """`encoded(msg, stamp_ns)` of each (msg, stamp_ns) of `frames` (int arbitration ids), in order, the
         decoded JSON of each frame kind built a column at a time (`_FrameEncoder.decoded_json_many`): a
         simulated run's trace, whose frames are all known at once."""
+        raw_frame = self._raw_frame
+        return self._encode_all([raw_frame(msg, stamp_ns) for msg, stamp_ns in frames])
+
+    def encoded_wire(self, frames: list[tuple[int, int, bytes, int]]) -> list[tuple[tuple[str, bytes], ...]]:
+        """`encoded_many` of frames in the local bus's raw form, (arbitration id, wire flags, data, stamp ns)
+        (`LocalBus.recv_raw`): the same messages as for the can.Message of each, without building one."""
+        encoders = self._wire_encoders
+        out = []
+        for arb, flags, data, stamp_ns in frames:
+            key = (arb, flags & _WIRE_KIND, len(data))
+            enc = encoders.get(key)
+            if enc is None:
+                enc = self._wire_encoder(key, arb, flags, data)
+            t = stamp_ns if stamp_ns > 0 else 0
+            out.append((enc, data, (sc.FRAMES, enc.frame % (t // 1_000_000_000, t % 1_000_000_000, base64.b64encode(data)))))
+        return self._encode_all(out)
+
+    def _wire_encoder(self, key: tuple, arb: int, flags: int, data: bytes) -> _FrameEncoder:
+        """The encoder of a raw frame kind: the one its can.Message would get (`_raw_frame`'s)."""
+        msg = can.Message(arbitration_id=arb, is_extended_id=bool(flags & wire.F_EXT), is_fd=bool(flags & wire.F_FD),
+                          bitrate_switch=bool(flags & wire.F_BRS), error_state_indicator=bool(flags & wire.F_ESI),
+                          is_error_frame=bool(flags & wire.F_ERR), is_remote_frame=bool(flags & wire.F_RTR),
+                          dlc=len(data), data=data, check=False)  # fmt: skip
+        enc = self._raw_frame(msg, 0)[0]
+        if len(self._wire_encoders) >= ENCODERS:
+            self._wire_encoders.clear()
+        self._wire_encoders[key] = enc
+        return enc
+
+    def _encode_all(self, frames: list[tuple[_FrameEncoder, bytes, tuple[str, bytes]]]) -> list[tuple[tuple[str, bytes], ...]]:
+        """The messages of each (encoder, data, /can/frames message), the decoded ones a kind at a time."""
         out: list = []
         groups: dict[int, tuple[_FrameEncoder, list[int], list[bytes]]] = {}
-        raw_frame = self._raw_frame
-        for msg, stamp_ns in frames:
-            enc, data, frame = raw_frame(msg, stamp_ns)
+        for enc, data, frame in frames:
             if enc.topic is None:
                 out.append((frame,))
                 continue

@@ -164,6 +164,25 @@ def encode_json(payload: Any) -> bytes:
     return _dumps(_drop_none(_finite(payload)))
 
 
+def encode_json_rows(rows: list[dict[str, Any]]) -> list[bytes]:
+    """`encode_json` of each of `rows` (plain dicts, e.g. a side channel's column record), the same bytes,
+    from one orjson call for all of them: their JSON array split between the rows (a row holding a
+    nested object or a string with `},{` in it, or a null, goes the row's own way)."""
+    if orjson is None or not rows:
+        return [encode_json(r) for r in rows]
+    try:  # orjson itself: where it refuses a row (a 65-bit integer), the standard library spells others differently
+        blob = orjson.dumps(rows, default=_default, option=_ORJSON_OPTIONS)
+    except (TypeError, ValueError):
+        return [encode_json(r) for r in rows]
+    parts = blob[2:-2].split(b"},{")
+    if len(parts) != len(rows):
+        return [encode_json(r) for r in rows]
+    out = [b"{%s}" % p for p in parts]
+    if b"null" in blob:
+        out = [encode_json(r) if b"null" in j else j for r, j in zip(rows, out)]
+    return out
+
+
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
 _MESSAGE_OPCODE = int(Opcode.MESSAGE)
 
@@ -196,6 +215,7 @@ class _MessageIndex(MessageIndex):
 
 
 _TOPIC = operator.itemgetter(0)
+_BATCH_MIN = 96  # messages: a smaller batch is written one by one (numpy's fixed cost per batch is larger: measured)
 # an MCAP Message record's header, as numpy packs it for many messages at once (the layout of _MESSAGE_HEADER)
 _HEADER_DTYPE = np.dtype([("op", "u1"), ("len", "<u8"), ("cid", "<u2"), ("seq", "<u4"), ("log", "<u8"), ("pub", "<u8")])
 _INDEX_DTYPE = np.dtype([("t", "<u8"), ("pos", "<u8")])
@@ -455,12 +475,14 @@ class TraceWriter:
 
     def write_many(self, items) -> None:
         """`write_encoded(topic, log_time_ns, data)` for each (topic, log_time_ns, data) of `items`, in order
-        (the same file), with the per-message work of a long run's trace batched."""
-        if self._append is None or self._flush_interval is not None:
+        (the same messages), with the per-message work of a long run's trace batched. With a flush interval
+        (the recorder) the flush is due after the batch, not inside it."""
+        if self._append is None or (len(items) < _BATCH_MIN if isinstance(items, list) else False):
             for topic, t, data in items:
                 self.write_encoded(topic, t, data)
             return
         self._appender.add_many(items, self._channels, self.channel, self._sequence, self.counts)
+        self.maybe_flush()
 
     def metadata(self, name: str, values: dict[str, Any]) -> None:
         """An MCAP metadata record; non-string values are stored as JSON text."""

@@ -16,7 +16,9 @@ from hypothesis import strategies as st
 from hil.recording import TraceWriter, read_trace
 from hil.recording import schemas as sc
 from hil.recording.frames import FrameRecorder, frame_payload
-from hil.recording.writer import _drop_none, _dumps_json, _finite, encode_json
+from hil.recording.writer import _drop_none, _dumps_json, _finite, encode_json, encode_json_rows
+from hil.transports.localbus import wire
+from hil.transports.localbus.bus import _flags_of
 
 TOPICS = (sc.TRUTH, sc.INTERNALS, sc.FRAMES, sc.EVENT, "/custom/topic", "/timing/firmware")
 
@@ -72,6 +74,9 @@ def test_frame_json_is_the_json_of_frame_payload(arb, ext, rtr, err, fd, brs, es
     rec = FrameRecorder(None, None, None, frame_id)
     assert rec.encoded(msg, stamp) == ((sc.FRAMES, want),)
     assert rec.encoded_many([(msg, stamp)]) == [((sc.FRAMES, want),)]
+    # the local bus's raw form of the frame (LocalBus.recv_raw), the same message, echo flag or not
+    for echo in (0, wire.F_ECHO):
+        assert rec.encoded_wire([(msg.arbitration_id, _flags_of(msg) | echo, bytes(msg.data), stamp)]) == [((sc.FRAMES, want),)]
 
 
 def _reference_encode(payload) -> bytes:
@@ -89,6 +94,15 @@ _leaf = (st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.text(max_si
          | st.floats(allow_nan=True, allow_infinity=True))  # fmt: skip
 _json = st.recursive(_leaf, lambda kids: st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=4), kids, max_size=4),
                      max_leaves=20)  # fmt: skip
+
+
+@settings(max_examples=300, deadline=None)
+@given(rows=st.lists(st.dictionaries(st.text(max_size=5), _json | st.sampled_from(["},{", "{}", "},", "null"]), max_size=5),
+                     max_size=8))  # fmt: skip
+def test_encode_json_rows_is_encode_json_of_each_row(rows):
+    """Rows encoded together (one orjson call, split between the rows) give each row's own bytes: nested
+    objects, strings that look like a row boundary, nulls and non-finite numbers included."""
+    assert encode_json_rows(rows) == [encode_json(r) for r in rows]
 
 
 @settings(max_examples=500, deadline=None)
@@ -111,7 +125,7 @@ def test_top_level_none_members_are_dropped_nested_nulls_in_lists_stay():
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(messages=st.lists(_message, max_size=120), chunk_size=st.sampled_from([64, 1000, 256 * 1024]))
+@given(messages=st.lists(_message, max_size=300), chunk_size=st.sampled_from([64, 1000, 256 * 1024]))
 def test_write_many_writes_the_bytes_of_one_message_at_a_time(tmp_path, messages, chunk_size):
     """Batches (split where `flush` is set, so flushes fall between batches) against write_encoded one by one
     through mcap's public path; "/custom/topic" registers its channel in the middle of a batch."""
@@ -137,6 +151,15 @@ def test_write_many_writes_the_bytes_of_one_message_at_a_time(tmp_path, messages
             wb.flush()
     assert a.read_bytes() == b.read_bytes()
     assert wa.counts == wb.counts
+    # lists (shorter than _BATCH_MIN: one by one) on a writer with a flush interval (the recorder's): the
+    # same bytes while no flush falls due
+    c = tmp_path / "interval.mcap"
+    with TraceWriter(c, chunk_size=chunk_size, flush_interval_s=1e9) as wc:
+        wc.metadata("run", {"mode": "test", "n": 3})
+        for batch in batches:
+            wc.write_many(list(batch))
+            wc.flush()
+    assert c.read_bytes() == b.read_bytes()
 
 
 class _Sink:
@@ -202,6 +225,13 @@ def test_frame_recorder_compiled_encoders_give_the_messages_of_the_plain_path(la
     got = [(topic, data) for pair in bulk.encoded_many(list(zip(msgs + msgs, stamps, strict=True))) for topic, data in pair]
     assert got == [(topic, data) for topic, _, data in plain.writer.got]
     assert (bulk.frames, bulk.undecoded) == (plain.frames, plain.undecoded)
+    # the same frames in the local bus's raw form (the recorder's bulk path), in bursts of a few
+    raw = frmod.FrameRecorder(None, layout, scaling, "v")
+    wire_frames = [(m.arbitration_id, _flags_of(m), bytes(m.data), t) for m, t in zip(msgs + msgs, stamps, strict=True)]
+    got = [(topic, data) for a in range(0, len(wire_frames), 7) for pair in raw.encoded_wire(wire_frames[a:a + 7])
+           for topic, data in pair]  # fmt: skip
+    assert got == [(topic, data) for topic, _, data in plain.writer.got]
+    assert (raw.frames, raw.undecoded) == (plain.frames, plain.undecoded)
     unscaled = frmod.FrameRecorder(_EncodedSink(), layout, None, "v")  # raw counts only (no scaling)
     ref = frmod.FrameRecorder(_Sink(), layout, None, "v")
     for i, m in enumerate(msgs):
