@@ -47,7 +47,7 @@ from ..nodes import TELEMETRY_KEYS
 from ..results import Spool, TruthSeries, read_spool, save_spooled
 from . import schemas as sc
 from .from_run import _INTERNALS, _TRUTH, TRUTH_DECIMATION_ENV, truth_decimation_for  # noqa: F401  (re-exported)
-from .side import SideChannel, SideChannelError
+from .side import SideChannel, SideChannelError, send_columns
 from .writer import _finite
 
 SIDE_ENV = "HIL_SIDE_SOCKET"
@@ -281,11 +281,7 @@ class PlantStream(_Stream):
             sel = slice(first, None, self.decimation)
             t, q, dq, u = t[sel], q[sel], dq[sel], u[sel]
         cols = {"q": q, "dq": dq, "u_applied": u, **self.ref(t, q, dq)}
-        names = [_TRUTH_COLS[k] for k in cols]
-        rows = zip(*(v.tolist() for v in cols.values()))
-        send, topic = side.send, sc.TRUTH
-        for ti, row in zip(t.tolist(), rows):
-            send(topic, ti, dict(zip(names, row)))
+        send_columns(side, sc.TRUTH, t.tolist(), [_TRUTH_COLS[k] for k in cols], [v.tolist() for v in cols.values()])
         side.flush()
 
 
@@ -352,36 +348,36 @@ class FirmwareStream(_Stream):
         side = self.side
         if side is None:
             return
-        send = side.send
-        cmds = cmd_a.tolist()
-        cols = [(_INTERNAL_COLS[k], v) for k, v in telemetry.items()]
-        eb, vb = self.eb, self.vb
-        for i, (k, t) in enumerate(zip(ks, ts)):
-            p: dict[str, Any] = {"k": k}
-            for name, v in cols:
-                p[name] = v[i]
-            p["torque_counts"] = cmds[i]
-            p["error_bound"], p["velocity_bound"] = eb, vb
-            send(sc.INTERNALS, t, p)
+        # rows as columns (SideChannel.send_columns: the same messages as one dict per row); a None value
+        # is left out of a row's JSON as before (a bound the design does not give, a tick not computed)
+        m = len(ks)
+        ks, ts = list(ks), list(ts)
+        names = ["k", *(_INTERNAL_COLS[k] for k in telemetry), "torque_counts"]
+        cols = [ks, *telemetry.values(), cmd_a.tolist()]
+        for name, bound in (("error_bound", self.eb), ("velocity_bound", self.vb)):
+            if bound is not None:  # a None member is left out of the JSON anyway
+                names.append(name)
+                cols.append([bound] * m)
+        send_columns(side, sc.INTERNALS, ts, names, cols)
         topic = sc.timing_topic("firmware")
         if self.lockstep and getattr(node, "timeline", None) is not None:
             pass  # timing models: the modelled instants of every tick come at the end (from_run, as hil simulate)
         elif self.lockstep:  # the lockstep model (from_run.lockstep_timing)
             d = self.d
-            for k, t in zip(ks, ts):
-                send(topic, t, {"k": k, "lateness_ns": 0, "compute_ns": d, "latency_ns": d, "overrun": False})
+            send_columns(side, topic, ts, ("k", "lateness_ns", "compute_ns", "latency_ns", "overrun"),
+                              (ks, [0] * m, [d] * m, [d] * m, [False] * m))  # fmt: skip
         else:  # measured, per executed tick (report.timing_rows; the recorder joins the plant's latency)
             comp = dict(zip(computed.tolist(), compute.tolist()))
-            prev, T = self.prev_k, self.T
+            T = self.T
+            k_all = tick_k.tolist()
             tx = sync_tx.tolist() if sync_tx.size == tick_k.size else [None] * tick_k.size
-            for k, late, t_tx in zip(tick_k.tolist(), lateness.tolist(), tx):
-                row = {"k": k, "lateness_ns": late, "overrun": k - prev - 1, "missed_feedback": k not in comp}
-                if k in comp:
-                    row["compute_ns"] = comp[k]
-                row[SYNC_TX_KEY] = t_tx
-                send(topic, k * T, row)
-                prev = k
-            self.prev_k = prev
+            overrun = [k - p - 1 for k, p in zip(k_all, [self.prev_k, *k_all[:-1]])]
+            if k_all:
+                self.prev_k = k_all[-1]
+            send_columns(side, topic, [k * T for k in k_all],
+                              ("k", "lateness_ns", "overrun", "missed_feedback", "compute_ns", SYNC_TX_KEY),
+                              (k_all, lateness.tolist(), overrun, [k not in comp for k in k_all],
+                               [comp.get(k) for k in k_all], tx))  # fmt: skip
         side.flush()
 
 

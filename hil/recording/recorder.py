@@ -56,16 +56,17 @@ import can
 
 from ..errors import HilError
 from ..protocol.codec import COB_TIME
+from ..transports.localbus import wire
 from . import schemas as sc
 from .bus import open_bus
 from .frames import FrameRecorder
 from .layouts import bitrates_for_config, layout_for_config, protocol_metadata, scaling_for_config
 from .live import APPLY_TOPIC, SYNC_TX_KEY, LatencyJoin
 from .meta import write_run_facts
-from .side import decode_datagram
-from .writer import TraceWriter
+from .side import column_rows, decode_datagram
+from .writer import TraceWriter, encode_json, encode_json_rows
 
-_FRAME, _SIDE, _FRAMES = 0, 1, 2
+_FRAME, _SIDE, _FRAMES, _WIRE = 0, 1, 2, 3
 QUEUE_ITEMS = 512  # bursts of frames + side datagrams read and not yet written, at most
 SIDE_PENDING = 64  # side datagrams among them, at most (each up to RECV_SIZE; nodes batch ~32 KB)
 TIMING_FW = sc.timing_topic("firmware")
@@ -78,8 +79,20 @@ _BURST = 512  # frames the bus reader hands over at most at once (QUEUE_ITEMS x 
 #: 2.0-2.4 CPU s of a 5 s run (recording on/off 1.27-1.32x); 20 ms and 512: 1.1-1.3 CPU s (1.14-1.16x,
 #: python -m tools.bench.realtime --only recording_cpu --repeat 2, load 3-5); 50 ms gained nothing more.
 BURST_WINDOW_S = 0.02
+DRAIN_WAIT_S = 0.05  # at the stop, the bus reader takes frames until none came for this long
 RECV_SIZE = 1 << 18  # largest side datagram accepted
 RECORDER_CHUNK_SIZE = 1 << 20
+_NOT_TIME = wire.F_EXT | wire.F_ERR | wire.F_RTR  # a TIME frame has none of these flags
+
+
+def _message_of(frame: tuple[int, int, bytes, int]) -> can.Message:
+    """The can.Message of a raw local-bus frame (`LocalBus.recv_raw`), stamp in float seconds as a bus gives it."""
+    arb, fl, data, ts_ns = frame
+    return can.Message(timestamp=ts_ns / 1e9, arbitration_id=arb, is_extended_id=bool(fl & wire.F_EXT),
+                       is_remote_frame=bool(fl & wire.F_RTR), is_error_frame=bool(fl & wire.F_ERR),
+                       is_fd=bool(fl & wire.F_FD), bitrate_switch=bool(fl & wire.F_BRS),
+                       error_state_indicator=bool(fl & wire.F_ESI), is_rx=not fl & wire.F_ECHO, dlc=len(data),
+                       data=data, check=False)  # fmt: skip
 
 
 class Recorder:
@@ -122,6 +135,7 @@ class Recorder:
         self.reports: dict[str, list[int]] = {}
         self.stats: dict[str, Any] = {}
         self.join = LatencyJoin()  # live real-time /timing/firmware rows + the plant's stamps -> latency_ns
+        self._out: list[tuple[str, int, bytes]] = []  # (topic, log time, JSON) taken, written a batch at a time
 
     # --- lifecycle ---------------------------------------------------------------------------------
 
@@ -166,7 +180,8 @@ class Recorder:
             w.metadata("run", {"mode": self.mode, "time_base": time_base, **extra})
         w.flush()
         if self.bus is not None:
-            self._spawn(self._bus_loop, "recorder-bus")
+            wire_ok = getattr(self.bus, "raw_receive", False) is True and hasattr(self.bus, "recv_raw")
+            self._spawn(self._wire_loop if wire_ok else self._bus_loop, "recorder-bus")
         if self.sock is not None:
             self._spawn(self._side_loop, "recorder-side")
 
@@ -179,8 +194,9 @@ class Recorder:
         self._stop.set()
 
     def run(self) -> None:
-        """Write until a stop is requested (request_stop, a b"S" datagram), then finalize."""
-        get = self.q.get
+        """Write until a stop is requested (request_stop, a b"S" datagram), then finalize. What the readers
+        queued meanwhile is taken at once and its messages written as one batch (`TraceWriter.write_many`)."""
+        get, get_nowait, handle = self.q.get, self.q.get_nowait, self._handle
         try:
             while not self._stop.is_set():
                 try:
@@ -188,9 +204,22 @@ class Recorder:
                 except queue.Empty:
                     self.writer.maybe_flush()
                     continue
-                self._handle(item)
+                handle(item)
+                for _ in range(QUEUE_ITEMS):
+                    try:
+                        item = get_nowait()
+                    except queue.Empty:
+                        break
+                    handle(item)
+                self._write_out()
         finally:
             self.close()
+
+    def _write_out(self) -> None:
+        """Write the messages taken so far (in the order taken)."""
+        if self._out:
+            out, self._out = self._out, []
+            self.writer.write_many(out)
 
     def close(self) -> dict[str, Any]:
         """Drain both sources, write the counts, finalize the trace, release bus and socket. Idempotent."""
@@ -204,18 +233,21 @@ class Recorder:
                 idle_since = time.monotonic()
             except queue.Empty:
                 pass
+            self._write_out()
         while True:
             try:
                 item = self.q.get_nowait()
             except queue.Empty:
                 break
             self._handle(item)
+            self._write_out()
         if self._early:  # no run start seen: keep the frames on the recorder's own time base
             early, self._early = self._early, None
             for m, st in early:
-                self.frames.record(m, max(0, st - self._offset_ns - self.t0_ns), st)
+                self._record(m, max(0, st - self._offset_ns - self.t0_ns), st)
         for tj, row in self.join.drain():
-            self.writer.write(TIMING_FW, tj, row)
+            self._out.append((TIMING_FW, tj, encode_json(row)))
+        self._write_out()
         fr = self.frames
         rx_dropped = self._bus_frames_dropped()
         self.stats = {"frames": fr.frames, "undecoded_frames": fr.undecoded, "side_messages": self.side_messages,
@@ -282,6 +314,28 @@ class Recorder:
         except (can.CanError, OSError, ValueError) as e:
             put((_SIDE, None, repr(e)))
 
+    def _wire_loop(self) -> None:
+        """`_bus_loop` on a bus with a bulk receive (`LocalBus.recv_raw`): a burst's frames as raw tuples,
+        no can.Message per frame (the local bus; socketcan and python-can's other buses take `_bus_loop`)."""
+        recv, put, stop = self.bus.recv_raw, self.q.put, self._threads_stop
+        mono = time.monotonic_ns
+        window = BURST_WINDOW_S
+        try:
+            while not stop.is_set():
+                frames = recv(0.1, _BURST)
+                if frames:
+                    if window:
+                        time.sleep(window)  # as _bus_loop: let the burst gather
+                    if len(frames) < _BURST:
+                        frames += recv(0.0, _BURST - len(frames))
+                    put((_WIRE, frames, mono()))
+            # drain what arrived before the stop: until the socket stays empty for DRAIN_WAIT_S (the hub may
+            # still be moving frames it queued for us into the socket, which a read of 0 s would miss)
+            while frames := recv(DRAIN_WAIT_S, _BURST):
+                put((_WIRE, frames, mono()))
+        except (can.CanError, OSError, ValueError) as e:
+            put((_SIDE, None, repr(e)))
+
     def _side_loop(self) -> None:
         sock, put, stop, slots = self.sock, self.q.put, self._threads_stop, self._side_slots
         mono = time.monotonic_ns
@@ -317,6 +371,9 @@ class Recorder:
         if kind == _FRAME:
             self._frame(obj, extra)
             return
+        if kind == _WIRE:
+            self._wire_frames(obj, extra)
+            return
         if kind == _FRAMES:
             for msg, mono_ns in obj:
                 self._frame(msg, mono_ns)
@@ -324,10 +381,53 @@ class Recorder:
         if obj is not None:
             self._side_slots.release()
         if obj is None:  # a reader thread failed
-            self.writer.write(sc.EVENT, self._now_log_ns(), {"level": "error", "source": "recorder",
-                                                             "text": f"bus reader stopped: {extra}"})
+            self._out.append((sc.EVENT, self._now_log_ns(), encode_json({"level": "error", "source": "recorder",
+                                                                         "text": f"bus reader stopped: {extra}"})))
         else:
             self._side(obj)
+
+    def _flush_joined(self, joined: list) -> None:
+        """Take the joined /timing/firmware rows (t, row) gathered so far, in their place (emptied)."""
+        if joined:
+            self._out.extend(zip([TIMING_FW] * len(joined), [t for t, _ in joined],
+                                 encode_json_rows([r for _, r in joined])))  # fmt: skip
+            joined.clear()
+
+    def _record(self, msg: can.Message, log_time: int, stamp_ns: int) -> None:
+        out = self._out
+        for topic, data in self.frames.encoded(msg, stamp_ns):
+            out.append((topic, log_time, data))
+
+    def _wire_frames(self, frames: list[tuple[int, int, bytes, int]], recv_mono_ns: int) -> None:
+        """A burst from `_wire_loop`: each frame's log time as `_frame` gives it, its messages built a
+        burst at a time (`FrameRecorder.encoded_wire`). header.stamp is the kernel's stamp in ns, exact."""
+        if self._early is not None:  # before the run start: frame by frame, as can.Messages (a few frames)
+            i = 0
+            while i < len(frames) and self._early is not None:
+                self._frame(_message_of(frames[i]), recv_mono_ns)
+                i += 1
+            frames = frames[i:]
+            if not frames:
+                return
+        times = []
+        if self.clock == "virtual":
+            vt = self._vt
+            for arb, fl, data, _st in frames:
+                if arb == COB_TIME and not fl & _NOT_TIME and len(data) == 8:
+                    vt = int.from_bytes(data, "little")
+                times.append(vt)
+            self._vt = vt
+        else:
+            recv = recv_mono_ns - self.t0_ns
+            off = self._offset_ns + self.t0_ns
+            for f in frames:
+                mapped = f[3] - off
+                t = mapped if abs(mapped - recv) < 1_000_000_000 else recv
+                times.append(t if t > 0 else 0)
+        out = self._out
+        for msgs, t in zip(self.frames.encoded_wire(frames), times, strict=True):
+            for topic, data in msgs:
+                out.append((topic, t, data))
 
     def _frame(self, msg: can.Message, recv_mono_ns: int) -> None:
         stamp_ns = round((msg.timestamp or 0.0) * 1e9)
@@ -342,14 +442,14 @@ class Recorder:
                     self.t0_ns = int.from_bytes(msg.data, "little")
                     early, self._early = self._early, None
                     for m, st in early:
-                        self.frames.record(m, 0, st)
+                        self._record(m, 0, st)
                 else:
                     self._early.append((msg, stamp_ns))
                     return
             recv = recv_mono_ns - self.t0_ns
             mapped = stamp_ns - self._offset_ns - self.t0_ns
             log_time = max(0, mapped if abs(mapped - recv) < 1_000_000_000 else recv)
-        self.frames.record(msg, log_time, stamp_ns)
+        self._record(msg, log_time, stamp_ns)
 
     def _side(self, data: bytes) -> None:
         try:
@@ -360,23 +460,39 @@ class Recorder:
         w = self.writer
         try:
             if kind == "B":
-                join = self.join
-                for topic, t, payload in content:
+                join, out = self.join, self._out
+                joined: list = []  # /timing/firmware rows the join let go: encoded together
+                n = 0
+                for rec in content:
+                    if len(rec) == 4:  # rows as columns (SideChannel.send_columns)
+                        topic, times, names, cols = rec
+                        rows = column_rows(times, names, cols)
+                        n += len(rows)
+                        if topic == TIMING_FW and SYNC_TX_KEY in names:
+                            for t, row in zip(times, rows):
+                                joined += join.firmware(t, row)
+                            continue
+                        self._flush_joined(joined)
+                        out.extend(zip([topic] * len(rows), times, encode_json_rows(rows)))
+                        continue
+                    topic, t, payload = rec
+                    n += 1
                     if topic == APPLY_TOPIC:  # the plant's stamps for the live latency: joined, not written
-                        for tj, row in join.plant(payload):
-                            w.write(TIMING_FW, tj, row)
+                        joined += join.plant(payload)
                         continue
                     if topic == TIMING_FW and SYNC_TX_KEY in payload:
-                        for tj, row in join.firmware(t, payload):
-                            w.write(TIMING_FW, tj, row)
+                        joined += join.firmware(t, payload)
                         continue
-                    w.write(topic, t, payload)
-                self.side_messages += len(content)
+                    self._flush_joined(joined)
+                    out.append((topic, t, encode_json(payload)))
+                self._flush_joined(joined)
+                self.side_messages += n
             elif kind == "D":
                 name, values = content
                 w.metadata(name, values)
             elif kind == "A":
                 name, media_type, blob, t = content
+                self._write_out()  # the attachment's place among the messages
                 w.attach(name, media_type, blob, t)
             elif kind == "R":
                 name, sent, dropped = content

@@ -3,6 +3,7 @@
     side = SideChannel(path, name="firmware")           # the recorder's --side PATH
     side.send("/firmware/internals", t_ns, {...})        # cheap (~1-2 us), never blocks
     side.send("/timing/firmware", t_ns, {...})
+    side.send_columns("/plant/truth", times, ("q", "dq"), (qs, dqs))   # many rows at once, one record
     ...                                                 # a batch goes out by itself every batch_max messages
     side.flush()                                        # optional, e.g. every 10-20 ms, after actuation
     sent, dropped = side.close()                        # reports the counts to the recorder
@@ -23,7 +24,9 @@ Payloads must be plain data (dict / list / str / int / float / bool / None); num
 converted. They are serialized at `send`, so the caller may reuse its dict afterwards.
 
 Wire format (one datagram): a kind byte, then
-    b"B"  messages: repeated (u32 length, marshal((topic, log_time_ns, payload)))
+    b"B"  messages: repeated (u32 length, marshal(record)), a record being (topic, log_time_ns, payload), or
+          (topic, [log_time_ns, ...], (name, ...), (column, ...)) for rows sent as columns (`send_columns`:
+          row i is {name: column[i] for each name}; a None member is left out of the row's JSON, as always)
     b"D"  metadata record: marshal((name, {str: str}))
     b"A"  attachment: marshal((name, media_type, data, log_time_ns))
     b"R"  report: marshal((sender name, sent, dropped))
@@ -44,6 +47,7 @@ from ..errors import HilError
 
 _LEN = struct.Struct("<I")
 MARSHAL_VERSION = 4
+COLUMN_ROWS = 256  # rows of one column record at most (a record must fit in a datagram)
 
 
 class SideChannelError(HilError):
@@ -75,6 +79,7 @@ class SideChannel:
         self.dropped = 0
         self._buf: list[bytes] = []
         self._bytes = 0
+        self._n = 0  # messages (rows) in the batch
         self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         try:
             self._sock.connect(self.path)
@@ -92,9 +97,28 @@ class SideChannel:
             rec = marshal.dumps((topic, int(log_time_ns), payload), MARSHAL_VERSION)
         except ValueError:  # numpy or other non-marshal values
             rec = marshal.dumps((topic, int(log_time_ns), _plain(payload)), MARSHAL_VERSION)
+        self._add(rec, 1)
+
+    def send_columns(self, topic: str, log_times_ns: list[int], names, columns) -> None:
+        """Queue len(log_times_ns) messages on `topic` given as columns: row i is {names[j]: columns[j][i]}
+        at log_times_ns[i] (plain lists; None values are left out of the trace's JSON, as with `send`).
+        The same trace messages as `send` row by row, serialized in one call per COLUMN_ROWS rows."""
+        n = len(log_times_ns)
+        names = tuple(names)
+        for a in range(0, n, COLUMN_ROWS):
+            b = min(n, a + COLUMN_ROWS)
+            block = (topic, list(log_times_ns[a:b]), names, tuple(c[a:b] for c in columns))
+            try:
+                rec = marshal.dumps(block, MARSHAL_VERSION)
+            except ValueError:
+                rec = marshal.dumps(_plain(block), MARSHAL_VERSION)
+            self._add(rec, b - a)
+
+    def _add(self, rec: bytes, n: int) -> None:
         self._buf.append(_LEN.pack(len(rec)))
         self._buf.append(rec)
         self._bytes += len(rec) + 4
+        self._n += n
         if len(self._buf) >= 2 * self.batch_max or self._bytes >= self.batch_bytes:
             self.flush()
 
@@ -103,11 +127,12 @@ class SideChannel:
         datagram waits in a bounded backlog and goes out with a later flush; only what overflows the
         backlog (`max_backlog` messages) is dropped, and counted."""
         if self._buf:
-            n = len(self._buf) // 2
+            n = self._n
             self._backlog.append((b"B" + b"".join(self._buf), n))
             self._backlog_n += n
             self._buf.clear()
             self._bytes = 0
+            self._n = 0
         backlog = self._backlog
         if self.blocking:
             while backlog:
@@ -141,7 +166,7 @@ class SideChannel:
     @property
     def pending(self) -> int:
         """Messages not yet handed to the kernel (batch + backlog)."""
-        return len(self._buf) // 2 + self._backlog_n
+        return self._n + self._backlog_n
 
     # --- not for control loops (these may block briefly) -------------------------------------------
 
@@ -185,8 +210,30 @@ class SideChannel:
         self.close()
 
 
+def column_rows(times: list[int], names, columns) -> list[dict[str, Any]]:
+    """The row dicts of a column record (`send_columns`): row i = {names[j]: columns[j][i]}; ValueError if
+    the lengths disagree."""
+    if not names:
+        return [{} for _ in times]
+    rows = [dict(zip(names, r, strict=True)) for r in zip(*columns, strict=True)]
+    if len(rows) != len(times):
+        raise ValueError(f"column record of {len(times)} times and {len(rows)} rows")
+    return rows
+
+
+def send_columns(side, topic: str, log_times_ns: list[int], names, columns) -> None:
+    """`side.send_columns(...)`, or row by row with `side.send` on a sink without it (the same messages)."""
+    f = getattr(side, "send_columns", None)
+    if f is not None:
+        f(topic, log_times_ns, names, columns)
+        return
+    for t, row in zip(log_times_ns, column_rows(log_times_ns, tuple(names), columns)):
+        side.send(topic, t, row)
+
+
 def decode_datagram(data: bytes) -> tuple[str, Any]:
-    """(kind, content) of one datagram: ("B", [(topic, t, payload), ...]), ("D", (name, values)), ..."""
+    """(kind, content) of one datagram: ("B", [record, ...]) (records as `send` / `send_columns` made them:
+    (topic, t, payload) or (topic, times, names, columns)), ("D", (name, values)), ..."""
     kind = chr(data[0]) if data else "?"
     if kind == "B":
         out = []

@@ -231,3 +231,66 @@ def test_lockstep_bus_run_trace_equals_simulate_and_info_counts_its_frames(sim, 
     counted = summary["bus"]["frames_per_id"]
     per_id = {i["id"]: i["count"] for i in info(bus_trace)["frames"]["per_id"]}
     assert per_id == counted
+
+
+def _recorded(tmp_path, name: str, send) -> tuple[dict, dict]:
+    """The messages per topic (log time, JSON bytes, in file order) a Recorder (side channel only) wrote for
+    what `send(side)` sent, and the trace's side_channel metadata."""
+    from mcap.reader import make_reader
+
+    side = str(tmp_path / f"{name}.sock")
+    rec = Recorder(tmp_path / f"{name}.mcap", side_path=side, clock="monotonic", t0_ns=0)
+    th = _run_in_thread(rec)
+    try:
+        with SideChannel(side, "node", blocking=True) as s:
+            send(s)
+    finally:
+        rec.request_stop()
+        th.join(timeout=30)
+    got: dict = {}
+    with open(tmp_path / f"{name}.mcap", "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            got.setdefault(channel.topic, []).append((message.log_time, message.data))
+    return got, read_trace(tmp_path / f"{name}.mcap").metadata["side_channel"]
+
+
+def test_rows_sent_as_columns_are_recorded_as_the_rows_sent_one_by_one(tmp_path):
+    """SideChannel.send_columns (the nodes' live streams) against send row by row: the same messages, bytes
+    and order on each topic (None members left out, nested lists, non-finite numbers, more rows than one
+    column record holds), counted in rows; a real-time /timing/firmware block goes through the latency join."""
+    from hil.recording.live import APPLY_TOPIC, SYNC_TX_KEY
+    from hil.recording.side import COLUMN_ROWS
+
+    m = COLUMN_ROWS + 17
+    times = [1000 * i for i in range(m)]
+    truth = (("theta", "error_norm", "flag"),
+             ([[0.1 * i, -0.5 * i] for i in range(m)], [float("nan") if i % 50 == 3 else i / 7 for i in range(m)],
+              [None if i % 3 else True for i in range(m)]))  # fmt: skip
+    k = list(range(40))
+    timing = (("k", "lateness_ns", "overrun", "missed_feedback", "compute_ns", SYNC_TX_KEY),
+              (k, [3 * i for i in k], [0] * 40, [i % 9 == 4 for i in k], [None if i % 9 == 4 else 100 + i for i in k],
+               [10_000 + 1000 * i for i in k]))  # fmt: skip
+    apply = {"i": k[:30], "apply_mono": [10_500 + 1000 * i for i in k[:30]], "final_below": 30}
+
+    def rows(names, cols):
+        return [dict(zip(names, r)) for r in zip(*cols)]
+
+    def by_rows(s):
+        for t, row in zip(times, rows(*truth)):
+            s.send(sc.TRUTH, t, row)
+        for i, row in zip(k, rows(*timing)):
+            s.send("/timing/firmware", 500 * i, row)
+        s.send(APPLY_TOPIC, 0, apply)
+
+    def by_columns(s):
+        s.send_columns(sc.TRUTH, times, *truth)
+        s.send_columns("/timing/firmware", [500 * i for i in k], *timing)
+        s.send(APPLY_TOPIC, 0, apply)
+
+    a, meta_a = _recorded(tmp_path, "rows", by_rows)
+    b, meta_b = _recorded(tmp_path, "cols", by_columns)
+    assert a == b and len(a[sc.TRUTH]) == m and len(a["/timing/firmware"]) == 40
+    assert meta_a == meta_b == {"node": f'{{"sent": {m + 41}, "dropped": 0}}'}
+    lat = [json.loads(d).get("latency_ns") for _t, d in b["/timing/firmware"]]
+    assert lat == [500] * 30 + [None] * 10  # joined with the plant's stamps where there are any
+    assert all(b"null" not in d and b"NaN" not in d for _t, d in b[sc.TRUTH])
