@@ -233,6 +233,7 @@ class LocalBus(can.BusABC):
         name: str | None = None,
         run_id: str = "",
         direct: Any = False,
+        bulk: Any = False,
         **kwargs: Any,
     ) -> None:
         ch = check_channel(DEFAULT_LOCAL_CHANNEL if channel is None else channel)
@@ -262,7 +263,11 @@ class LocalBus(can.BusABC):
         self._rlock = threading.RLock()
         #: direct mode (see the module docstring); a node that receives nothing is never direct
         self.direct = _truthy(direct) and rx_queue > 0
-        flags = (wire.H_RECV_OWN if self.receive_own_messages else 0) | (wire.H_FD if self.fd else 0)
+        #: bulk mode (a recorder): the hub holds our frames up to wire.BULK_WINDOW_NS and sends them in
+        #: bursts, each frame with the hub's stamp (never with direct: a direct node wants its frames now)
+        self.bulk = _truthy(bulk) and not self.direct
+        flags = ((wire.H_RECV_OWN if self.receive_own_messages else 0) | (wire.H_FD if self.fd else 0)
+                 | (wire.H_BULK if self.bulk else 0))  # fmt: skip
         self._listen: socket.socket | None = None
         self._peers: dict[int, _Peer] = {}  # by fd
         self._targets: list[_Peer] = []
@@ -342,6 +347,9 @@ class LocalBus(can.BusABC):
                 if kind == wire.LINK and self.direct and len(parts) == 1:
                     self._release(dropped)  # aux: the sender whose hub-forwarded frames to us end here
                     return out
+                if kind == wire.FRAME_AT:  # a bulk node's frame: the hub's stamp of it, not the burst's
+                    out.append(self._message(arb, fl, dlc, data, seq, (), wire.stamp_of(part)))
+                    continue
                 if kind != wire.FRAME:
                     raise can.CanOperationError(f"{self.channel_info}: unexpected packet kind {kind} from the hub")
                 out.append(self._message(arb, fl, dlc, data, seq, anc))
@@ -368,7 +376,7 @@ class LocalBus(can.BusABC):
                 m = pending.popleft()
                 out.append((m.arbitration_id, _flags_of(m), bytes(m.data), m.timestamp_ns))
             waited = bool(out) or (timeout is not None and timeout <= 0)
-            unpack, hs, frame = wire.HEADER.unpack_from, wire.HEADER_SIZE, wire.FRAME
+            unpack, hs, frame, frame_at, stamp_of = wire.HEADER.unpack_from, wire.HEADER_SIZE, wire.FRAME, wire.FRAME_AT, wire.stamp_of
             while len(out) < max_frames:
                 try:
                     pkt, anc = self._recv_packet()
@@ -395,6 +403,9 @@ class LocalBus(can.BusABC):
                         if len(part) < hs:
                             raise wire.WireError(f"short packet of {len(part)} bytes")
                         arb, fl, _dlc, length, kind, _seq, dropped = unpack(part)
+                        if kind == frame_at:  # a bulk node's frame: the hub's stamp of it
+                            out.append((arb, fl, part[hs:hs + length], stamp_of(part)))
+                            continue
                         if kind != frame:
                             raise can.CanOperationError(f"{self.channel_info}: unexpected packet kind {kind} from the hub")
                         out.append((arb, fl, part[hs:hs + length], ts_ns))
@@ -403,8 +414,7 @@ class LocalBus(can.BusABC):
                 self._account(len(parts), dropped)
         return out
 
-    def _message(self, arb: int, fl: int, dlc: int, data: bytes, seq: int, anc) -> LocalMessage:
-        ts_ns = 0
+    def _message(self, arb: int, fl: int, dlc: int, data: bytes, seq: int, anc, ts_ns: int = 0) -> LocalMessage:
         for level, kind_, cdata in anc:
             if level == socket.SOL_SOCKET and kind_ == SO_TIMESTAMPNS:
                 sec, nsec = _TIMESPEC.unpack_from(cdata)

@@ -77,7 +77,8 @@ def _raise_stop(signum, frame):  # noqa: ARG001
 
 class _Node:
     __slots__ = ("sock", "fd", "number", "own", "fd_ok", "pid", "name", "run_id", "cap", "out", "sent",
-                 "delivered", "credited", "dropped", "closing", "address", "links")
+                 "delivered", "credited", "dropped", "closing", "address", "links", "bulk", "held", "held_bytes",
+                 "held_since")
 
     def __init__(self, sock: socket.socket, number: int, flags: int, pid: int, cap: int, name: str,
                  run_id: str, address: bytes = b"") -> None:
@@ -98,6 +99,10 @@ class _Node:
         self.closing = False  # it closed its end: deliver nothing more, read what it sent
         self.address = address  # direct mode: where the other direct nodes reach it (else b"")
         self.links: set[int] = set()  # direct mode: node numbers it delivers its frames to itself
+        self.bulk = bool(flags & wire.H_BULK) and not address  # frames held and sent in bursts (a recorder)
+        self.held: list[bytes] = []  # bulk: FRAME_AT packets accepted, not yet sent
+        self.held_bytes = 0
+        self.held_since = 0  # bulk: CLOCK_MONOTONIC ns of the oldest held frame
 
     def info(self) -> wire.NodeInfo:
         return wire.NodeInfo(self.number, self.pid, self.name, self.run_id, self.cap, self.sent, self.delivered,
@@ -133,6 +138,7 @@ class Hub:
         #: receiver gets the same sequence either way; this only wakes a lockstep tick's next node before
         #: the listeners' writes. None: to be rebuilt (a node joined, left, or sent its first frame)
         self._fan: list[_Node] | None = None
+        self._held: set[_Node] = set()  # bulk nodes with held frames
 
     def log(self, text: str) -> None:
         if self.verbose:
@@ -209,7 +215,14 @@ class Hub:
         while True:
             if self.wire is not None:
                 timeout = self._wire_step(srv_fd, stop_fd)
-            for fd, ev in poller.poll(timeout):
+            wait = timeout
+            if self._held:  # a bulk node's frames go out at the latest BULK_WINDOW_NS after the first
+                left = (min(n.held_since for n in self._held) + wire.BULK_WINDOW_NS - time.monotonic_ns()) / 1e6
+                wait = max(0.0, left) if wait is None else min(wait, max(0.0, left))
+            events = poller.poll(wait)
+            if self._held:
+                self._release_due()
+            for fd, ev in events:
                 if fd == stop_fd:
                     return
                 if fd == srv_fd:
@@ -226,6 +239,36 @@ class Hub:
                         self._pump(node)
                     elif ev & _GONE:
                         self._remove(node, "hung up")
+
+    def _release_due(self) -> None:
+        now = time.monotonic_ns()
+        for node in [n for n in self._held if now - n.held_since >= wire.BULK_WINDOW_NS]:
+            self._release(node)
+
+    def _hold(self, node: _Node, pkt: bytes, seq: int, t_ns: int, echo: bool = False) -> None:
+        """A frame for a bulk node (the queue check of _deliver): held, stamped, sent with the next burst."""
+        if node.delivered - node.credited >= node.cap:
+            node.dropped += 1
+            return
+        node.delivered += 1
+        p = wire.restamp_at(pkt, seq, node.dropped, t_ns, echo=echo)
+        if node.held_bytes + len(p) > wire.MAX_BURST_PACKET:
+            self._release(node)
+        if not node.held:
+            node.held_since = time.monotonic_ns()
+            self._held.add(node)
+        node.held.append(p)
+        node.held_bytes += len(p)
+        if len(node.held) >= wire.MAX_BURST:
+            self._release(node)
+
+    def _release(self, node: _Node) -> None:
+        """Send a bulk node's held frames as one burst (in its place among its packets)."""
+        self._held.discard(node)
+        if node.held:
+            pkt = b"".join(node.held)
+            node.held, node.held_bytes = [], 0
+            self._control(node, pkt)
 
     def _wire_step(self, srv_fd: int, stop_fd: int | None) -> int | None:
         """Wire-accurate bus: hand out the frames whose modelled end of frame has come, sleep until shortly
@@ -317,6 +360,7 @@ class Hub:
     def _remove(self, node: _Node, why: str) -> None:
         if self.nodes.pop(node.fd, None) is None:
             return
+        self._held.discard(node)
         self._fan = None
         self.by_number.pop(node.number, None)
         with contextlib.suppress(KeyError, ValueError):
@@ -329,6 +373,9 @@ class Hub:
         if not node.closing:
             node.closing = True
             node.out.clear()
+            node.held.clear()
+            node.held_bytes = 0
+            self._held.discard(node)
             with contextlib.suppress(KeyError, ValueError):
                 self._poller.modify(node.fd, _IN)
 
@@ -402,14 +449,22 @@ class Hub:
         seq = self.seq
         is_fd = (wire.peek(pkt)[1] if flags is None else flags) & wire.F_FD
         links = src.links
+        t_ns = 0
         for node in self._receivers():
             if node is src:
                 if node.own and not node.closing:
-                    self._deliver(node, wire.restamp(pkt, seq, node.dropped, echo=True))
+                    if node.bulk:
+                        self._hold(node, pkt, seq, t_ns or time.time_ns(), echo=True)
+                    else:
+                        self._deliver(node, wire.restamp(pkt, seq, node.dropped, echo=True))
                 continue
             if node.closing or (is_fd and not node.fd_ok) or node.cap == 0 or node.number in links:
                 continue
-            self._deliver(node, wire.restamp(pkt, seq, node.dropped))
+            if node.bulk:
+                t_ns = t_ns or time.time_ns()
+                self._hold(node, pkt, seq, t_ns)
+            else:
+                self._deliver(node, wire.restamp(pkt, seq, node.dropped))
 
     def _fanout_burst(self, src: _Node, frames: list[bytes]) -> None:
         """A burst of src: each frame its next seq, as _fanout; one packet per receiver of the frames it gets."""
@@ -423,6 +478,12 @@ class Hub:
                 if not node.own or node.closing:
                     continue
             elif node.closing or node.cap == 0 or node.number in links:
+                continue
+            if node.bulk:
+                t_ns = time.time_ns()
+                for i, f in enumerate(frames):
+                    if not fds[i] or node.fd_ok or echo:
+                        self._hold(node, f, seq0 + i, t_ns, echo=echo)
                 continue
             parts = []
             for i, f in enumerate(frames):

@@ -12,6 +12,10 @@ kind:
     CREDIT  node -> hub, no data: aux = the number of frames this node has read so far (cumulative); the
             hub counts a receiver's queue as (frames accepted for it) - (its last credit)
     BYE     node -> hub, no data: the node closes; every packet it sent before this one is delivered
+    FRAME_AT  hub -> a bulk node only (HELLO flag H_BULK, the recorder): a FRAME followed by u64 the
+            CLOCK_REALTIME ns at which the hub queued it for that node (its data length says where the
+            stamp starts): the hub holds a bulk node's frames for up to BULK_WINDOW_NS, or MAX_BURST
+            frames, and sends them as one burst, so the socket's receive stamp would be the burst's
     LINK    direct mode (see below). node -> hub: aux = a peer's node number: "from here on I deliver my
             frames to that peer myself"; hub -> node: aux = the sender's node number, in that sender's
             place in the hub's order (every frame of it the hub forwarded to this node came before).
@@ -31,7 +35,9 @@ Handshake (the first packet of a connection, node -> hub):
             | name (UTF-8) | run_id (UTF-8) [| u8 len(address) | address: direct mode only]
             flags: 0x01 receive own frames, 0x02 FD frames, 0x04 query (no node: the hub answers the
             list of nodes on the channel and closes), 0x08 direct (the node listens on `address`, an
-            abstract AF_UNIX SOCK_SEQPACKET address, for frames the other direct nodes send it themselves)
+            abstract AF_UNIX SOCK_SEQPACKET address, for frames the other direct nodes send it themselves),
+            0x10 bulk (frames in bursts of FRAME_AT, see above; never with direct; a hub that does not
+            know the flag sends plain FRAMEs, which a bulk node reads all the same)
     ACK     b"HILB" | u16 version | u16 status | u32 node number | u64 last seq   (same layout in every
             version, so a node always learns a version mismatch in words); status: 0 ok, 1 other
             version, 2 malformed hello
@@ -63,14 +69,20 @@ MAX_BURST_PACKET = MAX_BURST * MAX_PACKET  # the receive size of every socket of
 _SEQ_AUX = struct.Struct("<QQ")
 _FLAGS_AT, _LEN_AT, _KIND_AT, _SEQ_AT = 4, 6, 7, 8  # byte offsets inside HEADER (used only in this module)
 
-FRAME, CREDIT, BYE, LINK = 0, 1, 2, 3
+FRAME, CREDIT, BYE, LINK, FRAME_AT = 0, 1, 2, 3, 4
+_STAMP = struct.Struct("<Q")
+STAMP_SIZE = _STAMP.size
+#: how long the hub holds a bulk node's frames at most before it sends them (one burst instead of one
+#: packet, one send and one receiver wake-up per frame: the recorder's reception of ch6_case_ii's ~6k
+#: frames/s was a syscall and a GIL hand-over per frame)
+BULK_WINDOW_NS = 10_000_000
 F_EXT, F_FD, F_BRS, F_ESI, F_ERR, F_RTR, F_ECHO = 0x01, 0x02, 0x04, 0x08, 0x10, 0x20, 0x40
 
 _HELLO = struct.Struct("<4sHHIIBB")
 _VERSION_PREFIX = struct.Struct("<4sH")
 ACK = struct.Struct("<4sHHIQ")
 ACK_SIZE = ACK.size
-H_RECV_OWN, H_FD, H_QUERY, H_DIRECT = 0x01, 0x02, 0x04, 0x08
+H_RECV_OWN, H_FD, H_QUERY, H_DIRECT, H_BULK = 0x01, 0x02, 0x04, 0x08, 0x10
 ST_OK, ST_VERSION, ST_MALFORMED = 0, 1, 2
 MAX_NAME = 255  # bytes of UTF-8, name and run id each
 MAX_ADDRESS = 100  # bytes of an abstract socket address (sun_path is 108)
@@ -99,8 +111,8 @@ def unpack_frame(pkt: bytes) -> tuple[int, int, int, int, bytes, int, int]:
 
 
 def split_burst(pkt: bytes) -> list[bytes]:
-    """The FRAME packets of a packet (one, or a burst's); WireError if it is short or a burst's lengths
-    and kinds do not add up."""
+    """The FRAME (or FRAME_AT) packets of a packet (one, or a burst's); WireError if it is short or a
+    burst's lengths and kinds do not add up."""
     n = len(pkt)
     if n < HEADER_SIZE:
         raise WireError(f"short packet of {n} bytes")
@@ -108,9 +120,15 @@ def split_burst(pkt: bytes) -> list[bytes]:
         return [pkt]  # the usual single packet: no copy (a short one is unpack_frame's to judge)
     out, at = [], 0
     while at < n:
-        if at + HEADER_SIZE > n or pkt[at + _KIND_AT] != FRAME or pkt[at + _LEN_AT] > MAX_DATA:
+        if at + HEADER_SIZE > n or pkt[at + _LEN_AT] > MAX_DATA:
             raise WireError(f"malformed burst of {n} bytes")
-        end = at + HEADER_SIZE + pkt[at + _LEN_AT]
+        kind = pkt[at + _KIND_AT]
+        if kind == FRAME:
+            end = at + HEADER_SIZE + pkt[at + _LEN_AT]
+        elif kind == FRAME_AT:
+            end = at + HEADER_SIZE + pkt[at + _LEN_AT] + STAMP_SIZE
+        else:
+            raise WireError(f"malformed burst of {n} bytes")
         if end > n:
             raise WireError(f"malformed burst of {n} bytes")
         out.append(pkt[at:end])
@@ -146,6 +164,18 @@ def restamp(pkt: bytes, seq: int, dropped: int, echo: bool = False) -> bytes:
     """The hub -> node copy of a node -> hub frame packet: sequence number, drop counter, echo flag."""
     head = pkt[:_FLAGS_AT] + bytes([pkt[_FLAGS_AT] | F_ECHO]) + pkt[_FLAGS_AT + 1:_SEQ_AT] if echo else pkt[:_SEQ_AT]
     return head + _SEQ_AUX.pack(seq, dropped) + pkt[HEADER_SIZE:]
+
+
+def restamp_at(pkt: bytes, seq: int, dropped: int, t_ns: int, echo: bool = False) -> bytes:
+    """`restamp` for a bulk node: a FRAME_AT packet carrying `t_ns` (CLOCK_REALTIME) after the data."""
+    flags = pkt[_FLAGS_AT] | (F_ECHO if echo else 0)
+    return (pkt[:_FLAGS_AT] + bytes([flags]) + pkt[_FLAGS_AT + 1:_KIND_AT] + bytes([FRAME_AT])
+            + _SEQ_AUX.pack(seq, dropped) + pkt[HEADER_SIZE:HEADER_SIZE + pkt[_LEN_AT]] + _STAMP.pack(t_ns))
+
+
+def stamp_of(part: bytes) -> int:
+    """The hub's stamp of a FRAME_AT packet (one part of a burst)."""
+    return _STAMP.unpack_from(part, HEADER_SIZE + part[_LEN_AT])[0]
 
 
 # --- handshake -------------------------------------------------------------------------------------------
