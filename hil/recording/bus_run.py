@@ -34,6 +34,27 @@ from .side import SideChannel
 TRACE_NAME = "trace.mcap"
 
 
+def _send_as_columns(side: SideChannel, messages: Iterable[tuple[str, int, dict[str, Any]]], offset: int) -> None:
+    """(topic, log_time, payload) messages, each run of one topic and one set of keys as a column record
+    (`SideChannel.send_columns`: the same trace messages as `send` one by one; e.g. a real-time run's
+    /plant/instants, one per tick)."""
+    key, times, rows = None, [], []
+
+    def out() -> None:
+        if rows:
+            names = key[1]
+            side.send_columns(key[0], times, names, [[r[n] for r in rows] for n in names])
+
+    for topic, t, payload in messages:
+        k = (topic, tuple(payload))
+        if k != key:
+            out()
+            key, times, rows = k, [], []
+        times.append(int(t) + offset)
+        rows.append(payload)
+    out()
+
+
 class BusRunRecording:
     def __init__(self, proc: RecorderProcess, cfg, workdir: Path, t0_ns: int, path: Path) -> None:
         self.proc = proc
@@ -80,8 +101,7 @@ class BusRunRecording:
                 send_run_channels(side, self.cfg, ts, summary, timing=timing, time_offset_ns=offset,
                                   truth_decimation=truth_decimation,
                                   topics={sc.SUMMARY, *also} if live else None)  # fmt: skip
-                for topic, t, payload in messages:
-                    side.send(topic, int(t) + offset, payload)
+                _send_as_columns(side, messages, offset)
                 end = _end_ns(self.cfg, summary) + offset
                 for e in events:
                     e = dict(e)

@@ -79,6 +79,9 @@ _BURST = 512  # frames the bus reader hands over at most at once (QUEUE_ITEMS x 
 #: 2.0-2.4 CPU s of a 5 s run (recording on/off 1.27-1.32x); 20 ms and 512: 1.1-1.3 CPU s (1.14-1.16x,
 #: python -m tools.bench.realtime --only recording_cpu --repeat 2, load 3-5); 50 ms gained nothing more.
 BURST_WINDOW_S = 0.02
+#: the writer thread takes what the readers queued at most this often (the nodes' side datagrams come
+#: every few ms: a wake-up, a queue hand-over and a small write batch each)
+WRITE_WINDOW_S = 0.01
 DRAIN_WAIT_S = 0.05  # at the stop, the bus reader takes frames until none came for this long
 RECV_SIZE = 1 << 18  # largest side datagram accepted
 RECORDER_CHUNK_SIZE = 1 << 20
@@ -160,8 +163,9 @@ class Recorder:
             if rxq is None and self.cfg is not None:
                 rxq = self.cfg.bus.recorder_rx_queue  # bus.recorder_rx_queue of the run's config
             rxq = RECORDER_RX_QUEUE if rxq is None else int(rxq)
+            # bulk (the local bus): the hub sends our frames in bursts, each with its own stamp (other buses ignore it)
             self.bus = open_bus(self.transport, self.channel, name="recorder", rx_queue=rxq,
-                                run_id=os.environ.get("HIL_RUN_ID"))  # fmt: skip
+                                run_id=os.environ.get("HIL_RUN_ID"), bulk=True)  # fmt: skip
         # 1 MiB chunks: the writer keeps one index entry per chunk until the end (a 10-minute ch5_fig5_4 run
         # grew the recorder by 7.4 MiB with 256 KiB chunks); the flush interval still bounds what a crash loses
         w = self.writer = TraceWriter(self.out, layout=self.layout, flush_interval_s=self.flush_interval_s,
@@ -204,6 +208,10 @@ class Recorder:
                 except queue.Empty:
                     self.writer.maybe_flush()
                     continue
+                # let the readers' items gather (a few side datagrams, a bus burst) before taking them all:
+                # one wake-up and one write batch per window instead of per datagram
+                if WRITE_WINDOW_S:
+                    self._stop.wait(WRITE_WINDOW_S)
                 handle(item)
                 for _ in range(QUEUE_ITEMS):
                     try:
@@ -559,7 +567,10 @@ class RecorderProcess:
         r, w = os.pipe()
         err = tempfile.TemporaryFile()
         try:
-            proc = subprocess.Popen([*args, "--ready-fd", str(w)], pass_fds=(w,), stderr=err)
+            # one BLAS thread: the recorder does no linear algebra, and OpenBLAS's thread start at numpy's
+            # import costs ~0.05 CPU s (measured: python -c "import numpy" 0.12 -> 0.08 s)
+            env = {**os.environ, "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1")}
+            proc = subprocess.Popen([*args, "--ready-fd", str(w)], pass_fds=(w,), stderr=err, env=env)
         finally:
             os.close(w)
         try:

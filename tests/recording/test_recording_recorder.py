@@ -294,3 +294,18 @@ def test_rows_sent_as_columns_are_recorded_as_the_rows_sent_one_by_one(tmp_path)
     lat = [json.loads(d).get("latency_ns") for _t, d in b["/timing/firmware"]]
     assert lat == [500] * 30 + [None] * 10  # joined with the plant's stamps where there are any
     assert all(b"null" not in d and b"NaN" not in d for _t, d in b[sc.TRUTH])
+
+
+def test_the_launchers_messages_sent_as_columns_are_the_messages_sent_one_by_one(tmp_path):
+    """BusRunRecording.finish's `messages` (a real-time run's /plant/instants): runs of one topic and one set
+    of keys go as column records; the trace has the messages `send` one by one gives, offset applied."""
+    from hil.recording.bus_run import _send_as_columns
+
+    msgs = [("/plant/instants", 100 * i, {"k": i, "sample_ns": 7 * i, **({"latency_ns": i} if i % 5 else {})})
+            for i in range(600)]  # fmt: skip
+    msgs[300:300] = [(sc.EVENT, 5, {"level": "info", "source": "x", "text": "between"})]
+
+    a, meta_a = _recorded(tmp_path, "one", lambda s: [s.send(t, tt + 1000, p) for t, tt, p in msgs])
+    b, meta_b = _recorded(tmp_path, "cols", lambda s: _send_as_columns(s, msgs, 1000))
+    assert a == b and len(b["/plant/instants"]) == 600 and meta_a == meta_b
+    assert [json.loads(d) for _t, d in b["/plant/instants"]][:6] == [p for _, _, p in msgs[:6]]
