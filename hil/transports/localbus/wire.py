@@ -74,8 +74,10 @@ _STAMP = struct.Struct("<Q")
 STAMP_SIZE = _STAMP.size
 #: how long the hub holds a bulk node's frames at most before it sends them (one burst instead of one
 #: packet, one send and one receiver wake-up per frame: the recorder's reception of ch6_case_ii's ~6k
-#: frames/s was a syscall and a GIL hand-over per frame)
-BULK_WINDOW_NS = 10_000_000
+#: frames/s was a syscall and a GIL hand-over per frame). 3 ms: lockstep ch5_fig5_4 (tools.bench.bench_lockstep,
+#: 3 runs, load 3-4) 1.84x real time (1 ms 1.72x, without bulk 1.52x); 10 ms slowed it to 0.87x (twice, not
+#: understood yet: larger clumps of recorder work beside the two nodes on 2 CPUs?)
+BULK_WINDOW_NS = 3_000_000
 F_EXT, F_FD, F_BRS, F_ESI, F_ERR, F_RTR, F_ECHO = 0x01, 0x02, 0x04, 0x08, 0x10, 0x20, 0x40
 
 _HELLO = struct.Struct("<4sHHIIBB")
