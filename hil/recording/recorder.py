@@ -15,7 +15,11 @@ hub drops them for the recorder alone and counts them: the ``recorder`` metadata
 a warning event, the summary's bus.dropped_frames), side datagrams in the socket and the senders'
 bounded backlogs (dropped and counted there: the ``side_channel`` metadata).
 
-- Frames are recorded with `FrameRecorder` (the same path `hil simulate`'s trace uses).
+- Frames are recorded with `FrameRecorder` (the same path `hil simulate`'s trace uses). On the local bus
+  the recorder is a bulk node (the hub sends its frames in stamped bursts) and reads them raw
+  (`LocalBus.recv_raw`, `FrameRecorder.encoded_wire`: no can.Message per frame); other buses (socketcan,
+  python-can's virtual) take the can.Message path. The writer thread takes what the readers queued every
+  WRITE_WINDOW_S and writes it as one batch.
 - Side-channel datagrams come from `SideChannel` clients (node telemetry, metadata, attachments).
 - Ready handshake: once the bus is open, the socket bound and the file started, the recorder writes
   b"R\\n" to --ready-fd and closes it (`RecorderProcess.start` waits for it; no sleeps).

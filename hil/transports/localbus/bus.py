@@ -31,6 +31,13 @@ send, one hub wake-up, one read per receiver; each frame is numbered, filtered a
 alone, and arrives with the same kernel stamp as the rest of its burst (the lockstep nodes send a tick's
 frames this way; `hil.runtime.common.send_all` falls back to `send` on other buses).
 
+Bulk mode (``bulk=True``; a recorder): the hub holds this node's frames for up to
+``wire.BULK_WINDOW_NS`` (or a burst's worth) and sends them as one burst, each frame with the hub's own
+CLOCK_REALTIME stamp of when it queued it (what the kernel stamp says otherwise); order, ``seq``, drops
+and credits as usual. ``recv_raw(timeout, max_frames)`` (an extension of the python-can API, only where
+``raw_receive``: not direct, no software filters) returns the waiting frames as (id, wire flags, data,
+stamp ns) tuples without building a can.Message per frame (the recorder's bus reader).
+
 Filters: python-can's software filtering (BusABC), `_recv_internal` returns ``filtered=False``.
 ``fileno()`` is the socket: readable when a frame waits in the socket; frames queued locally during a
 waiting send are not signalled on it, so with select-based readers call ``recv(0)`` until None.

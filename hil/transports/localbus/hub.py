@@ -18,6 +18,9 @@ Semantics (see also `hil.transports.localbus.bus`; the bytes: `hil.transports.lo
 - bursts (`LocalBus.send_burst`: several frames in one packet): each frame gets its seq, its place in
   the order, its FD filtering and its queue check as if sent alone; each receiver gets the frames it
   takes in one packet (one wake-up per burst instead of per frame);
+- bulk nodes (HELLO flag, a recorder): their frames are held up to wire.BULK_WINDOW_NS (or a burst's
+  worth) and sent as one burst, each frame stamped with when it was queued (FRAME_AT); the hub's poll
+  wakes for that window, nothing else waits for it;
 - own frames go back to the sender only if it asked for them (receive_own_messages), flagged as echo;
   FD frames are not delivered to nodes opened with fd=False (like a CAN_RAW socket without FD frames);
 - a query connection (HELLO flag) gets the list of nodes (`channel_nodes`) and is closed: no frame;
