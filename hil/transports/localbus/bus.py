@@ -31,6 +31,13 @@ send, one hub wake-up, one read per receiver; each frame is numbered, filtered a
 alone, and arrives with the same kernel stamp as the rest of its burst (the lockstep nodes send a tick's
 frames this way; `hil.runtime.common.send_all` falls back to `send` on other buses).
 
+Bulk mode (``bulk=True``; a recorder): the hub holds this node's frames for up to
+``wire.BULK_WINDOW_NS`` (or a burst's worth) and sends them as one burst, each frame with the hub's own
+CLOCK_REALTIME stamp of when it queued it (what the kernel stamp says otherwise); order, ``seq``, drops
+and credits as usual. ``recv_raw(timeout, max_frames)`` (an extension of the python-can API, only where
+``raw_receive``: not direct, no software filters) returns the waiting frames as (id, wire flags, data,
+stamp ns) tuples without building a can.Message per frame (the recorder's bus reader).
+
 Filters: python-can's software filtering (BusABC), `_recv_internal` returns ``filtered=False``.
 ``fileno()`` is the socket: readable when a frame waits in the socket; frames queued locally during a
 waiting send are not signalled on it, so with select-based readers call ``recv(0)`` until None.
@@ -201,6 +208,13 @@ def channel_nodes(channel: str, timeout: float = _QUERY_TIMEOUT_S) -> list[NodeI
         sock.close()
 
 
+def _flags_of(msg: can.Message) -> int:
+    """The wire flags of a received message (`LocalBus.recv_raw`'s form of it)."""
+    return ((F_EXT if msg.is_extended_id else 0) | (F_FD if msg.is_fd else 0) | (F_BRS if msg.bitrate_switch else 0)
+            | (F_ESI if msg.error_state_indicator else 0) | (F_ERR if msg.is_error_frame else 0)
+            | (F_RTR if msg.is_remote_frame else 0) | (0 if msg.is_rx else F_ECHO))  # fmt: skip
+
+
 class LocalMessage(can.Message):
     """A received local-bus frame: can.Message plus the raw kernel stamp and the hub's sequence number."""
 
@@ -226,6 +240,7 @@ class LocalBus(can.BusABC):
         name: str | None = None,
         run_id: str = "",
         direct: Any = False,
+        bulk: Any = False,
         **kwargs: Any,
     ) -> None:
         ch = check_channel(DEFAULT_LOCAL_CHANNEL if channel is None else channel)
@@ -255,7 +270,11 @@ class LocalBus(can.BusABC):
         self._rlock = threading.RLock()
         #: direct mode (see the module docstring); a node that receives nothing is never direct
         self.direct = _truthy(direct) and rx_queue > 0
-        flags = (wire.H_RECV_OWN if self.receive_own_messages else 0) | (wire.H_FD if self.fd else 0)
+        #: bulk mode (a recorder): the hub holds our frames up to wire.BULK_WINDOW_NS and sends them in
+        #: bursts, each frame with the hub's stamp (never with direct: a direct node wants its frames now)
+        self.bulk = _truthy(bulk) and not self.direct
+        flags = ((wire.H_RECV_OWN if self.receive_own_messages else 0) | (wire.H_FD if self.fd else 0)
+                 | (wire.H_BULK if self.bulk else 0))  # fmt: skip
         self._listen: socket.socket | None = None
         self._peers: dict[int, _Peer] = {}  # by fd
         self._targets: list[_Peer] = []
@@ -300,9 +319,9 @@ class LocalBus(can.BusABC):
 
     # --- receiving ------------------------------------------------------------------------------------
 
-    def _read_packet(self) -> list[LocalMessage]:
-        """The frames of one packet from the socket (one, or a burst's; none for a LINK); raises
-        BlockingIOError if none waits. Call with self._rlock held."""
+    def _recv_packet(self) -> tuple[bytes, list]:
+        """One packet from the hub's socket and its ancillary data; raises BlockingIOError if none waits,
+        CanOperationError if the hub is gone. Call with self._rlock held."""
         try:
             pkt, anc, _flags, _addr = self._sock.recvmsg(wire.MAX_BURST_PACKET, _ANC_SIZE)
         except (ConnectionResetError, BrokenPipeError):
@@ -313,6 +332,20 @@ class LocalBus(can.BusABC):
             raise can.CanOperationError(f"{self.channel_info}: receive failed: {e.strerror}", e.errno) from None
         if not pkt:
             raise can.CanOperationError(f"{self.channel_info}: the hub closed the connection (hub stopped)")
+        return pkt, anc
+
+    def _account(self, n: int, dropped: int) -> None:
+        """n frames read from the hub, the last with the hub's drop count `dropped`: counts and credit."""
+        self._read += n
+        self._hub_dropped = dropped
+        self.rx_dropped = dropped + self._peer_drops
+        if self._read - self._credited >= self._credit_step:
+            self._credit()
+
+    def _read_packet(self) -> list[LocalMessage]:
+        """The frames of one packet from the socket (one, or a burst's; none for a LINK); raises
+        BlockingIOError if none waits. Call with self._rlock held."""
+        pkt, anc = self._recv_packet()
         try:
             parts = wire.split_burst(pkt)
             out = []
@@ -321,20 +354,74 @@ class LocalBus(can.BusABC):
                 if kind == wire.LINK and self.direct and len(parts) == 1:
                     self._release(dropped)  # aux: the sender whose hub-forwarded frames to us end here
                     return out
+                if kind == wire.FRAME_AT:  # a bulk node's frame: the hub's stamp of it, not the burst's
+                    out.append(self._message(arb, fl, dlc, data, seq, (), wire.stamp_of(part)))
+                    continue
                 if kind != wire.FRAME:
                     raise can.CanOperationError(f"{self.channel_info}: unexpected packet kind {kind} from the hub")
                 out.append(self._message(arb, fl, dlc, data, seq, anc))
         except wire.WireError as e:
             raise can.CanOperationError(f"{self.channel_info}: {e} from the hub") from None
-        self._read += len(out)
-        self._hub_dropped = dropped
-        self.rx_dropped = dropped + self._peer_drops
-        if self._read - self._credited >= self._credit_step:
-            self._credit()
+        self._account(len(out), dropped)
         return out
 
-    def _message(self, arb: int, fl: int, dlc: int, data: bytes, seq: int, anc) -> LocalMessage:
-        ts_ns = 0
+    @property
+    def raw_receive(self) -> bool:
+        """Whether `recv_raw` may be used: a hub node (not direct) with no software filters."""
+        return not self.direct and not self._filters
+
+    def recv_raw(self, timeout: float | None, max_frames: int = wire.MAX_BURST) -> list[tuple[int, int, bytes, int]]:
+        """A recorder's bulk receive (a local-bus extension; only where `raw_receive`): the frames waiting
+        (at least one packet's, waiting up to `timeout` s for it; at most about `max_frames`: whole packets
+        are taken) as (arbitration id, wire flags, data, kernel stamp ns) tuples, without building a
+        can.Message per frame; [] if none came. Frames are counted and credited as `recv` does; the wire
+        flags are `wire.F_*` (F_ECHO on own frames)."""
+        out: list[tuple[int, int, bytes, int]] = []
+        with self._rlock:
+            pending = self._pending  # frames a waiting send queued (a recorder never sends: rare)
+            while pending and len(out) < max_frames:
+                m = pending.popleft()
+                out.append((m.arbitration_id, _flags_of(m), bytes(m.data), m.timestamp_ns))
+            waited = bool(out) or (timeout is not None and timeout <= 0)
+            unpack, hs, frame, frame_at, stamp_of = wire.HEADER.unpack_from, wire.HEADER_SIZE, wire.FRAME, wire.FRAME_AT, wire.stamp_of
+            while len(out) < max_frames:
+                try:
+                    pkt, anc = self._recv_packet()
+                except BlockingIOError:
+                    if waited:
+                        break
+                    waited = True
+                    try:
+                        events = self._rpoll.poll(None if timeout is None else timeout * 1000.0)
+                    except OSError as e:
+                        raise can.CanOperationError(f"{self.channel_info}: poll failed: {e.strerror}", e.errno) from None
+                    if not events:
+                        break
+                    continue
+                waited = True
+                ts_ns = 0
+                for level, kind_, cdata in anc:
+                    if level == socket.SOL_SOCKET and kind_ == SO_TIMESTAMPNS:
+                        sec, nsec = _TIMESPEC.unpack_from(cdata)
+                        ts_ns = sec * 1_000_000_000 + nsec
+                try:
+                    parts = wire.split_burst(pkt)
+                    for part in parts:
+                        if len(part) < hs:
+                            raise wire.WireError(f"short packet of {len(part)} bytes")
+                        arb, fl, _dlc, length, kind, _seq, dropped = unpack(part)
+                        if kind == frame_at:  # a bulk node's frame: the hub's stamp of it
+                            out.append((arb, fl, part[hs:hs + length], stamp_of(part)))
+                            continue
+                        if kind != frame:
+                            raise can.CanOperationError(f"{self.channel_info}: unexpected packet kind {kind} from the hub")
+                        out.append((arb, fl, part[hs:hs + length], ts_ns))
+                except wire.WireError as e:
+                    raise can.CanOperationError(f"{self.channel_info}: {e} from the hub") from None
+                self._account(len(parts), dropped)
+        return out
+
+    def _message(self, arb: int, fl: int, dlc: int, data: bytes, seq: int, anc, ts_ns: int = 0) -> LocalMessage:
         for level, kind_, cdata in anc:
             if level == socket.SOL_SOCKET and kind_ == SO_TIMESTAMPNS:
                 sec, nsec = _TIMESPEC.unpack_from(cdata)
