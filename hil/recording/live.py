@@ -58,6 +58,7 @@ FLUSH_NS = 5_000_000  # run time between flushes: a few ticks, so one flush is a
 
 APPLY_TOPIC = "/_hil/plant_apply"  # plant -> recorder: per SYNC index, the instant its torque was applied
 SYNC_TX_KEY = "_sync_tx_mono"  # in the firmware's live real-time /timing rows until the recorder joins them
+SYNC_I_KEY = "_sync_i"  # with it: the row's SYNC index (the i-th SYNC sent), so a lost datagram shifts nothing
 JOIN_HOLD = 4096  # rows the recorder holds for the plant's stamps at most (then written without latency_ns)
 
 _TRUTH_COLS = {key: name for name, key in _TRUTH}  # ts key -> trace field
@@ -299,6 +300,7 @@ class FirmwareStream(_Stream):
         self.d = cfg.computation_delay_ns
         self.T = cfg.lower_period_ns
         self.prev_k = -1
+        self.rows_sent = 0  # real-time /timing rows streamed so far: the next one's SYNC index
 
     def maybe_flush(self, t_ns: int) -> None:
         """After a tick's commands went out: a due flush goes in two steps on two ticks, the spool (the log's
@@ -374,10 +376,11 @@ class FirmwareStream(_Stream):
             overrun = [k - p - 1 for k, p in zip(k_all, [self.prev_k, *k_all[:-1]])]
             if k_all:
                 self.prev_k = k_all[-1]
+            first, self.rows_sent = self.rows_sent, self.rows_sent + len(k_all)
             send_columns(side, topic, [k * T for k in k_all],
-                              ("k", "lateness_ns", "overrun", "missed_feedback", "compute_ns", SYNC_TX_KEY),
+                              ("k", "lateness_ns", "overrun", "missed_feedback", "compute_ns", SYNC_TX_KEY, SYNC_I_KEY),
                               (k_all, lateness.tolist(), overrun, [k not in comp for k in k_all],
-                               [comp.get(k) for k in k_all], tx))  # fmt: skip
+                               [comp.get(k) for k in k_all], tx, list(range(first, self.rows_sent))))  # fmt: skip
         side.flush()
 
 
@@ -410,8 +413,12 @@ class LatencyJoin:
 
     def firmware(self, t: int, row: dict[str, Any]) -> list[tuple[int, dict[str, Any]]]:
         sent = row.pop(SYNC_TX_KEY, None)
-        self.rows.append((self.n_rows, t, row, sent))
-        self.n_rows += 1
+        # the row's own SYNC index where it says it: a datagram of rows the side channel dropped (a starved
+        # recorder) must not pair every later row with another SYNC's stamp (counting gave negative latencies)
+        i = row.pop(SYNC_I_KEY, None)
+        i = self.n_rows if i is None or int(i) < self.n_rows else int(i)
+        self.rows.append((i, t, row, sent))
+        self.n_rows = i + 1
         return self._ready()
 
     def plant(self, msg: dict[str, Any]) -> list[tuple[int, dict[str, Any]]]:

@@ -21,7 +21,7 @@ from hil import config, results
 from hil.nodes import GroundTruth
 from hil.recording import read_trace
 from hil.recording import schemas as sc
-from hil.recording.live import APPLY_TOPIC, SYNC_TX_KEY, LatencyJoin, PlantStream
+from hil.recording.live import APPLY_TOPIC, SYNC_I_KEY, SYNC_TX_KEY, LatencyJoin, PlantStream
 from hil.runtime import report
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -113,6 +113,35 @@ def test_a_join_without_plant_stamps_stays_bounded_and_counts():
     stamps = LatencyJoin(hold=8, max_stamps=16)  # stamps of rows that never come: the oldest go
     stamps.plant({"i": list(range(100)), "apply_mono": list(range(100)), "final_below": 100})
     assert sorted(stamps.applied) == list(range(84, 100))
+
+
+def test_rows_lost_on_the_side_channel_shift_no_later_latency():
+    """A starved recorder loses whole datagrams of the firmware's rows (counted by the side channel): the
+    rows after the gap still pair with their own SYNC's stamp (each row says its SYNC index), where
+    counting rows paired them with another SYNC's (seen as negative latencies in a starved 150 s run)."""
+    n = 120
+    tx = [1000 * i for i in range(n)]
+    ap = [1000 * i + 300 + 7 * (i % 5) for i in range(n)]
+    lost = set(range(30, 60))  # one datagram of rows never reached the recorder
+
+    def run(with_index: bool):
+        join, out = LatencyJoin(hold=16), []
+        for i in range(n):
+            if i not in lost:
+                row = {"k": 2 * i, SYNC_TX_KEY: tx[i], **({SYNC_I_KEY: i} if with_index else {})}
+                out += join.firmware(tx[i], row)
+            if i % 10 == 9:  # the plant's stamps come in batches, after the rows
+                done = list(range(i - 9, i + 1))
+                out += join.plant({"i": done, "apply_mono": [ap[j] for j in done], "final_below": i + 1})
+        return out + join.drain(), join
+
+    out, join = run(True)
+    assert [r["k"] for _, r in out] == [2 * i for i in range(n) if i not in lost]
+    assert all(SYNC_I_KEY not in r and SYNC_TX_KEY not in r for _, r in out)
+    assert {r["k"] // 2: r["latency_ns"] for _, r in out} == {i: ap[i] - tx[i] for i in range(n) if i not in lost}
+    assert join.joined == n - len(lost) and join.unjoined == 0
+    counted, _ = run(False)  # the old rule: the i-th row seen = the i-th SYNC
+    assert any(r.get("latency_ns") != ap[r["k"] // 2] - tx[r["k"] // 2] for _, r in counted)
 
 
 @pytest.fixture
