@@ -727,9 +727,19 @@ def _away_from(pid: int | None, control_cpus, what: str) -> None:
     try:
         rest = set(os.sched_getaffinity(0)) - {c for c in control_cpus if c is not None}
         if rest and len(rest) < len(os.sched_getaffinity(0)):
-            os.sched_setaffinity(pid, rest)
+            for tid in _threads(pid):
+                os.sched_setaffinity(tid, rest)
     except OSError as e:
         print(f"hil: warning: {what} keeps its CPU placement ({e.strerror})", file=sys.stderr)
+
+
+def _threads(pid: int) -> list[int]:
+    """Every thread of process `pid` (sched_setaffinity(pid) moves its main thread only: a recorder's reader
+    threads, started before it reported ready, would stay free to run on the control CPUs)."""
+    try:
+        return sorted(int(t) for t in os.listdir(f"/proc/{pid}/task"))
+    except OSError:
+        return [pid]
 
 
 def _default_cpus() -> list[int | None]:

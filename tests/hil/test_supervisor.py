@@ -234,3 +234,25 @@ def test_killed_recorder_keeps_the_results_and_the_partial_trace(tmp_path):
     tr = read_trace(out / "trace.mcap")  # truncated, readable up to its last flush
     assert len(tr.frames()) > 0
     assert_gone(out)
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 CPUs to move a process off one")
+def test_a_helper_process_is_moved_off_the_control_cpus_with_every_thread():
+    """The hub and the recorder start their threads before they report ready: placing them must move every
+    thread, not only the main one (sched_setaffinity of a pid is its main thread's)."""
+    from hil.runtime import launcher
+
+    code = ("import threading, sys, time\n"
+            "ts = [threading.Thread(target=time.sleep, args=(30,), daemon=True) for _ in range(2)]\n"
+            "[t.start() for t in ts]\nprint('R', flush=True)\nsys.stdin.read()\n")  # fmt: skip
+    cpus = sorted(os.sched_getaffinity(0))
+    proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "R"
+        tids = sorted(int(t) for t in os.listdir(f"/proc/{proc.pid}/task"))
+        assert len(tids) == 3
+        launcher._away_from(proc.pid, [cpus[0]], "test helper")
+        assert all(os.sched_getaffinity(t) == set(cpus[1:]) for t in tids)
+    finally:
+        proc.kill()
+        proc.wait()
