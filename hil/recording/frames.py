@@ -15,6 +15,7 @@ import numpy as np
 
 from ..protocol import CodecError, Layout, Record, Scaling
 from ..transports.localbus import wire
+from ..transports.localbus.bus import raw_message
 from . import schemas as sc
 from .writer import NUMPY_JSON as _NUMPY_JSON
 from .writer import encode_json, json_rows
@@ -220,11 +221,7 @@ class FrameRecorder:
     def _raw_frame(self, msg: can.Message, stamp_ns: int) -> tuple[_FrameEncoder, bytes, tuple[str, bytes]]:
         """The frame kind's encoder, the data and the /can/frames message of one frame."""
         data = bytes(msg.data)
-        key = (msg.arbitration_id, msg.is_extended_id, msg.is_error_frame, msg.is_remote_frame, msg.is_fd,
-               msg.bitrate_switch, msg.error_state_indicator, len(data))  # fmt: skip
-        enc = self._encoders.get(key)
-        if enc is None:
-            enc = self._encoder(msg)
+        enc = self._encoder(msg)
         t = int(stamp_ns)
         if t < 0:
             t = 0
@@ -252,12 +249,8 @@ class FrameRecorder:
         return self._encode_all(out)
 
     def _wire_encoder(self, key: tuple, arb: int, flags: int, data: bytes) -> _FrameEncoder:
-        """The encoder of a raw frame kind: the one its can.Message would get (`_raw_frame`'s)."""
-        msg = can.Message(arbitration_id=arb, is_extended_id=bool(flags & wire.F_EXT), is_fd=bool(flags & wire.F_FD),
-                          bitrate_switch=bool(flags & wire.F_BRS), error_state_indicator=bool(flags & wire.F_ESI),
-                          is_error_frame=bool(flags & wire.F_ERR), is_remote_frame=bool(flags & wire.F_RTR),
-                          dlc=len(data), data=data, check=False)  # fmt: skip
-        enc = self._raw_frame(msg, 0)[0]
+        """The encoder of a raw frame kind: the one its can.Message would get."""
+        enc = self._encoder(raw_message(arb, flags, data))
         if len(self._wire_encoders) >= ENCODERS:
             self._wire_encoders.clear()
         self._wire_encoders[key] = enc
@@ -314,6 +307,7 @@ class FrameRecorder:
         return frames, enc.topic, decoded
 
     def _encoder(self, msg: can.Message) -> _FrameEncoder:
+        """The compiled encoder of the frame's kind (its id, flags and length), made on first sight."""
         key = (msg.arbitration_id, msg.is_extended_id, msg.is_error_frame, msg.is_remote_frame, msg.is_fd,
                msg.bitrate_switch, msg.error_state_indicator, len(msg.data))  # fmt: skip
         enc = self._encoders.get(key)

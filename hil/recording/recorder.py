@@ -61,6 +61,7 @@ import can
 from ..errors import HilError
 from ..protocol.codec import COB_TIME
 from ..transports.localbus import wire
+from ..transports.localbus.bus import raw_message
 from . import schemas as sc
 from .bus import open_bus
 from .frames import FrameRecorder
@@ -90,16 +91,6 @@ DRAIN_WAIT_S = 0.05  # at the stop, the bus reader takes frames until none came 
 RECV_SIZE = 1 << 18  # largest side datagram accepted
 RECORDER_CHUNK_SIZE = 1 << 20
 _NOT_TIME = wire.F_EXT | wire.F_ERR | wire.F_RTR  # a TIME frame has none of these flags
-
-
-def _message_of(frame: tuple[int, int, bytes, int]) -> can.Message:
-    """The can.Message of a raw local-bus frame (`LocalBus.recv_raw`), stamp in float seconds as a bus gives it."""
-    arb, fl, data, ts_ns = frame
-    return can.Message(timestamp=ts_ns / 1e9, arbitration_id=arb, is_extended_id=bool(fl & wire.F_EXT),
-                       is_remote_frame=bool(fl & wire.F_RTR), is_error_frame=bool(fl & wire.F_ERR),
-                       is_fd=bool(fl & wire.F_FD), bitrate_switch=bool(fl & wire.F_BRS),
-                       error_state_indicator=bool(fl & wire.F_ESI), is_rx=not fl & wire.F_ECHO, dlc=len(data),
-                       data=data, check=False)  # fmt: skip
 
 
 class Recorder:
@@ -416,7 +407,7 @@ class Recorder:
         if self._early is not None:  # before the run start: frame by frame, as can.Messages (a few frames)
             i = 0
             while i < len(frames) and self._early is not None:
-                self._frame(_message_of(frames[i]), recv_mono_ns)
+                self._frame(raw_message(*frames[i]), recv_mono_ns)
                 i += 1
             frames = frames[i:]
             if not frames:

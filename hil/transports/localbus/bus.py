@@ -215,6 +215,16 @@ def _flags_of(msg: can.Message) -> int:
             | (F_RTR if msg.is_remote_frame else 0) | (0 if msg.is_rx else F_ECHO))  # fmt: skip
 
 
+def raw_message(arb: int, flags: int, data: bytes, ts_ns: int = 0) -> can.Message:
+    """The can.Message of a `LocalBus.recv_raw` frame (arbitration id, wire flags, data, stamp ns): what
+    `recv` gives for it, the reverse of `_flags_of` (stamp in float seconds, as a bus gives it)."""
+    return can.Message(timestamp=ts_ns / 1e9, arbitration_id=arb, is_extended_id=bool(flags & F_EXT),
+                       is_remote_frame=bool(flags & F_RTR), is_error_frame=bool(flags & F_ERR),
+                       is_fd=bool(flags & F_FD), bitrate_switch=bool(flags & F_BRS),
+                       error_state_indicator=bool(flags & F_ESI), is_rx=not flags & F_ECHO, dlc=len(data),
+                       data=data, check=False)  # fmt: skip
+
+
 class LocalMessage(can.Message):
     """A received local-bus frame: can.Message plus the raw kernel stamp and the hub's sequence number."""
 
