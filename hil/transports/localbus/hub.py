@@ -475,6 +475,7 @@ class Hub:
         self.seq += len(frames)
         fds = [wire.peek(f)[1] & wire.F_FD for f in frames]
         links = src.links
+        t_ns = 0  # one stamp for the burst at every bulk node, as _fanout: taken once, when the first needs it
         for node in self._receivers():
             echo = node is src
             if echo:
@@ -483,7 +484,7 @@ class Hub:
             elif node.closing or node.cap == 0 or node.number in links:
                 continue
             if node.bulk:
-                t_ns = time.time_ns()
+                t_ns = t_ns or time.time_ns()
                 for i, f in enumerate(frames):
                     if not fds[i] or node.fd_ok or echo:
                         self._hold(node, f, seq0 + i, t_ns, echo=echo)
