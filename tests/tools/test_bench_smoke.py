@@ -50,3 +50,21 @@ def test_table_reports_a_cross_process_rows_ratio_to_the_in_process_loop():
     lines = table({"machine": machine, "rows": [row]}).splitlines()
     assert lines[2].split()[:2] == ["lockstep_x_default", "2.4"]
     assert lines[3] == "lockstep_x_default: loop 2.50 s = 8.0x the in-process loop (0.31 s), same torque digest: yes"
+
+
+def test_periodicity_finds_the_fundamental_of_phase_locked_instants():
+    """tools.bench_loop.periodicity: instants every 10 ms (at random multiples, with 50 us jitter) are told
+    from uniform ones, and 10 ms is found rather than a divisor (5, 2.5, 1 ms fold them just as tightly)."""
+    import numpy as np
+
+    from tools.bench_loop import periodicity
+
+    rng = np.random.default_rng(7)
+    n = rng.choice(3000, size=400, replace=False)
+    locked = 3_217_000 + n * 10_000_000 + rng.integers(-50_000, 50_000, size=n.size)
+    r = periodicity(locked)
+    assert r["period_ms"] == 10.0 and r["R"] > 0.9 and r["share_in_tenth"] == 1.0
+    uniform = rng.integers(0, 30_000_000_000, size=400)
+    u = periodicity(uniform)
+    assert u["R"] < 0.25 and u["share_in_tenth"] < 0.2
+    assert periodicity([5])["period_ms"] is None
