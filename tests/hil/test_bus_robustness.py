@@ -235,7 +235,9 @@ def test_nmt_stop_for_another_node_is_not_obeyed(tmp_path, channel):
 
 
 def test_realtime_wrong_length_frames_smoke(tmp_path, channel):
-    cfg = cfg_of(tmp_path, channel, duration=0.3)
+    # 1 s: the injector (a thread of this process, reading every frame) acts on SYNC 100 and its frames must
+    # reach both nodes before they stop; at 0.3 s a loaded machine made it too late in 2 of 3 runs
+    cfg = cfg_of(tmp_path, channel, duration=1.0)
     s, _ = run_with(tmp_path, channel, frame(TPDO1, b"\x01"), frame(RPDO1, b"\x02"), mode="realtime", cfg=cfg)
     assert s["run"]["mode"] == "realtime" and s["run"]["ticks_executed"] > 0
     assert ignored(s, "firmware").get("wrong_length") == 1 and ignored(s, "plant").get("wrong_length") == 1
