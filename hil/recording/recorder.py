@@ -43,6 +43,7 @@ log_time their sender gave (nodes use the same clock and t0).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import select
@@ -541,7 +542,7 @@ class RecorderProcess:
         rec.stop()               # SIGTERM, wait: the trace is finalized
     """
 
-    def __init__(self, proc: subprocess.Popen, out: Path, errfile) -> None:
+    def __init__(self, proc: subprocess.Popen | _ForkedRecorder, out: Path, errfile) -> None:
         self.proc = proc
         self.out = out
         self._err = errfile  # the recorder's stderr (a file, not a pipe: a full pipe would block it)
@@ -553,19 +554,29 @@ class RecorderProcess:
     @classmethod
     def start(cls, out: str | Path, *, transport: str | None = None, channel: str | None = None,
               side_path: str | None = None, config: str | None = None, clock: str = "monotonic",
-              t0_ns: int | None = None, mode: str | None = None, timeout: float = 20.0) -> RecorderProcess:  # fmt: skip
-        args = [sys.executable, "-m", "hil", "recorder", "--out", str(out), "--clock", clock]
+              t0_ns: int | None = None, mode: str | None = None, timeout: float = 20.0,
+              fork: bool | None = None) -> RecorderProcess:  # fmt: skip
+        """fork: the recorder forked from this process (True), a fresh `python -m hil recorder` (False), or
+        (None) forked where that is safe (`can_fork`) unless HIL_RECORDER_START=spawn. Forked, it skips the
+        interpreter start and the imports this process has already made (~0.37 CPU s of ~1.1 s per 5 s run)."""
+        argv = ["recorder", "--out", str(out), "--clock", clock]
         for flag, v in (("--transport", transport), ("--channel", channel), ("--side", side_path),
                         ("--config", config), ("--t0-ns", t0_ns), ("--mode", mode)):
             if v is not None:
-                args += [flag, str(v)]
+                argv += [flag, str(v)]
+        if fork is None:
+            fork = can_fork()
         r, w = os.pipe()
         err = tempfile.TemporaryFile()
         try:
-            # one BLAS thread: the recorder does no linear algebra, and OpenBLAS's thread start at numpy's
-            # import costs ~0.05 CPU s (measured: python -c "import numpy" 0.12 -> 0.08 s)
-            env = {**os.environ, "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1")}
-            proc = subprocess.Popen([*args, "--ready-fd", str(w)], pass_fds=(w,), stderr=err, env=env)
+            if fork:
+                proc = _ForkedRecorder.start([*argv, "--ready-fd", str(w)], w, err.fileno())
+            else:
+                # one BLAS thread: the recorder does no linear algebra, and OpenBLAS's thread start at numpy's
+                # import costs ~0.05 CPU s (measured: python -c "import numpy" 0.12 -> 0.08 s)
+                env = {**os.environ, "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1")}
+                proc = subprocess.Popen([sys.executable, "-m", "hil", *argv, "--ready-fd", str(w)], pass_fds=(w,),
+                                        stderr=err, env=env)  # fmt: skip
         finally:
             os.close(w)
         try:
@@ -607,3 +618,122 @@ class RecorderProcess:
         err = getattr(self, "_err", None)
         if err is not None:
             err.close()
+
+
+START_ENV = "HIL_RECORDER_START"  # "spawn": always a fresh interpreter (e.g. to compare the two starts)
+
+
+def can_fork() -> bool:
+    """Fork the recorder from this process? Only on Linux, from a process with no other Python thread (a
+    fork copies just the calling thread: a lock another thread held would stay held in the child), and
+    unless HIL_RECORDER_START=spawn."""
+    return (sys.platform.startswith("linux") and threading.active_count() == 1
+            and os.environ.get(START_ENV, "fork") != "spawn")  # fmt: skip
+
+
+class _ForkedRecorder:
+    """The part of subprocess.Popen that RecorderProcess and `hil run` use, for a recorder forked from this
+    process: the child runs `hil recorder ARGV` (the same parser, errors and exit status as the command)
+    and leaves with os._exit, so nothing of this process (atexit handlers, buffered output, the caller's
+    stack) runs twice."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+        self.returncode: int | None = None
+        self.args = "hil recorder (forked)"
+
+    @classmethod
+    def start(cls, argv: list[str], keep_fd: int, err_fd: int) -> _ForkedRecorder:
+        for f in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                f.flush()  # else what they buffered would be written twice
+        pid = os.fork()
+        if pid:
+            return cls(pid)
+        rc = 1
+        try:
+            rc = _forked_main(argv, keep_fd, err_fd)
+        except SystemExit as e:  # argparse's errors
+            rc = e.code if isinstance(e.code, int) else 1
+        except BaseException:  # noqa: BLE001  (the child must never return into its parent's stack)
+            with contextlib.suppress(Exception):
+                import traceback  # noqa: PLC0415
+
+                traceback.print_exc()
+        finally:
+            with contextlib.suppress(Exception):
+                sys.stderr.flush()
+            os._exit(rc)
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            try:
+                pid, status = os.waitpid(self.pid, os.WNOHANG)
+            except ChildProcessError:
+                self.returncode = 0 if self.returncode is None else self.returncode  # reaped elsewhere
+                return self.returncode
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        end = None if timeout is None else time.monotonic() + timeout
+        delay = 0.0005
+        while self.poll() is None:
+            if end is not None and time.monotonic() >= end:
+                raise subprocess.TimeoutExpired(self.args, timeout)
+            time.sleep(delay)
+            delay = min(delay * 2, 0.05)
+        return self.returncode
+
+    def send_signal(self, sig: int) -> None:
+        if self.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.pid, sig)
+
+    def terminate(self) -> None:
+        self.send_signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+def _forked_main(argv: list[str], keep_fd: int, err_fd: int) -> int:
+    """In the forked child: the state a fresh `python -m hil recorder` would start from, then the command."""
+    import gc  # noqa: PLC0415
+
+    from ..runtime import lifeline  # noqa: PLC0415
+
+    # the parent's objects are never collected here: a cycle of its garbage holding a descriptor number would
+    # otherwise close, when collected, whatever the recorder has opened under that number since; and the
+    # collector does not walk (and copy on write) the parent's heap
+    gc.freeze()
+
+    for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGCHLD):
+        signal.signal(sig, signal.SIG_DFL)  # not the parent's handlers (run_recorder installs its own)
+    devnull = os.open(os.devnull, os.O_RDWR)
+    os.dup2(devnull, 0)
+    os.dup2(devnull, 1)  # a `--json` parent's stdout is its one document
+    os.dup2(err_fd, 2)
+    # none of the parent's descriptors (its bus sockets, pipes, files): a pipe end held here would keep the
+    # parent from ever seeing its EOF
+    os.closerange(3, keep_fd)
+    os.closerange(keep_fd + 1, os.sysconf("SC_OPEN_MAX") if hasattr(os, "sysconf") else 4096)
+    # fresh stdio objects: the parent's may hold locks some other thread of it had taken
+    sys.stdin = open(0, closefd=False)  # noqa: SIM115
+    sys.stdout = open(1, "w", closefd=False)  # noqa: SIM115
+    sys.stderr = open(2, "w", buffering=1, closefd=False)  # noqa: SIM115
+    _set_name(b"hil-recorder")
+    lifeline.hold()  # dies with its parent, as the spawned recorder does
+    from ..cli import main  # noqa: PLC0415
+
+    return main(argv)
+
+
+def _set_name(name: bytes) -> None:
+    """The thread's name (/proc/PID/comm, what top and ps -o comm show): a forked recorder keeps its
+    parent's command line."""
+    import ctypes  # noqa: PLC0415
+
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).prctl(15, ctypes.c_char_p(name[:15]), 0, 0, 0)  # PR_SET_NAME

@@ -58,16 +58,17 @@ def processes_of(out: Path) -> dict[str, int]:
             continue
         try:
             argv = (d / "cmdline").read_bytes().split(b"\0")
-            state = (d / "stat").read_text().split()[2]
+            stat = (d / "stat").read_text()
         except OSError:
             continue
-        if state == "Z":
+        if stat.rsplit(")", 1)[1].split()[0] == "Z":
             continue
         args = [a.decode(errors="replace") for a in argv if a]
         text = " ".join(args)
         if key not in text:
             continue
-        if " recorder " in f" {text} ":
+        # a recorder forked from the launcher has the launcher's command line and a name of its own
+        if " recorder " in f" {text} " or stat.split("(", 1)[1].rsplit(")", 1)[0] == "hil-recorder":
             found["recorder"] = int(d.name)
         elif " plant " in f" {text} ":
             found["plant"] = int(d.name)

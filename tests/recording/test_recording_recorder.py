@@ -10,6 +10,7 @@ import signal
 import socket
 import threading
 import time
+from pathlib import Path
 
 import can
 import pytest
@@ -148,10 +149,11 @@ def test_side_channel_without_recorder_is_a_one_line_error(tmp_path):
         SideChannel(str(tmp_path / "none.sock"))
 
 
-def test_recorder_process_handshake_sigterm_and_kill(tmp_path):
+@pytest.mark.parametrize("fork", [True, False], ids=["forked", "spawned"])
+def test_recorder_process_handshake_sigterm_and_kill(tmp_path, fork):
     side = str(tmp_path / "p.sock")
     out = tmp_path / "proc.mcap"
-    rec = RecorderProcess.start(out, side_path=side, clock="monotonic", mode="realtime")
+    rec = RecorderProcess.start(out, side_path=side, clock="monotonic", mode="realtime", fork=fork)
     s = SideChannel(side, "node", batch_max=8)  # connects: the socket exists once start() returned (handshake)
     for k in range(100):
         s.send("/timing/firmware", k * 1000, {"k": k, "lateness_ns": k, "compute_ns": 5, "overrun": k == 7})
@@ -166,7 +168,7 @@ def test_recorder_process_handshake_sigterm_and_kill(tmp_path):
 
     # killed: the file is still readable up to the recorder's last flush
     out2 = tmp_path / "killed.mcap"
-    rec = RecorderProcess.start(out2, side_path=side, clock="monotonic")
+    rec = RecorderProcess.start(out2, side_path=side, clock="monotonic", fork=fork)
     with SideChannel(side, "node", blocking=True) as s:
         for k in range(50):
             s.send("/timing/firmware", k, {"k": k, "lateness_ns": 0, "compute_ns": 5, "overrun": False})
@@ -180,11 +182,33 @@ def test_recorder_process_handshake_sigterm_and_kill(tmp_path):
     assert len(t.topic("/timing/firmware")) == 50
 
 
-def test_recorder_process_reports_a_bad_bus_in_one_line(tmp_path):
+@pytest.mark.parametrize("fork", [True, False], ids=["forked", "spawned"])
+def test_recorder_process_reports_a_bad_bus_in_one_line(tmp_path, fork):
     from hil.errors import HilError
 
-    with pytest.raises(HilError, match="recorder did not start: .*transport"):
-        RecorderProcess.start(tmp_path / "x.mcap", transport="no_such_interface", channel="x", timeout=60)
+    with pytest.raises(HilError, match="recorder did not start: hil: error: .*transport") as e:
+        RecorderProcess.start(tmp_path / "x.mcap", transport="no_such_interface", channel="x", timeout=60, fork=fork)
+    assert "Traceback" not in str(e.value) and "\n" not in str(e.value)
+
+
+def test_a_forked_recorder_holds_none_of_its_parents_descriptors(tmp_path, capfd):
+    """A forked recorder closes what it inherited (a pipe end kept open in it would hide the EOF its parent
+    waits for), writes nothing to the parent's stdout, and names itself for ps / top."""
+    from hil.recording.recorder import can_fork
+
+    if not can_fork():
+        pytest.skip("this process cannot fork the recorder (not Linux, or other threads running)")
+    r, w = os.pipe()
+    rec = RecorderProcess.start(tmp_path / "f.mcap", side_path=str(tmp_path / "f.sock"), clock="monotonic", fork=True)
+    try:
+        os.close(w)
+        assert os.read(r, 1) == b""  # EOF at once: the recorder has no copy of w
+        assert Path(f"/proc/{rec.proc.pid}/comm").read_text().strip() == "hil-recorder"
+    finally:
+        os.close(r)
+        assert rec.stop() == 0
+    assert capfd.readouterr().out == ""
+    assert read_trace(tmp_path / "f.mcap").complete
 
 
 @pytest.mark.slow

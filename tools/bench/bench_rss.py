@@ -65,6 +65,8 @@ def children(ppid: int) -> dict[int, str]:
         if int(stat.rsplit(")", 1)[1].split()[1]) != ppid:
             continue
         role = next((r for a in argv[1:4] for k, r in ROLES.items() if a == k), None)
+        if role is None and stat.split("(", 1)[1].rsplit(")", 1)[0] == "hil-recorder":
+            role = "recorder"  # forked from the launcher: its command line is the launcher's, its name is its own
         if role:
             out[int(d)] = role
     return out
