@@ -87,12 +87,15 @@ class BusRunRecording:
     def finish(self, ts: dict[str, Any], summary: dict[str, Any], *, timing: Iterable[dict[str, Any]] | None = None,
                origin_monotonic_ns: int | None = None, truth_decimation: int | None = None,
                events: Iterable[dict[str, Any]] = (), live: bool = False,
-               also: Iterable[str] = (), messages: Iterable[tuple[str, int, dict[str, Any]]] = ()) -> Path:  # fmt: skip
+               also: Iterable[str] = (), messages: Iterable[tuple[str, int, dict[str, Any]]] = (),
+               columns: Iterable[tuple[str, list[int], tuple[str, ...], list[list[Any]]]] = ()) -> Path:  # fmt: skip
         """Send the run's channels, attachments and events, then finalize the trace; returns its path.
         `live`: the nodes streamed /plant/truth, /firmware/internals and /timing/firmware while the run
         went (`hil.recording.live`): only the summary, attachments and events are sent here. `messages`:
-        (topic, log_time, payload) sent as they are (e.g. /plant/instants). `truth_decimation` of what is sent
-        here (None: `truth_decimation_for`, as the plant streams it live)."""
+        (topic, log_time, payload) sent as they are; `columns`: (topic, log times, names, columns) records sent
+        with `SideChannel.send_columns` after them (e.g. /plant/instants: `report.plant_instant_columns`, a
+        lazy iterable, consumed a record at a time). `truth_decimation` of what is sent here (None:
+        `truth_decimation_for`, as the plant streams it live)."""
         if truth_decimation is None:
             truth_decimation = truth_decimation_for(self.cfg)  # the same rule in every mode
         offset = 0 if origin_monotonic_ns is None else int(origin_monotonic_ns) - self.t0_ns
@@ -102,6 +105,8 @@ class BusRunRecording:
                                   truth_decimation=truth_decimation,
                                   topics={sc.SUMMARY, *also} if live else None)  # fmt: skip
                 _send_as_columns(side, messages, offset)
+                for topic, times, names, cols in columns:
+                    side.send_columns(topic, [t + offset for t in times] if offset else times, names, cols)
                 end = _end_ns(self.cfg, summary) + offset
                 for e in events:
                     e = dict(e)

@@ -597,8 +597,8 @@ class Supervisor:
                         # and, in real time, the plant's instants per tick (/plant/instants: what `hil twin` replays;
                         # only the launcher has both logs to match the plant's samples to the firmware's ticks)
                         also = {sc.timing_topic("firmware")} if self.mode == "lockstep" and F.timing_model else set()
-                        instants = report.plant_instant_messages(cfg, P, F) if self.mode == "realtime" else []
-                        self.rec.finish(ts, summary, events=events, live=True, also=also, messages=instants)
+                        instants = report.plant_instant_columns(cfg, P, F) if self.mode == "realtime" else ()
+                        self.rec.finish(ts, summary, events=events, live=True, also=also, columns=instants)
                     else:
                         self.rec.finish_events(events)
                 except (OSError, HilError) as e:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -31,6 +32,29 @@ def latency_by_tick(P: PlantLog, F: FirmwareLog) -> dict[int, int]:
             if 0 <= i < tx.size:
                 out[ks[i]] = a - int(tx[i])
     return out
+
+
+def _increasing(a: np.ndarray) -> bool:
+    return bool(a.size < 2 or np.all(a[1:] > a[:-1]))
+
+
+def _latency_rows(P: PlantLog, F: FirmwareLog) -> tuple[np.ndarray, np.ndarray] | None:
+    """`latency_by_tick` as (row of F.tick_k, latency ns) in row order, from numpy columns (no dict of a
+    Python int pair per tick); None where the dict's rule does not reduce to rows (repeated tick numbers,
+    more SYNCs sent than ticks executed): the caller takes `latency_by_tick` then."""
+    tx, rx, ap = F.sync_tx_mono, P.sync_rx_mono, P.apply_mono
+    empty = np.zeros(0, dtype=np.int64)
+    if not (tx.size and rx.size and ap.size):
+        return empty, empty
+    if tx.size > F.tick_k.size or not _increasing(F.tick_k):
+        return None
+    idx = np.searchsorted(rx, ap, side="right") - 1
+    ok = (idx >= 0) & (idx < tx.size)
+    idx, ap = idx[ok], ap[ok]
+    # the dict keeps the last application matched to a SYNC: the first of each row in reversed order
+    rows, first = np.unique(idx[::-1], return_index=True)
+    last = idx.size - 1 - first
+    return rows, ap[last].astype(np.int64) - tx[rows].astype(np.int64)
 
 
 def timing_rows(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> list[dict[str, Any]]:
@@ -66,6 +90,72 @@ def plant_instant_messages(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> list[
             for r in timing_rows(cfg, P, F) if "sample_ns" in r]
 
 
+def plant_instant_columns(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> Iterator[tuple[str, list[int], tuple[str, ...], list[list[int]]]]:
+    """`plant_instant_messages` as column records (topic, log times, names, columns), one per run of ticks
+    with one set of keys and at most COLUMN_ROWS rows (the records `SideChannel.send_columns` makes of
+    those runs, so the trace gets the same messages in the same datagrams), built from the logs' numpy
+    columns a record at a time: a long run's instants never exist as Python objects per tick (they were
+    most of the launcher's end-of-run memory). Logs the column rule does not cover (repeated tick numbers)
+    take `plant_instant_messages`."""
+    from ..recording.schemas import PLANT_INSTANTS
+    from ..recording.side import COLUMN_ROWS
+
+    ticks, computed = F.tick_k, F.computed_k
+    lat = _latency_rows(P, F)
+    if lat is None or not _increasing(computed):
+        yield from _runs_as_columns(plant_instant_messages(cfg, P, F))
+        return
+    n = ticks.size
+    st, sq, at, aq = P.sample_t_ns, P.sample_seq, P.applied_t_ns, P.applied_seq
+    if not n or st.size != n:  # as plant_instants_by_tick: the samples do not match the ticks
+        return
+    ns = min(n, sq.size, F.lateness_ns.size)  # the rows of timing_rows that have a sample (zip's lengths)
+    if not ns:
+        return
+    has_app = np.zeros(n, dtype=bool)
+    app_t = np.zeros(n, dtype=np.int64)
+    app_q = np.zeros(n, dtype=np.int64)
+    if at.size in (computed.size, computed.size - 1):
+        m = min(computed.size, at.size, aq.size)
+        c = computed[:m]
+        j = np.minimum(np.searchsorted(c, ticks), max(m - 1, 0))
+        if m:
+            has_app = c[j] == ticks
+            app_t[has_app], app_q[has_app] = at[j[has_app]], aq[j[has_app]]
+    has_lat = np.zeros(n, dtype=bool)
+    lat_v = np.zeros(n, dtype=np.int64)
+    has_lat[lat[0]] = True
+    lat_v[lat[0]] = lat[1]
+    times = ticks.astype(np.int64) * cfg.lower_period_ns
+    code = has_app[:ns].astype(np.int8) * 2 + has_lat[:ns]
+    edges = [0, *(np.flatnonzero(code[1:] != code[:-1]) + 1).tolist(), ns]
+    for g0, g1 in zip(edges[:-1], edges[1:]):
+        cols = [ticks, st, sq]
+        if has_app[g0]:
+            cols += [app_t, app_q]
+        if has_lat[g0]:
+            cols.append(lat_v)
+        names = _INSTANT_KEYS[:3] + (_INSTANT_KEYS[3:5] if has_app[g0] else ()) + (_INSTANT_KEYS[5:] if has_lat[g0] else ())
+        for a in range(g0, g1, COLUMN_ROWS):
+            b = min(g1, a + COLUMN_ROWS)
+            yield PLANT_INSTANTS, times[a:b].tolist(), names, [c[a:b].tolist() for c in cols]
+
+
+def _runs_as_columns(messages) -> Iterator[tuple[str, list[int], tuple[str, ...], list[list]]]:
+    """(topic, log_time, payload) messages as column records, a record per run of one topic and one set of keys."""
+    key, times, rows = None, [], []
+    for topic, t, payload in messages:
+        k = (topic, tuple(payload))
+        if k != key:
+            if rows:
+                yield key[0], times, key[1], [[r[n] for r in rows] for n in key[1]]
+            key, times, rows = k, [], []
+        times.append(int(t))
+        rows.append(payload)
+    if rows:
+        yield key[0], times, key[1], [[r[n] for r in rows] for n in key[1]]
+
+
 def plant_instants_by_tick(P: PlantLog, F: FirmwareLog) -> tuple[dict[int, tuple[int, int]], dict[int, tuple[int, int]]]:
     """tick k -> (plant time, event number) of its sample and of its torque application.
 
@@ -97,7 +187,8 @@ def timing(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> dict[str, Any]:
             out["upper"]["overruns"] = int(modelled["overruns"])
     else:
         out["lower"]["computation_including_upper_part"] = True
-    out["sensor_to_actuation"] = percentiles_us(list(latency_by_tick(P, F).values()))
+    lat = _latency_rows(P, F)
+    out["sensor_to_actuation"] = percentiles_us(list(latency_by_tick(P, F).values()) if lat is None else lat[1])
     out["note"] = ("lateness: wake-up minus absolute deadline (real time only); computation: update time per loop; "
                    "sensor_to_actuation: SYNC sent -> torque applied in the plant (wall clock, both modes)")  # fmt: skip
     return out

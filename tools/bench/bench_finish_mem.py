@@ -11,7 +11,8 @@ public functions, without the processes:
     collect  hil.runtime.launcher.collect: time series, summary, timing, timeseries.npz + summary.json
              (written into a scratch directory, never into RUN_DIR)
     events   hil.results.anomaly_events
-    instants hil.runtime.report.plant_instant_messages (real time: /plant/instants)
+    instants hil.runtime.report.plant_instant_columns (real time: /plant/instants; lazy, so its cost
+             lands in finish; an older tree's plant_instant_messages)
     finish   BusRunRecording.finish(ts, summary, live=True, messages=instants, events=...): the summary,
              instants and events serialized to a side-channel socket of this process whose reader hashes
              what arrives (no recorder, nothing written)
@@ -191,6 +192,13 @@ def _log_nbytes(log) -> int:
     return n
 
 
+# as the launcher: the instants as lazy column records where this tree has them (older: a list of messages)
+if hasattr(report, "plant_instant_columns"):
+    _instants, _INSTANTS_ARG = report.plant_instant_columns, "columns"
+else:
+    _instants, _INSTANTS_ARG = report.plant_instant_messages, "messages"
+
+
 def measure(run_dir: Path, *, traced: bool = True, top: int = 12) -> dict[str, Any]:
     cfg = config.load(run_dir / "config.resolved.yaml")
     design = compose.load_design(cfg, run_dir / "design.json")
@@ -223,11 +231,11 @@ def measure(run_dir: Path, *, traced: bool = True, top: int = 12) -> dict[str, A
     with meter.step("events"):
         events = results.anomaly_events(P, F)
     with meter.step("instants"):
-        instants = report.plant_instant_messages(cfg, P, F) if mode == "realtime" else []
+        instants = _instants(cfg, P, F) if mode == "realtime" else ()
     with meter.step("finish"):
         also = {sc.timing_topic("firmware")} if mode == "lockstep" and F.timing_model else set()
         rec = BusRunRecording(None, cfg, scratch, 0, scratch / "trace.mcap")
-        rec.finish(ts, summary, events=events, live=True, also=also, messages=instants)
+        rec.finish(ts, summary, events=events, live=True, also=also, **{_INSTANTS_ARG: instants})
     sampler.stop.set()
     if traced:
         sampler.join()
