@@ -399,18 +399,27 @@ class TruthSeries:
         self.lam = cfg.firmware.get("lam", 1.0)
         self.error_norm = scheme_of(cfg).error_norm
 
-    BLOCK = 1 << 16  # rows evaluated at once: a long run's reference never exists as Python lists in full
+    # rows evaluated at once: the reference as Python lists (~0.4 KB a row) and the error temporaries exist for
+    # one block only (64k-row blocks and whole-array errors were 80 MiB of a 60 s real-time run's end)
+    BLOCK = 1 << 13
 
     def __call__(self, t: np.ndarray, q: np.ndarray, dq: np.ndarray) -> dict[str, np.ndarray]:
-        qd = np.empty((len(t), self.n), dtype=float)
-        dqd = np.empty((len(t), self.n), dtype=float)
+        m = len(t)
+        qd = np.empty((m, self.n), dtype=float)
+        dqd = np.empty((m, self.n), dtype=float)
+        en = np.empty(m, dtype=float)
+        evn = np.empty(m, dtype=float)
         ev = self.traj.eval
-        for lo in range(0, len(t), self.BLOCK):
-            ref = [ev(x * 1e-9) for x in t[lo : lo + self.BLOCK].tolist()]
-            qd[lo : lo + len(ref)] = np.asarray([r[0] for r in ref], dtype=float).reshape(-1, self.n)
-            dqd[lo : lo + len(ref)] = np.asarray([r[1] for r in ref], dtype=float).reshape(-1, self.n)
-        return {"q_d": qd, "dq_d": dqd, "error_norm": self.error_norm(q - qd, dq - dqd, self.lam),
-                "error_velocity_norm": np.linalg.norm(dq - dqd, axis=1)}  # fmt: skip
+        for lo in range(0, m, self.BLOCK):
+            hi = min(m, lo + self.BLOCK)
+            ref = [ev(x * 1e-9) for x in t[lo:hi].tolist()]
+            qd[lo:hi] = np.asarray([r[0] for r in ref], dtype=float).reshape(-1, self.n)
+            dqd[lo:hi] = np.asarray([r[1] for r in ref], dtype=float).reshape(-1, self.n)
+            del ref
+            de = dq[lo:hi] - dqd[lo:hi]
+            en[lo:hi] = self.error_norm(q[lo:hi] - qd[lo:hi], de, self.lam)
+            evn[lo:hi] = np.linalg.norm(de, axis=1)
+        return {"q_d": qd, "dq_d": dqd, "error_norm": en, "error_velocity_norm": evn}
 
 
 def timeseries(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> dict[str, np.ndarray]:
@@ -435,8 +444,11 @@ def timeseries(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> dict[str, np.ndar
         "torque_counts": F.cmd,
     }
     acts = actuators_of(cfg)
-    out["u_command"] = np.asarray([[a.to_nm(int(c)) for a, c in zip(acts, row)] for row in F.cmd.tolist()],
-                                  dtype=float).reshape(-1, n)  # fmt: skip
+    u = out["u_command"] = np.empty((len(F.cmd), n), dtype=float)
+    for lo in range(0, len(F.cmd), TruthSeries.BLOCK):  # a block of rows as Python floats at a time
+        rows = F.cmd[lo : lo + TruthSeries.BLOCK].tolist()
+        u[lo : lo + len(rows)] = np.asarray([[a.to_nm(int(c)) for a, c in zip(acts, row)] for row in rows],
+                                            dtype=float).reshape(-1, n)  # fmt: skip
     for key, vals in F.telemetry.items():
         out["fw_" + key] = vals
     for key, vals in F.schedule.items():  # the modelled instants per tick (timing models on)

@@ -70,6 +70,7 @@ class _Receiver(threading.Thread):
         self.msgs = hashlib.sha256()
         self.messages: dict[str, int] = {}
         self.datagrams = 0
+        self.buf = bytearray(1 << 22)  # allocated before the measurement: a recv(n) would allocate n bytes each time
 
     def _msg(self, topic: str, t: int, js: bytes) -> None:
         self.msgs.update(f"{topic}\0{int(t)}\0".encode() + js + b"\n")
@@ -77,7 +78,7 @@ class _Receiver(threading.Thread):
 
     def run(self) -> None:
         while True:
-            data = self.sock.recv(1 << 24)
+            data = bytes(memoryview(self.buf)[: self.sock.recv_into(self.buf)])
             kind, content = decode_datagram(data)
             if kind == "S":
                 return
