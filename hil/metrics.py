@@ -45,13 +45,17 @@ def summarize(
     ripple_window_s: float,
 ) -> dict[str, Any]:
     mask = truth_t_ns >= int(round(bound_after_s * 1e9))
-    max_e = float(np.max(error_norm[mask])) if mask.any() else float("nan")
-    max_de = float(np.max(error_velocity_norm[mask])) if mask.any() else float("nan")
+    first = int(np.argmax(mask)) if mask.size else 0
+    any_ = bool(mask.size and mask[first])
+    if any_ and mask[first:].all():  # a suffix (sorted times): views; a boolean index copies (a bus run's whole truth)
+        mask = slice(first, None)
+    max_e = float(np.max(error_norm[mask])) if any_ else float("nan")
+    max_de = float(np.max(error_velocity_norm[mask])) if any_ else float("nan")
     eb = bound.get("error_bound")
     vb = bound.get("velocity_bound")
     out: dict[str, Any] = {
         "max_error_norm": max_e,
-        "max_error_norm_at_s": float(truth_t_ns[mask][np.argmax(error_norm[mask])] * 1e-9) if mask.any() else None,
+        "max_error_norm_at_s": float(truth_t_ns[mask][np.argmax(error_norm[mask])] * 1e-9) if any_ else None,
         "max_error_velocity_norm": max_de,
         "error_norm_definition": bound.get("error_norm_definition"),
         "error_bound": eb,

@@ -502,7 +502,7 @@ def write_outputs(out_dir: Path, cfg: RunConfig, ts: dict[str, np.ndarray], summ
             p = out_dir / "timeseries.npz"
             # uncompressed: deflate took 0.21 s of a 1.8 s `hil simulate ch6_case_ii` for 3.6 instead of 6.0 MB
             # (the float columns hardly compress); np.load reads both
-            np.savez(p, **ts)
+            save_npz(p, ts)
             written.append(p)
         else:
             written += write_csv(out_dir, ts)
@@ -515,6 +515,31 @@ def write_outputs(out_dir: Path, cfg: RunConfig, ts: dict[str, np.ndarray], summ
     except OSError as e:
         raise HilError(f"cannot write the results to {out_dir}: {e.strerror or e}") from None
     return written
+
+
+NPZ_WRITE_CHUNK = 1 << 20
+
+
+def save_npz(path: Path, arrays: dict[str, Any]) -> None:
+    """`np.savez(path, **arrays)`, the same members byte for byte, with a numeric C-contiguous array's data
+    written from views a chunk at a time: np.savez copies each array whole (`tobytes`) into the zip, at the
+    end of a bus run a copy of its largest column (the plant's q: ~0.2x the logs)."""
+    import zipfile
+
+    from numpy.lib import format as npy
+
+    with zipfile.ZipFile(path, mode="w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+        for key, val in arrays.items():
+            val = np.asanyarray(val)
+            with zf.open(key + ".npy", "w", force_zip64=True) as fid:
+                if type(val) is not np.ndarray or val.dtype.kind not in "biuf" or not val.flags.c_contiguous:
+                    npy.write_array(fid, val, allow_pickle=True)
+                    continue
+                # the header write_array writes for these (format 1.0 fits any numeric array's header)
+                npy.write_array_header_1_0(fid, npy.header_data_from_array_1_0(val))
+                data = memoryview(val.reshape(-1).view(np.uint8))
+                for lo in range(0, len(data), NPZ_WRITE_CHUNK):
+                    fid.write(data[lo : lo + NPZ_WRITE_CHUNK])
 
 
 def _json_default(o):
