@@ -399,18 +399,27 @@ class TruthSeries:
         self.lam = cfg.firmware.get("lam", 1.0)
         self.error_norm = scheme_of(cfg).error_norm
 
-    BLOCK = 1 << 16  # rows evaluated at once: a long run's reference never exists as Python lists in full
+    # rows evaluated at once: the reference as Python lists (~0.4 KB a row) and the error temporaries exist for
+    # one block only (64k-row blocks and whole-array errors were 80 MiB of a 60 s real-time run's end)
+    BLOCK = 1 << 13
 
     def __call__(self, t: np.ndarray, q: np.ndarray, dq: np.ndarray) -> dict[str, np.ndarray]:
-        qd = np.empty((len(t), self.n), dtype=float)
-        dqd = np.empty((len(t), self.n), dtype=float)
+        m = len(t)
+        qd = np.empty((m, self.n), dtype=float)
+        dqd = np.empty((m, self.n), dtype=float)
+        en = np.empty(m, dtype=float)
+        evn = np.empty(m, dtype=float)
         ev = self.traj.eval
-        for lo in range(0, len(t), self.BLOCK):
-            ref = [ev(x * 1e-9) for x in t[lo : lo + self.BLOCK].tolist()]
-            qd[lo : lo + len(ref)] = np.asarray([r[0] for r in ref], dtype=float).reshape(-1, self.n)
-            dqd[lo : lo + len(ref)] = np.asarray([r[1] for r in ref], dtype=float).reshape(-1, self.n)
-        return {"q_d": qd, "dq_d": dqd, "error_norm": self.error_norm(q - qd, dq - dqd, self.lam),
-                "error_velocity_norm": np.linalg.norm(dq - dqd, axis=1)}  # fmt: skip
+        for lo in range(0, m, self.BLOCK):
+            hi = min(m, lo + self.BLOCK)
+            ref = [ev(x * 1e-9) for x in t[lo:hi].tolist()]
+            qd[lo:hi] = np.asarray([r[0] for r in ref], dtype=float).reshape(-1, self.n)
+            dqd[lo:hi] = np.asarray([r[1] for r in ref], dtype=float).reshape(-1, self.n)
+            del ref
+            de = dq[lo:hi] - dqd[lo:hi]
+            en[lo:hi] = self.error_norm(q[lo:hi] - qd[lo:hi], de, self.lam)
+            evn[lo:hi] = np.linalg.norm(de, axis=1)
+        return {"q_d": qd, "dq_d": dqd, "error_norm": en, "error_velocity_norm": evn}
 
 
 def timeseries(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> dict[str, np.ndarray]:
@@ -435,8 +444,11 @@ def timeseries(cfg: RunConfig, P: PlantLog, F: FirmwareLog) -> dict[str, np.ndar
         "torque_counts": F.cmd,
     }
     acts = actuators_of(cfg)
-    out["u_command"] = np.asarray([[a.to_nm(int(c)) for a, c in zip(acts, row)] for row in F.cmd.tolist()],
-                                  dtype=float).reshape(-1, n)  # fmt: skip
+    u = out["u_command"] = np.empty((len(F.cmd), n), dtype=float)
+    for lo in range(0, len(F.cmd), TruthSeries.BLOCK):  # a block of rows as Python floats at a time
+        rows = F.cmd[lo : lo + TruthSeries.BLOCK].tolist()
+        u[lo : lo + len(rows)] = np.asarray([[a.to_nm(int(c)) for a, c in zip(acts, row)] for row in rows],
+                                            dtype=float).reshape(-1, n)  # fmt: skip
     for key, vals in F.telemetry.items():
         out["fw_" + key] = vals
     for key, vals in F.schedule.items():  # the modelled instants per tick (timing models on)
@@ -490,7 +502,7 @@ def write_outputs(out_dir: Path, cfg: RunConfig, ts: dict[str, np.ndarray], summ
             p = out_dir / "timeseries.npz"
             # uncompressed: deflate took 0.21 s of a 1.8 s `hil simulate ch6_case_ii` for 3.6 instead of 6.0 MB
             # (the float columns hardly compress); np.load reads both
-            np.savez(p, **ts)
+            save_npz(p, ts)
             written.append(p)
         else:
             written += write_csv(out_dir, ts)
@@ -503,6 +515,31 @@ def write_outputs(out_dir: Path, cfg: RunConfig, ts: dict[str, np.ndarray], summ
     except OSError as e:
         raise HilError(f"cannot write the results to {out_dir}: {e.strerror or e}") from None
     return written
+
+
+NPZ_WRITE_CHUNK = 1 << 20
+
+
+def save_npz(path: Path, arrays: dict[str, Any]) -> None:
+    """`np.savez(path, **arrays)`, the same members byte for byte, with a numeric C-contiguous array's data
+    written from views a chunk at a time: np.savez copies each array whole (`tobytes`) into the zip, at the
+    end of a bus run a copy of its largest column (the plant's q: ~0.2x the logs)."""
+    import zipfile
+
+    from numpy.lib import format as npy
+
+    with zipfile.ZipFile(path, mode="w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+        for key, val in arrays.items():
+            val = np.asanyarray(val)
+            with zf.open(key + ".npy", "w", force_zip64=True) as fid:
+                if type(val) is not np.ndarray or val.dtype.kind not in "biuf" or not val.flags.c_contiguous:
+                    npy.write_array(fid, val, allow_pickle=True)
+                    continue
+                # the header write_array writes for these (format 1.0 fits any numeric array's header)
+                npy.write_array_header_1_0(fid, npy.header_data_from_array_1_0(val))
+                data = memoryview(val.reshape(-1).view(np.uint8))
+                for lo in range(0, len(data), NPZ_WRITE_CHUNK):
+                    fid.write(data[lo : lo + NPZ_WRITE_CHUNK])
 
 
 def _json_default(o):
