@@ -343,27 +343,35 @@ class Recorder:
     def _side_loop(self) -> None:
         sock, put, stop, slots = self.sock, self.q.put, self._threads_stop, self._side_slots
         mono = time.monotonic_ns
+        # received into one reused buffer and copied out at the datagram's size: sock.recv(RECV_SIZE) mallocs
+        # 256 KiB per datagram (in this thread's glibc arena) and shrinks it to the ~32 KB received; the
+        # datagrams the writer frees later leave holes too small for the next 256 KiB, so that arena grew in
+        # 0.1-0.26 MiB steps for the whole run (malloc_info of a 5-minute ch5_fig5_4 recorder: 1.2 -> 2.5 MiB,
+        # 90 % of it free)
+        buf = bytearray(RECV_SIZE)
+        view = memoryview(buf)
+        recv_into = sock.recv_into
         while not stop.is_set():
             if not slots.acquire(timeout=0.1):  # SIDE_PENDING datagrams wait already: leave the rest in the socket
                 continue
             try:
-                data = sock.recv(RECV_SIZE)
+                n = recv_into(buf)
             except TimeoutError:
                 slots.release()
                 continue
             except OSError:
                 slots.release()
                 return
-            put((_SIDE, data, mono()))
+            put((_SIDE, bytes(view[:n]), mono()))
         sock.setblocking(False)
         while True:
             slots.acquire()  # the writer is draining now (close)
             try:
-                data = sock.recv(RECV_SIZE)
+                n = recv_into(buf)
             except OSError:
                 slots.release()
                 return
-            put((_SIDE, data, mono()))
+            put((_SIDE, bytes(view[:n]), mono()))
 
     # --- writing ---------------------------------------------------------------------------------------
 

@@ -333,3 +333,18 @@ def test_the_launchers_messages_sent_as_columns_are_the_messages_sent_one_by_one
     b, meta_b = _recorded(tmp_path, "cols", lambda s: _send_as_columns(s, msgs, 1000))
     assert a == b and len(b["/plant/instants"]) == 600 and meta_a == meta_b
     assert [json.loads(d) for _t, d in b["/plant/instants"]][:6] == [p for _, _, p in msgs[:6]]
+
+
+def test_datagrams_of_every_size_are_recorded_whole_after_larger_ones(tmp_path):
+    """The recorder receives side datagrams into one reused buffer: a short datagram after a long one must
+    come out as itself (no bytes of the one before), each message once, in order."""
+    sizes = [30_000, 10, 2_000, 0, 31_000, 5, 1]  # bytes of text per message, one datagram each (flushed)
+
+    def send(s):
+        for i, n in enumerate(sizes):
+            s.send(sc.EVENT, i, {"level": "info", "source": "node", "text": chr(97 + i) * n})
+            s.flush()
+
+    got, meta = _recorded(tmp_path, "sizes", send)
+    assert [(t, json.loads(d)["text"]) for t, d in got[sc.EVENT]] == [(i, chr(97 + i) * n) for i, n in enumerate(sizes)]
+    assert meta == {"node": f'{{"sent": {len(sizes)}, "dropped": 0}}'}
