@@ -582,7 +582,8 @@ class RecorderProcess:
             else:
                 # one BLAS thread: the recorder does no linear algebra, and OpenBLAS's thread start at numpy's
                 # import costs ~0.05 CPU s (measured: python -c "import numpy" 0.12 -> 0.08 s)
-                env = {**os.environ, "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1")}
+                env = {**os.environ, "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1"),
+                       "MALLOC_ARENA_MAX": os.environ.get("MALLOC_ARENA_MAX", MALLOC_ARENAS)}
                 proc = subprocess.Popen([sys.executable, "-m", "hil", *argv, "--ready-fd", str(w)], pass_fds=(w,),
                                         stderr=err, env=env)  # fmt: skip
         finally:
@@ -628,6 +629,12 @@ class RecorderProcess:
             err.close()
 
 
+# one glibc malloc arena for the reader threads and the writer: with one per thread, each reader's arena kept
+# the high-water mark of its bursts as free memory the writer could not reuse (1-2 MiB more RSS, reached at
+# random in the first minutes: a 5-minute ch5_fig5_4 run fit +0.47 -> +0.09 MiB/min). They allocate holding
+# the GIL nearly always: little lock contention. A spawned recorder gets it as MALLOC_ARENA_MAX, a forked
+# one by mallopt before its threads start (glibc reads the variable at its own start only)
+MALLOC_ARENAS = "1"
 START_ENV = "HIL_RECORDER_START"  # "spawn": always a fresh interpreter (e.g. to compare the two starts)
 
 
@@ -732,6 +739,7 @@ def _forked_main(argv: list[str], keep_fd: int, err_fd: int) -> int:
     sys.stdout = open(1, "w", closefd=False)  # noqa: SIM115
     sys.stderr = open(2, "w", buffering=1, closefd=False)  # noqa: SIM115
     _set_name(b"hil-recorder")
+    _set_arena_max(os.environ.get("MALLOC_ARENA_MAX", MALLOC_ARENAS))
     lifeline.hold()  # dies with its parent, as the spawned recorder does
     from ..cli import main  # noqa: PLC0415
 
@@ -745,3 +753,14 @@ def _set_name(name: bytes) -> None:
 
     with contextlib.suppress(OSError, AttributeError):
         ctypes.CDLL(None).prctl(15, ctypes.c_char_p(name[:15]), 0, 0, 0)  # PR_SET_NAME
+
+
+def _set_arena_max(value: str) -> None:
+    """glibc's M_ARENA_MAX for this process from now on (what MALLOC_ARENA_MAX sets at a process's start;
+    a value glibc would ignore is ignored)."""
+    import ctypes  # noqa: PLC0415
+
+    with contextlib.suppress(OSError, AttributeError, ValueError):
+        n = int(value)
+        if n > 0:
+            ctypes.CDLL(None).mallopt(-8, ctypes.c_int(n))  # M_ARENA_MAX
