@@ -431,6 +431,18 @@ class LatencyJoin:
     def drain(self) -> list[tuple[int, dict[str, Any]]]:
         return self._ready(everything=True)
 
+    def _forget(self, i: int) -> None:
+        """Drop the stamps of the rows next_out .. i - 1, which never came (a datagram of rows the side channel
+        dropped) and never will (a later row with a smaller index is taken as the next one): kept, they stayed
+        until max_stamps pushed them out: up to 1.7 MiB (108 B a stamp; a loaded 5-minute ch5_fig5_4 run dropped 24k rows)."""
+        applied = self.applied
+        if i - self.next_out <= len(applied):
+            for j in range(self.next_out, i):
+                applied.pop(j, None)
+        else:
+            for j in [j for j in applied if j < i]:
+                del applied[j]
+
     def _ready(self, everything: bool = False) -> list[tuple[int, dict[str, Any]]]:
         out, rows, applied = [], self.rows, self.applied
         while rows:
@@ -439,6 +451,8 @@ class LatencyJoin:
             if a is None and i >= self.final_below and not everything and len(rows) <= self.hold:
                 break
             rows.popleft()
+            if i > self.next_out and applied:
+                self._forget(i)
             if a is not None and sent is not None:
                 row["latency_ns"] = a - int(sent)
                 self.joined += 1

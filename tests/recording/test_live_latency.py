@@ -140,6 +140,7 @@ def test_rows_lost_on_the_side_channel_shift_no_later_latency():
     assert all(SYNC_I_KEY not in r and SYNC_TX_KEY not in r for _, r in out)
     assert {r["k"] // 2: r["latency_ns"] for _, r in out} == {i: ap[i] - tx[i] for i in range(n) if i not in lost}
     assert join.joined == n - len(lost) and join.unjoined == 0
+    assert join.applied == {}  # the lost rows' stamps are not kept for rows that cannot come any more
     counted, _ = run(False)  # the old rule: the i-th row seen = the i-th SYNC
     assert any(r.get("latency_ns") != ap[r["k"] // 2] - tx[r["k"] // 2] for _, r in counted)
 
