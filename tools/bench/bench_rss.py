@@ -7,7 +7,8 @@
 
 Runs `hil run CONFIG --mode realtime --transport local` (the config's duration replaced by --duration,
 everything else as shipped) and samples VmRSS of the launcher and of each of its children (bus hub,
-recorder, plant, firmware) every --every seconds from /proc/PID/status. Sampling starts once both nodes exist;
+recorder, plant, firmware) every --every seconds from /proc/PID/status, and their private memory
+(smaps_rollup: the recorder is forked from the launcher, its VmRSS includes pages they still share). Sampling starts once both nodes exist;
 per process it reports the first sample, the RSS at "start" (the first sample --warmup seconds later:
 start-up, the design and the first trace chunks are behind it), at "end" (the last sample while the firmware
 ran), the growth end - start (also per minute), the peak and the last sample (the launcher's last one is
@@ -49,6 +50,19 @@ def _rss_kb(pid: int) -> int | None:
     except OSError:
         return None
     return None
+
+
+def _private_kb(pid: int) -> int | None:
+    """Private_Clean + Private_Dirty (/proc/PID/smaps_rollup): the pages only this process maps. A forked
+    process's VmRSS also counts the pages it still shares with its parent (copy on write)."""
+    try:
+        kb = 0
+        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+            if line.startswith(("Private_Clean:", "Private_Dirty:")):
+                kb += int(line.split()[1])
+        return kb
+    except (OSError, ValueError):
+        return None
 
 
 def children(ppid: int) -> dict[int, str]:
@@ -143,6 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     summary_file = (Path(tmp.name) / "summary.out").open("w+b")  # a file, not a pipe: --json may exceed a pipe buffer
     proc = subprocess.Popen(cmd, stdout=summary_file, stderr=subprocess.DEVNULL, cwd=args.root)
     samples: dict[str, list[tuple[float, int]]] = {}
+    private: dict[str, list[tuple[float, int]]] = {}
     ticking_at = nodes_seen_at = None
     stopped_pid, stop_window = None, None
     try:
@@ -168,6 +183,9 @@ def main(argv: list[str] | None = None) -> int:
                     if kb is not None:
                         samples.setdefault(role, []).append((now, kb))
                         live[role] = kb
+                        pk = _private_kb(pid)
+                        if pk is not None:
+                            private.setdefault(role, []).append((now, pk))
                 if "firmware" in live:
                     nodes_seen_at = now
                 line = ", ".join(f"{r} {kb / 1024:.1f}" for r, kb in live.items())
@@ -201,6 +219,10 @@ def main(argv: list[str] | None = None) -> int:
                        "last_mib": s[-1][1] / 1024,
                        "growth_mib": (b - a) / 1024, "growth_mib_per_min": (b - a) / 1024 / minutes if minutes > 0 else None,
                        "sampled_s": [round(ta, 1), round(tb, 1)]}  # fmt: skip
+        ps = {t: v for t, v in private.get(role, [])}
+        if ta in ps and tb in ps:  # the same instants as the RSS figures
+            procs[role].update(private_start_mib=ps[ta] / 1024, private_end_mib=ps[tb] / 1024,
+                               private_growth_mib_per_min=(ps[tb] - ps[ta]) / 1024 / minutes if minutes > 0 else None)
     trace = out / "trace.mcap"
     res = {"config": args.config, "root": args.root, "duration_s": args.duration, "every_s": args.every, "wall_s": wall,
            "exit_status": proc.returncode, "verdict": summary.get("verdict"),
@@ -217,11 +239,12 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:  # noqa: BLE001 - the report stays useful without it
         res["side_channel"] = f"unreadable: {e}"
     print(f"{'process':10s} {'start MiB':>10s} {'end MiB':>10s} {'growth MiB':>11s} {'MiB/min':>8s} {'peak MiB':>10s} "
-          f"{'last MiB':>9s}", file=sys.stderr)  # fmt: skip
+          f"{'last MiB':>9s} {'private start -> end MiB':>25s}", file=sys.stderr)  # fmt: skip
     for role, p in procs.items():
         g = p["growth_mib_per_min"]
         print(f"{role:10s} {p['start_mib']:10.1f} {p['end_mib']:10.1f} {p['growth_mib']:11.2f} "
-              f"{'-' if g is None else f'{g:8.3f}':>8s} {p['peak_mib']:10.1f} {p['last_mib']:9.1f}", file=sys.stderr)  # fmt: skip
+              f"{'-' if g is None else f'{g:8.3f}':>8s} {p['peak_mib']:10.1f} {p['last_mib']:9.1f} "
+              f"{_private_cell(p):>25s}", file=sys.stderr)  # fmt: skip
     print(f"verdict {res['verdict']}, exit {proc.returncode}, wall {wall:.1f} s, trace {res['trace_mib']} MiB, "
           f"side channel {res['side_channel']}", file=sys.stderr)  # fmt: skip
     if stop_window is not None:
@@ -232,6 +255,13 @@ def main(argv: list[str] | None = None) -> int:
     summary_file.close()
     tmp.cleanup()
     return 0 if proc.returncode == 0 else 1
+
+
+def _private_cell(p: dict) -> str:
+    if "private_start_mib" not in p:
+        return "-"
+    g = p["private_growth_mib_per_min"]
+    return f"{p['private_start_mib']:.1f} -> {p['private_end_mib']:.1f} ({'-' if g is None else f'{g:+.3f}/min'})"
 
 
 if __name__ == "__main__":
