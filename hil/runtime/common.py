@@ -184,9 +184,9 @@ def drive_values(cfg: RunConfig) -> list[dict]:
 # frame a few us after it was sent. Polling only inside the window where a frame is due keeps the CPU
 # cost to a fraction of the period (and far from RT throttling); outside it, and without SCHED_FIFO/RR
 # (where spinning collapses under load), receivers block as before.
-FEEDBACK_SPIN_NS = 150_000  # firmware: after its SYNC, poll this long for the TPDOs, then block
+FEEDBACK_SPIN_NS = 300_000  # firmware: after its SYNC, poll this long for the TPDOs, then block
 SYNC_SPIN_BEFORE_NS = 40_000  # plant: poll from this long before each SYNC is due ...
-SYNC_SPIN_AFTER_NS = 200_000  # ... until the period's torque is applied, at most this long after it was due
+SYNC_SPIN_AFTER_NS = 450_000  # ... until the period's torque is applied, at most this long after it was due
 
 
 def spin_allowed() -> bool:
