@@ -177,3 +177,23 @@ def test_lockstep_with_direct_nodes_reproduces_simulate(tmp_path):
     assert run["max_error_norm"] == sim["max_error_norm"]
     frames = run["bus"]["frames_per_id"]  # the frame counter (not direct) still saw every frame
     assert frames["0x080"] == 200 and frames["0x100"] == 400 and frames["0x181"] == frames["0x202"] == 200
+
+
+def test_a_sender_delivers_to_the_nodes_it_exchanges_with_before_a_listener(hub, channel):
+    """Direct sends go to one peer after the other: a listener that joined first (a bench's SYNC stamper,
+    a monitor) must not stand before the node that answers. Once b has sent a a frame, a sends to b
+    first; the listener still gets every frame."""
+    with (LocalBus(channel, name="listener", direct=True) as lis, LocalBus(channel, name="a", direct=True) as a,
+          LocalBus(channel, name="b", direct=True) as b):
+        _link(lis, 2)
+        _link(a, 2)
+        assert a.delivery_order == [lis.node_id, b.node_id]  # join order: nobody has spoken yet
+        assert b.delivery_order == [lis.node_id, a.node_id]
+        b.send(numbered_frame(0, 0x181))
+        assert counter_of(recv_n(a, 1)[0]) == 0
+        assert a.delivery_order == [b.node_id, lis.node_id]
+        a.send(numbered_frame(1, 0x201))
+        assert counter_of(recv_n(b, 1)[0]) == 1
+        assert b.delivery_order == [a.node_id, lis.node_id]
+        assert sorted(a.direct_peers) == sorted([lis.node_id, b.node_id])
+        assert sorted(counter_of(m) for m in recv_n(lis, 2)) == [0, 1] and lis.recv(0) is None  # two senders: no order between them

@@ -123,7 +123,7 @@ def _truthy(v: Any) -> bool:
 class _Peer:
     """A direct connection to another direct node (made by us, or accepted)."""
 
-    __slots__ = ("sock", "fd", "number", "fd_ok", "target", "dropped", "their_drops")
+    __slots__ = ("sock", "fd", "number", "fd_ok", "target", "dropped", "their_drops", "talks")
 
     def __init__(self, sock: socket.socket, number: int | None, fd_ok: bool) -> None:
         self.sock = sock
@@ -133,6 +133,7 @@ class _Peer:
         self.target = False  # we deliver our frames to it over this connection
         self.dropped = 0  # frames we dropped for it (its queue from us was full)
         self.their_drops = 0  # frames it dropped for us (the aux of its last frame)
+        self.talks = False  # it has sent us a frame: a node we exchange with, not only a listener
 
 
 def no_hub_message(channel: str, path: os.PathLike | str, detail: str = "") -> str:
@@ -779,6 +780,8 @@ class LocalBus(can.BusABC):
                 return
             if peer.number is None:
                 continue
+            if not peer.talks:
+                self._talker_first(peer)
             aux = frames[-1][4]
             self._peer_drops += aux - peer.their_drops
             peer.their_drops = aux
@@ -788,6 +791,23 @@ class LocalBus(can.BusABC):
                 self._pending.extend(msgs)
             else:
                 self._held.setdefault(peer.number, collections.deque()).extend(msgs)
+
+    def _talker_first(self, peer: _Peer) -> None:
+        """peer sent us its first frame: deliver to it before the peers that only listen. Direct sends go
+        to one peer after the other (vcan's kernel reaches every socket in one call), so a listener that
+        joined first would otherwise delay every frame to the node that answers it. A new list, not an
+        in-place move: a send in another thread keeps iterating the old one."""
+        peer.talks = True
+        if peer.target:
+            rest = [p for p in self._targets if p is not peer]
+            n = sum(1 for p in rest if p.talks)
+            self._targets = rest[:n] + [peer] + rest[n:]
+
+    @property
+    def delivery_order(self) -> list[int]:
+        """Direct mode: the node numbers this node sends each frame to, in the order it sends it (the nodes
+        that have sent it frames first, in the order they first did; then the listeners)."""
+        return [p.number for p in self._targets]
 
     def _drop_peer(self, peer: _Peer) -> None:
         self._peers.pop(peer.fd, None)
