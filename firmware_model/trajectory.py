@@ -9,12 +9,29 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
+
+def _elementwise(f, x: np.ndarray) -> np.ndarray:
+    # libm's result per element: numpy's SIMD sin / cos may differ in the last bit (and by CPU), and
+    # eval_many must be eval bit for bit
+    return np.fromiter(map(f, x.tolist()), dtype=float, count=x.size).reshape(x.shape)
+
 
 class Trajectory:
     n: int
 
     def eval(self, t: float) -> tuple[list[float], list[float], list[float]]:
         raise NotImplementedError
+
+    def eval_many(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """eval at every t of ts (seconds): (q, dq, ddq), each [len(ts), n], bit for bit eval's numbers
+        (the design's worst-case searches sample the trajectory ~10^5 times)."""
+        rows = [self.eval(float(t)) for t in np.asarray(ts, dtype=float).tolist()]
+        if not rows:
+            return np.empty((0, self.n)), np.empty((0, self.n)), np.empty((0, self.n))
+        q, dq, ddq = zip(*rows)
+        return np.array(q, dtype=float), np.array(dq, dtype=float), np.array(ddq, dtype=float)
 
     def position_velocity(self, t: float) -> tuple[list[float], list[float]]:
         """(q, dq) of eval(t), the same numbers (a controller's telemetry needs no acceleration)."""
@@ -56,6 +73,19 @@ class Cosine(Trajectory):
             q.append(o + a * c)
             dq.append(aw * sin(x))
             ddq.append(aww * c)
+        return q, dq, ddq
+
+    def eval_many(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # eval's expressions over arrays, in the same order
+        wt = self.omega * np.asarray(ts, dtype=float)
+        count, n = wt.shape[0], len(self._terms)
+        q, dq, ddq = np.empty((count, n)), np.empty((count, n)), np.empty((count, n))
+        for j, (o, a, aw, aww, ph) in enumerate(self._terms):
+            x = wt + ph
+            c = _elementwise(math.cos, x)
+            q[:, j] = o + a * c
+            dq[:, j] = aw * _elementwise(math.sin, x)
+            ddq[:, j] = aww * c
         return q, dq, ddq
 
     def position_velocity(self, t: float) -> tuple[list[float], list[float]]:

@@ -168,6 +168,9 @@ def stratified(rng: np.random.Generator, count: int, lo: float, hi: float) -> np
 
 
 def trajectory_samples(traj: Any, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    many = getattr(traj, "eval_many", None)
+    if many is not None:
+        return many(ts)
     q, dq, ddq = zip(*(traj.eval(float(t)) for t in ts))
     return np.array(q, dtype=float), np.array(dq, dtype=float), np.array(ddq, dtype=float)
 
@@ -181,12 +184,19 @@ def _phi_rows(phi: np.ndarray | Sequence[float], count: int) -> list:
 
 
 def mass_matrices(model: Any, phi: np.ndarray | Sequence[float], q: np.ndarray) -> np.ndarray:
-    """M(phi, q) for stacked q [N, n]; phi is one vector or one per sample [N, p]."""
+    """M(phi, q) for stacked q [N, n]; phi is one vector or one per sample [N, p]. The model's batched
+    form where it has one (bit for bit its scalar `mass_matrix`), else one call per sample."""
+    batch = getattr(model, "mass_matrices", None)
+    if batch is not None:
+        return batch(phi, np.asarray(q, dtype=float))
     mm = model.mass_matrix
     return np.array([mm(p, x) for p, x in zip(_phi_rows(phi, len(q)), q.tolist())], dtype=float)
 
 
 def biases(model: Any, phi: np.ndarray | Sequence[float], q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+    batch = getattr(model, "biases", None)
+    if batch is not None:
+        return batch(phi, np.asarray(q, dtype=float), np.asarray(dq, dtype=float))
     b = model.bias
     return np.array(
         [b(p, x, v) for p, x, v in zip(_phi_rows(phi, len(q)), q.tolist(), dq.tolist())], dtype=float

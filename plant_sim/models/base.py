@@ -14,8 +14,25 @@ import functools
 import math
 from collections.abc import Mapping, Sequence
 
+import numpy as np
+
 Vector = Sequence[float]
 Matrix = Sequence[Sequence[float]]
+
+
+def elementwise(f, x: np.ndarray) -> np.ndarray:
+    """f (a `math` function) of every element. numpy's own sin / cos may take a SIMD path whose last
+    bit differs from libm's and from one CPU to another; the batched dynamics must equal the scalar
+    ones bit for bit (the designs, and through them the torques, depend on it)."""
+    return np.fromiter(map(f, x.tolist()), dtype=float, count=x.size).reshape(x.shape)
+
+
+def phi_columns(phi, p: int) -> tuple:
+    """The p base parameters as scalars (one phi for every sample) or as columns (phi [N, p])."""
+    a = np.asarray(phi, dtype=float)
+    if a.ndim == 1:
+        return tuple(a.tolist())
+    return tuple(a[:, i] for i in range(p))
 
 
 class ArmModel:
@@ -44,6 +61,18 @@ class ArmModel:
 
     def regressor(self, q: Vector, dq: Vector, ddq: Vector) -> list[float]:
         raise NotImplementedError
+
+    def mass_matrices(self, phi, q: np.ndarray) -> np.ndarray:
+        """M(phi, q) for stacked q [N, n] (phi one vector or [N, p]): [N, n, n], bit for bit `mass_matrix`
+        of each sample (the design's worst-case searches evaluate it ~10^6 times). Models override it
+        with array forms of the same expressions."""
+        rows = _phi_rows(phi, len(q))
+        return np.array([self.mass_matrix(p, x) for p, x in zip(rows, q.tolist())], dtype=float).reshape(len(q), self.n, self.n)
+
+    def biases(self, phi, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """h(phi, q, dq) for stacked samples: [N, n], bit for bit `bias` of each."""
+        rows = _phi_rows(phi, len(q))
+        return np.array([self.bias(p, x, v) for p, x, v in zip(rows, q.tolist(), dq.tolist())], dtype=float).reshape(len(q), self.n)
 
     def E(self, phi: Vector) -> list[list[float]]:
         raise NotImplementedError
@@ -152,3 +181,10 @@ def _kernel_factory(model_name: str, n: int, pos: tuple[int, ...], src: str, con
     ns: dict = {}
     exec(compile(code, f"<{model_name} accel kernel>", "exec"), ns)  # noqa: S102 (our own source text)
     return ns["make"]
+
+
+def _phi_rows(phi, count: int) -> list:
+    a = np.asarray(phi, dtype=float)
+    if a.ndim == 1:
+        return [tuple(a.tolist())] * count
+    return [tuple(r) for r in a.tolist()]

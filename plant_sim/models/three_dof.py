@@ -17,7 +17,9 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from .base import ArmModel, Vector, compile_kernel
+import numpy as np
+
+from .base import ArmModel, Vector, compile_kernel, elementwise, phi_columns
 
 
 class ThreeDof(ArmModel):
@@ -69,6 +71,42 @@ class ThreeDof(ArmModel):
         h2 = P3 * sc2 * d11 + P4 * sc23 * d11 + P2 * (a * d11 - s3 * d3 * (2.0 * d2 + d3))
         h3 = P4 * sc23 * d11 + P2 * (s23 * c2 * d11 + s3 * d2 * d2)
         return [h1, h2, h3]
+
+    def mass_matrices(self, phi, q: np.ndarray) -> np.ndarray:
+        # `mass_matrix` over arrays, the same expressions in the same order (bit for bit: tested)
+        I1z, I2x, I3x, P0y, P0z, P1y, P1z, P2, _P3, _P4 = phi_columns(phi, 10)
+        q2, q3 = q[:, 1], q[:, 2]
+        s2, c2 = elementwise(math.sin, q2), elementwise(math.cos, q2)
+        c3 = elementwise(math.cos, q3)
+        q23 = q2 + q3
+        s23, c23 = elementwise(math.sin, q23), elementwise(math.cos, q23)
+        M = np.zeros((len(q), 3, 3))
+        M[:, 0, 0] = I1z + I2x * s2 * s2 + P0y * c2 * c2 + I3x * s23 * s23 + P1y * c23 * c23 + 2.0 * P2 * c2 * c23
+        M[:, 1, 1] = P0z + P1z + 2.0 * P2 * c3
+        m23 = P1z + P2 * c3
+        M[:, 1, 2] = m23
+        M[:, 2, 1] = m23
+        M[:, 2, 2] = P1z
+        return M
+
+    def biases(self, phi, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        cols = phi_columns(phi, 10)
+        P2, P3, P4 = cols[7], cols[8], cols[9]
+        q2, q3 = q[:, 1], q[:, 2]
+        s2, c2 = elementwise(math.sin, q2), elementwise(math.cos, q2)
+        s3 = elementwise(math.sin, q3)
+        q23 = q2 + q3
+        s23, c23 = elementwise(math.sin, q23), elementwise(math.cos, q23)
+        d1, d2, d3 = dq[:, 0], dq[:, 1], dq[:, 2]
+        a = c23 * s2 + s23 * c2
+        sc2 = s2 * c2
+        sc23 = s23 * c23
+        d11 = d1 * d1
+        h = np.empty((len(q), 3))
+        h[:, 0] = -2.0 * P3 * sc2 * d1 * d2 - 2.0 * P4 * sc23 * d1 * (d2 + d3) - 2.0 * P2 * (a * d1 * d2 + s23 * c2 * d1 * d3)
+        h[:, 1] = P3 * sc2 * d11 + P4 * sc23 * d11 + P2 * (a * d11 - s3 * d3 * (2.0 * d2 + d3))
+        h[:, 2] = P4 * sc23 * d11 + P2 * (s23 * c2 * d11 + s3 * d2 * d2)
+        return h
 
     def regressor(self, q: Vector, dq: Vector, ddq: Vector) -> list[float]:
         s2, c2 = math.sin(q[1]), math.cos(q[1])

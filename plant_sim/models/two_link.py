@@ -11,7 +11,9 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from .base import ArmModel, Vector, compile_kernel
+import numpy as np
+
+from .base import ArmModel, Vector, compile_kernel, elementwise, phi_columns
 
 
 class TwoLinkPlanar(ArmModel):
@@ -40,6 +42,27 @@ class TwoLinkPlanar(ArmModel):
         s2 = math.sin(q[1])
         d1, d2 = dq[0], dq[1]
         return [-p2 * s2 * (2.0 * d1 * d2 + d2 * d2), p2 * s2 * d1 * d1]
+
+    def mass_matrices(self, phi, q: np.ndarray) -> np.ndarray:
+        # `mass_matrix` over arrays, the same expressions in the same order (bit for bit: tested)
+        p1, p2, p3 = phi_columns(phi, 3)
+        c2 = elementwise(math.cos, q[:, 1])
+        m12 = p3 + p2 * c2
+        M = np.empty((len(q), 2, 2))
+        M[:, 0, 0] = p1 + p3 + 2.0 * p2 * c2
+        M[:, 0, 1] = m12
+        M[:, 1, 0] = m12
+        M[:, 1, 1] = p3
+        return M
+
+    def biases(self, phi, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        p2 = phi_columns(phi, 3)[1]
+        s2 = elementwise(math.sin, q[:, 1])
+        d1, d2 = dq[:, 0], dq[:, 1]
+        h = np.empty((len(q), 2))
+        h[:, 0] = -p2 * s2 * (2.0 * d1 * d2 + d2 * d2)
+        h[:, 1] = p2 * s2 * d1 * d1
+        return h
 
     def regressor(self, q: Vector, dq: Vector, ddq: Vector) -> list[float]:
         s2, c2 = math.sin(q[1]), math.cos(q[1])
