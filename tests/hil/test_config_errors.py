@@ -213,7 +213,10 @@ def test_run_over_the_memory_limit_is_refused_with_the_estimate(tmp_path):
 
 def test_log_estimate_is_within_a_factor_of_the_measured_one():
     """The memory estimate against tracemalloc on a short run (a factor 3 either way: it is for refusing
-    runs that would need 100x the memory, not for accounting)."""
+    runs that would need 100x the memory, not for accounting). The logs are kept alive and the collector
+    run before each reading: what is measured is what the run holds, not how much garbage the tests
+    before this one left for the collector (which moved the reading by 15 %)."""
+    import gc
     import tracemalloc
 
     from hil import compose
@@ -221,10 +224,12 @@ def test_log_estimate_is_within_a_factor_of_the_measured_one():
 
     cfg = config.load("ch5_fig5_4").with_overrides({"duration_s": 0.5})
     d = compose.design_of(cfg)
+    gc.collect()
     tracemalloc.start()
     try:
         plant, fw, _ = run_virtual(cfg, d)
-        logs_of(plant, fw, cfg.ticks)
+        logs = logs_of(plant, fw, cfg.ticks)
+        gc.collect()
         used, _peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
