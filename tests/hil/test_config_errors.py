@@ -228,7 +228,7 @@ def test_log_estimate_is_within_a_factor_of_the_measured_one():
     tracemalloc.start()
     try:
         plant, fw, _ = run_virtual(cfg, d)
-        logs = logs_of(plant, fw, cfg.ticks)
+        _logs = logs_of(plant, fw, cfg.ticks)  # held: the reading is of what the run keeps
         gc.collect()
         used, _peak = tracemalloc.get_traced_memory()
     finally:
