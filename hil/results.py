@@ -399,8 +399,9 @@ class TruthSeries:
         self.lam = cfg.firmware.get("lam", 1.0)
         self.error_norm = scheme_of(cfg).error_norm
 
-    # rows evaluated at once: the reference as Python lists (~0.4 KB a row) and the error temporaries exist for
-    # one block only (64k-row blocks and whole-array errors were 80 MiB of a 60 s real-time run's end)
+    # rows evaluated at once: the reference's temporaries (Python lists, ~0.4 KB a row, for a trajectory
+    # without an array form) and the error temporaries exist for one block only (64k-row blocks and
+    # whole-array errors were 80 MiB of a 60 s real-time run's end)
     BLOCK = 1 << 13
 
     def __call__(self, t: np.ndarray, q: np.ndarray, dq: np.ndarray) -> dict[str, np.ndarray]:
@@ -409,13 +410,10 @@ class TruthSeries:
         dqd = np.empty((m, self.n), dtype=float)
         en = np.empty(m, dtype=float)
         evn = np.empty(m, dtype=float)
-        ev = self.traj.eval
+        many = self.traj.eval_many  # eval's numbers bit for bit, over arrays where the trajectory has the form
         for lo in range(0, m, self.BLOCK):
             hi = min(m, lo + self.BLOCK)
-            ref = [ev(x * 1e-9) for x in t[lo:hi].tolist()]
-            qd[lo:hi] = np.asarray([r[0] for r in ref], dtype=float).reshape(-1, self.n)
-            dqd[lo:hi] = np.asarray([r[1] for r in ref], dtype=float).reshape(-1, self.n)
-            del ref
+            qd[lo:hi], dqd[lo:hi], _ = many(t[lo:hi] * 1e-9)
             de = dq[lo:hi] - dqd[lo:hi]
             en[lo:hi] = self.error_norm(q[lo:hi] - qd[lo:hi], de, self.lam)
             evn[lo:hi] = np.linalg.norm(de, axis=1)
