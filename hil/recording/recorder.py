@@ -324,18 +324,23 @@ class Recorder:
         recv, put, stop = self.bus.recv_raw, self.q.put, self._threads_stop
         mono = time.monotonic_ns
         window = BURST_WINDOW_S
+        # recv_raw takes whole hub packets (up to wire.MAX_BURST frames each) until it has max_frames: asked
+        # for room - MAX_BURST + 1 it returns at most room, so a queue item never holds more than _BURST
+        # frames (the queue's bound: QUEUE_ITEMS x _BURST)
+        first = _BURST - wire.MAX_BURST + 1
         try:
             while not stop.is_set():
-                frames = recv(0.1, _BURST)
+                frames = recv(0.1, first)
                 if frames:
                     if window:
                         time.sleep(window)  # as _bus_loop: let the burst gather
-                    if len(frames) < _BURST:
-                        frames += recv(0.0, _BURST - len(frames))
+                    room = _BURST - len(frames)
+                    if room >= wire.MAX_BURST:
+                        frames += recv(0.0, room - wire.MAX_BURST + 1)
                     put((_WIRE, frames, mono()))
             # drain what arrived before the stop: until the socket stays empty for DRAIN_WAIT_S (the hub may
             # still be moving frames it queued for us into the socket, which a read of 0 s would miss)
-            while frames := recv(DRAIN_WAIT_S, _BURST):
+            while frames := recv(DRAIN_WAIT_S, first):
                 put((_WIRE, frames, mono()))
         except (can.CanError, OSError, ValueError) as e:
             put((_SIDE, None, repr(e)))

@@ -110,6 +110,9 @@ def test_a_recorder_whose_writer_starves_holds_a_bounded_queue_and_records_or_co
             assert rec.q.qsize() == items and hub_side.dropped > 0
             assert hub_side.delivered + hub_side.dropped == n
             assert hub_side.delivered <= (items + 1) * recorder_mod._BURST + rx_queue
+            # each queue item at most _BURST frames, though the hub's packets (up to wire.MAX_BURST frames)
+            # are taken whole: the reader asks for no more than fits
+            assert all(len(item[1]) <= recorder_mod._BURST for item in list(rec.q.queue))
             tx.shutdown()
         finally:
             stats = rec.close()
