@@ -798,17 +798,21 @@ def _check_reference_limits(spec: dict, n: int, limits: Limits, duration_ns: int
                                   f"t = {ti:.6g} s, beyond arm.limits.{key} = {lim[j]:.6g}")  # fmt: skip
 
 
-#: rough in-memory cost of the logs: measured with tracemalloc on `hil simulate ch5_fig5_4` (2 joints): about
-#: 550 B per recorded integrator step after the run and 1.2 kB at the peak (the time series built); modelled as
-#: 400 + 200 n B per recorded step and 500 n B per tick (the firmware's samples and internals)
-_TRUTH_ROW_BYTES = (400, 200)
-_TICK_BYTES_PER_JOINT = 500
+#: in-memory cost of the logs at their peak (the time series being built from them): measured with
+#: tracemalloc on `hil simulate` of ch5_fig5_4 (2 joints) and ch6_case_ii (3 joints), 1 s and 2 s runs
+#: after a warm-up run, record_decimation 1 and 50 (tools/bench/bench_log_estimate.py): 140 / 152 B per
+#: recorded integrator step and 2.65 / 2.43 kB per tick (the firmware's samples and internals, the
+#: plant's instants): the slopes between the 1 s and 2 s runs; modelled as 80 + 40 n B per step and
+#: 2000 + 400 n B per tick (1.06-1.32x the slopes; a short run's peak has ~0.7 MB more that does not grow)
+_TRUTH_ROW_BYTES = (80, 40)
+_TICK_BYTES = (2000, 400)
 
 
 def log_bytes_estimate(n: int, ticks: int, truth_rows: int) -> int:
     """Estimated bytes of a run's in-memory logs (n joints, ticks, recorded integrator steps)."""
     base, per_joint = _TRUTH_ROW_BYTES
-    return truth_rows * (base + per_joint * n) + ticks * _TICK_BYTES_PER_JOINT * n
+    tick_base, tick_per_joint = _TICK_BYTES
+    return truth_rows * (base + per_joint * n) + ticks * (tick_base + tick_per_joint * n)
 
 
 def _check_run_size(n: int, duration_ns: int, lower_ns: int, substep_ns: int, decimation: int, run: RunSection,

@@ -199,42 +199,52 @@ def test_run_over_the_memory_limit_is_refused_with_the_estimate(tmp_path):
     with pytest.raises(ConfigError, match=r"6e\+06 ticks and 6\.6e\+07 recorded integrator steps.*MB of logs, more than "
                                           r"run.max_log_mb = 4096"):  # fmt: skip
         config.load(p)
-    # the estimate scales with what is recorded: at 3000 s decimating the ground truth 100x makes it fit
-    mutate(doc, "duration_s", 3000.0)
+    # the estimate scales with what is recorded: at 1000 s (1e6 ticks, 1.1e7 integrator steps: 2.8 + 1.8 GB)
+    # decimating the ground truth 100x makes it fit
+    mutate(doc, "duration_s", 1000.0)
     with pytest.raises(ConfigError, match="MB of logs"):
         config.load(write(tmp_path, doc))
     mutate(doc, "plant.record_decimation", 100)
-    assert config.load(write(tmp_path, doc)).ticks == 3_000_000
+    assert config.load(write(tmp_path, doc)).ticks == 1_000_000
     # and the limits are the user's to raise
     doc = mutate(load_example("ch5_fig5_4"), "duration_s", 6000.0)
     mutate(doc, "run", {"max_log_mb": 1e6})
     assert config.load(write(tmp_path, doc)).run.max_log_mb == 1e6
 
 
-def test_log_estimate_is_within_a_factor_of_the_measured_one():
-    """The memory estimate against tracemalloc on a short run (a factor 3 either way: it is for refusing
-    runs that would need 100x the memory, not for accounting). The logs are kept alive and the collector
-    run before each reading: what is measured is what the run holds, not how much garbage the tests
-    before this one left for the collector (which moved the reading by 15 %)."""
+def test_log_estimate_is_near_the_measured_peak():
+    """The memory estimate against tracemalloc: what the run holds after its loop, and the peak while the
+    time series is built from it (what `hil simulate` needs at once), after a warm-up run whose one-time
+    allocations (~9 MB: caches, compiled paths) are not the logs'. The logs are held and the collector run
+    before the reading, so what is measured is the run's, not garbage earlier tests left. The estimate
+    should be at or a little above the peak and above what is held (it refuses runs that would not fit);
+    measured 0.93-1.31x the peak (tools/bench/bench_log_estimate.py). Bounds: 0.8x-1.6x the peak."""
     import gc
     import tracemalloc
 
     from hil import compose
-    from hil.simulate import logs_of, run_virtual
+    from hil import simulate as sim
 
-    cfg = config.load("ch5_fig5_4").with_overrides({"duration_s": 0.5})
-    d = compose.design_of(cfg)
-    gc.collect()
-    tracemalloc.start()
-    try:
-        plant, fw, _ = run_virtual(cfg, d)
-        _logs = logs_of(plant, fw, cfg.ticks)  # held: the reading is of what the run keeps
+    base = config.load("ch5_fig5_4")
+    d = compose.design_of(base)
+    sim.run_virtual(base.with_overrides({"duration_s": 0.2}), d)  # warm-up
+    for decimation in (1, 20):
+        cfg = base.with_overrides({"duration_s": 1.0, "plant.record_decimation": decimation})
         gc.collect()
-        used, _peak = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
-    est = config.log_bytes_estimate(cfg.n, cfg.ticks, len(plant.truth.t_ns))
-    assert used / 3 < est < used * 3, (used, est)
+        tracemalloc.start()
+        try:
+            plant, fw, _ = sim.run_virtual(cfg, d)
+            P, F = sim.logs_of(plant, fw, cfg.ticks)
+            gc.collect()
+            held, _ = tracemalloc.get_traced_memory()
+            tracemalloc.reset_peak()
+            sim.summary_of(cfg, sim.timeseries(cfg, P, F), d, F)
+            _, peak = tracemalloc.get_traced_memory()
+        finally:
+            tracemalloc.stop()
+        est = config.log_bytes_estimate(cfg.n, cfg.ticks, len(plant.truth.t_ns))
+        assert held < est and 0.8 * peak < est < 1.6 * peak, (decimation, held, peak, est)
+        del plant, fw, P, F
 
 
 @pytest.mark.parametrize("key,value,phrase", [
