@@ -24,13 +24,18 @@ def add_parser(sub) -> None:
 
 
 def run(a) -> int:
-    from ..recording.recorder import run_recorder
+    from ..recording.recorder import inherited_config, run_recorder
 
-    cfg = None
+    cfg = text = None
     if a.config:
-        from ..config import load
+        inherited = inherited_config(a.config)  # a forked recorder: the parent's, already loaded
+        if inherited is not None:
+            cfg, text = inherited
+        else:
+            from ..config import load
 
-        cfg = load(a.config)
+            cfg = load(a.config)
     run_recorder(a.out, ready_fd=a.ready_fd, transport=a.transport, channel=a.channel, side_path=a.side,
-                 cfg=cfg, clock=a.clock, t0_ns=a.t0_ns, mode=a.mode, flush_interval_s=a.flush_interval)
+                 cfg=cfg, clock=a.clock, t0_ns=a.t0_ns, mode=a.mode, flush_interval_s=a.flush_interval,
+                 config_text=text)
     return 0

@@ -72,13 +72,15 @@ class BusRunRecording:
         # a short private directory: AF_UNIX socket paths are limited to 107 bytes
         work = Path(tempfile.mkdtemp(prefix="hil-rec-"))
         cfg_file = work / "config.resolved.yaml"
-        cfg_file.write_text(dump(cfg))  # what this run uses, CLI overrides included
+        text = dump(cfg)
+        cfg_file.write_text(text)  # what this run uses, CLI overrides included
         out = Path(out_dir) / TRACE_NAME
         t0 = time.monotonic_ns() if t0_ns is None else int(t0_ns)
         try:
             proc = RecorderProcess.start(out, transport=transport, channel=channel, side_path=str(work / "side.sock"),
                                          config=str(cfg_file), clock="virtual" if mode == "lockstep" else "time_origin",
-                                         t0_ns=t0, mode=mode, timeout=timeout)  # fmt: skip
+                                         t0_ns=t0, mode=mode, timeout=timeout, loaded_config=cfg,
+                                         config_text=text)  # fmt: skip
         except BaseException:
             shutil.rmtree(work, ignore_errors=True)
             raise

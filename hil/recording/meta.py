@@ -70,8 +70,9 @@ def config_facts(cfg) -> dict[str, str]:
 
 
 def write_run_facts(writer, cfg, *, mode: str, time_base: str, extra: dict[str, Any] | None = None,
-                    design_table: dict[str, Any] | None = None) -> None:
-    """Metadata records config / host / software / run, attachments config.resolved.yaml and design.json."""
+                    design_table: dict[str, Any] | None = None, config_text: str | None = None) -> None:
+    """Metadata records config / host / software / run, attachments config.resolved.yaml and design.json.
+    config_text: `hil.config.dump(cfg)` if the caller has it already."""
     from ..config import dump  # noqa: PLC0415
 
     writer.metadata("config", config_facts(cfg))
@@ -81,6 +82,6 @@ def write_run_facts(writer, cfg, *, mode: str, time_base: str, extra: dict[str, 
     timing = getattr(cfg, "timing", None)
     if timing is not None and timing.to_dict() != type(timing)().to_dict():  # the seeded timing models and seed
         writer.metadata("timing_model", {"seed": str(timing.seed), "spec": json.dumps(timing.to_dict(), sort_keys=True)})
-    writer.attach("config.resolved.yaml", "application/yaml", dump(cfg))
+    writer.attach("config.resolved.yaml", "application/yaml", dump(cfg) if config_text is None else config_text)
     if design_table is not None:
         writer.attach("design.json", "application/json", json.dumps(design_table, indent=2, default=str))

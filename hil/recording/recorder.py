@@ -99,7 +99,8 @@ class Recorder:
                  side_path: str | None = None, cfg=None, layout=None, scaling=None, clock: str = "monotonic",
                  t0_ns: int | None = None, mode: str | None = None, flush_interval_s: float = 0.5,
                  bus: can.BusABC | None = None, rx_queue: int | None = None, queue_items: int = QUEUE_ITEMS,
-                 side_pending: int = SIDE_PENDING) -> None:  # fmt: skip
+                 side_pending: int = SIDE_PENDING, config_text: str | None = None) -> None:  # fmt: skip
+        """config_text: `hil.config.dump(cfg)` if the caller has it (the trace's config.resolved.yaml)"""
         if clock not in ("virtual", "monotonic", "time_origin"):
             raise ValueError(f"clock must be 'virtual', 'monotonic' or 'time_origin', got {clock!r}")
         # time_origin: CLOCK_MONOTONIC with t = 0 at the run start carried by the first TIME frame
@@ -110,6 +111,7 @@ class Recorder:
         self.transport, self.channel = transport, channel
         self.side_path = side_path
         self.cfg = cfg
+        self.config_text = config_text
         self.layout = layout if layout is not None else (layout_for_config(cfg) if cfg is not None else None)
         self.scaling = scaling if scaling is not None else (scaling_for_config(cfg) if cfg is not None else None)
         self.clock = clock
@@ -175,7 +177,7 @@ class Recorder:
                  "channel": str(self.channel), "frame_id": frame_id}
         time_base = {"virtual": "virtual", "monotonic": "monotonic", "time_origin": "monotonic since run start"}[self.clock]
         if self.cfg is not None:
-            write_run_facts(w, self.cfg, mode=self.mode, time_base=time_base, extra=extra)
+            write_run_facts(w, self.cfg, mode=self.mode, time_base=time_base, extra=extra, config_text=self.config_text)
         else:
             w.metadata("run", {"mode": self.mode, "time_base": time_base, **extra})
         w.flush()
@@ -568,10 +570,12 @@ class RecorderProcess:
     def start(cls, out: str | Path, *, transport: str | None = None, channel: str | None = None,
               side_path: str | None = None, config: str | None = None, clock: str = "monotonic",
               t0_ns: int | None = None, mode: str | None = None, timeout: float = 20.0,
-              fork: bool | None = None) -> RecorderProcess:  # fmt: skip
+              fork: bool | None = None, loaded_config=None, config_text: str | None = None) -> RecorderProcess:  # fmt: skip
         """fork: the recorder forked from this process (True), a fresh `python -m hil recorder` (False), or
         (None) forked where that is safe (`can_fork`) unless HIL_RECORDER_START=spawn. Forked, it skips the
-        interpreter start and the imports this process has already made (~0.37 CPU s of ~1.1 s per 5 s run)."""
+        interpreter start and the imports this process has already made (~0.37 CPU s of ~1.1 s per 5 s run),
+        and with `loaded_config` (the RunConfig `config` was written from) and `config_text` (its dump) it
+        also skips reading and checking the file again (`inherited_config`)."""
         argv = ["recorder", "--out", str(out), "--clock", clock]
         for flag, v in (("--transport", transport), ("--channel", channel), ("--side", side_path),
                         ("--config", config), ("--t0-ns", t0_ns), ("--mode", mode)):
@@ -583,7 +587,8 @@ class RecorderProcess:
         err = tempfile.TemporaryFile()
         try:
             if fork:
-                proc = _ForkedRecorder.start([*argv, "--ready-fd", str(w)], w, err.fileno())
+                inherit = (str(config), loaded_config, config_text) if config is not None and loaded_config is not None else None
+                proc = _ForkedRecorder.start([*argv, "--ready-fd", str(w)], w, err.fileno(), inherit)
             else:
                 # one BLAS thread: the recorder does no linear algebra, and OpenBLAS's thread start at numpy's
                 # import costs ~0.05 CPU s (measured: python -c "import numpy" 0.12 -> 0.08 s)
@@ -643,6 +648,19 @@ MALLOC_ARENAS = "1"
 START_ENV = "HIL_RECORDER_START"  # "spawn": always a fresh interpreter (e.g. to compare the two starts)
 
 
+#: in a forked recorder: (config path, RunConfig, dump) of the run, already loaded and checked by the parent
+_INHERITED: tuple | None = None
+
+
+def inherited_config(path: str | None) -> tuple | None:
+    """(RunConfig, its dump or None) the parent of this forked recorder loaded and wrote to `path`, or None
+    (not forked, or another file): the same object `hil.config.load(path)` would build again (~0.1 CPU s of
+    YAML and checks, the reference's limits sampled), with the user's config path in it, not the copy's."""
+    if _INHERITED is None or path is None or _INHERITED[0] != str(path):
+        return None
+    return _INHERITED[1], _INHERITED[2]
+
+
 def can_fork() -> bool:
     """Fork the recorder from this process? Only on Linux, from a process with no other Python thread (a
     fork copies just the calling thread: a lock another thread held would stay held in the child), and
@@ -663,7 +681,8 @@ class _ForkedRecorder:
         self.args = "hil recorder (forked)"
 
     @classmethod
-    def start(cls, argv: list[str], keep_fd: int, err_fd: int) -> _ForkedRecorder:
+    def start(cls, argv: list[str], keep_fd: int, err_fd: int, inherit: tuple | None = None) -> _ForkedRecorder:
+        """inherit: (config path, RunConfig, its dump or None) for `inherited_config` in the child."""
         for f in (sys.stdout, sys.stderr):
             with contextlib.suppress(Exception):
                 f.flush()  # else what they buffered would be written twice
@@ -672,6 +691,8 @@ class _ForkedRecorder:
             return cls(pid)
         rc = 1
         try:
+            global _INHERITED
+            _INHERITED = inherit
             rc = _forked_main(argv, keep_fd, err_fd)
         except SystemExit as e:  # argparse's errors
             rc = e.code if isinstance(e.code, int) else 1

@@ -211,6 +211,34 @@ def test_a_forked_recorder_holds_none_of_its_parents_descriptors(tmp_path, capfd
     assert read_trace(tmp_path / "f.mcap").complete
 
 
+def test_a_forked_recorder_takes_its_parents_loaded_config(tmp_path):
+    """With `loaded_config`, a forked recorder uses the parent's RunConfig (no second read and check of the
+    file): the trace's config facts name the user's file, not the copy the recorder was pointed at, and its
+    config.resolved.yaml is the text the parent gave. The file given is a decoy to prove it is not read;
+    spawned, the recorder reads it (and names it)."""
+    from hil import config
+    from hil.recording.recorder import can_fork
+
+    if not can_fork():
+        pytest.skip("this process cannot fork the recorder (not Linux, or other threads running)")
+    cfg = config.load("ch5_fig5_4")
+    text = config.dump(cfg)
+    decoy = tmp_path / "copy.yaml"
+    decoy.write_text(config.dump(config.load("ch6_case_ii")))
+    for fork in (True, False):
+        out = tmp_path / f"cfg-{fork}.mcap"
+        rec = RecorderProcess.start(out, side_path=str(tmp_path / "c.sock"), config=str(decoy), clock="monotonic",
+                                    fork=fork, loaded_config=cfg, config_text=text)  # fmt: skip
+        assert rec.stop() == 0
+        t = read_trace(out)
+        facts = t.metadata["config"]
+        if fork:
+            assert facts["name"] == "ch5_fig5_4" and facts["path"] == str(cfg.path) and facts["n_joints"] == "2"
+            assert t.attachments["config.resolved.yaml"].data.decode() == text
+        else:  # a fresh interpreter has only the file
+            assert facts["name"] == "ch6_case_ii" and facts["path"] == str(decoy) and facts["n_joints"] == "3"
+
+
 @pytest.mark.slow
 def test_lockstep_bus_run_trace_equals_simulate_and_info_counts_its_frames(sim, sim_trace, bus_dir, tmp_path):
     """The real two-process lockstep runtime over the local bus, recorded by the recorder process."""
