@@ -44,6 +44,7 @@ log_time their sender gave (nodes use the same clock and t0).
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import queue
 import select
@@ -76,6 +77,7 @@ _FRAME, _SIDE, _FRAMES, _WIRE = 0, 1, 2, 3
 QUEUE_ITEMS = 512  # bursts of frames + side datagrams read and not yet written, at most
 SIDE_PENDING = 64  # side datagrams among them, at most (each up to RECV_SIZE; nodes batch ~32 KB)
 TIMING_FW = sc.timing_topic("firmware")
+CPU_PARTS = ("start", "frames", "side", "write", "other", "bus_reader", "side_reader")
 _BURST = 512  # frames the bus reader hands over at most at once (QUEUE_ITEMS x _BURST frames: ~30 MB)
 #: after a frame, the bus reader lets this long of traffic gather (in the hub's queue for it, which is
 #: large: RECORDER_RX_QUEUE) before it reads it all: a few wake-ups per 100 ms instead of one per frame,
@@ -137,11 +139,21 @@ class Recorder:
         self.stats: dict[str, Any] = {}
         self.join = LatencyJoin()  # live real-time /timing/firmware rows + the plant's stamps -> latency_ns
         self._out: list[tuple[str, int, bytes]] = []  # (topic, log time, JSON) taken, written a batch at a time
+        #: CPU s of this recorder by part (thread CPU time, time.thread_time), in the ``recorder`` metadata as
+        #: ``cpu_s``: where a run's recording cost goes, measured by the run itself (see `cpu_report`)
+        self.cpu: dict[str, float] = dict.fromkeys(CPU_PARTS, 0.0)
 
     # --- lifecycle ---------------------------------------------------------------------------------
 
     def start(self) -> None:
         """Open the bus and the socket, start the file and the reader threads. Ready after this returns."""
+        t_cpu = time.thread_time()
+        try:
+            self._start()
+        finally:
+            self.cpu["start"] += time.thread_time() - t_cpu
+
+    def _start(self) -> None:
         if self.side_path:
             p = Path(self.side_path)
             if p.exists() or p.is_symlink():
@@ -188,7 +200,15 @@ class Recorder:
             self._spawn(self._side_loop, "recorder-side")
 
     def _spawn(self, target, name: str) -> None:
-        t = threading.Thread(target=target, name=name, daemon=True)
+        part = {"recorder-bus": "bus_reader", "recorder-side": "side_reader"}[name]
+
+        def counted() -> None:
+            try:
+                target()
+            finally:
+                self.cpu[part] = time.thread_time()  # the whole thread's CPU
+
+        t = threading.Thread(target=counted, name=name, daemon=True)
         t.start()
         self._threads.append(t)
 
@@ -199,6 +219,8 @@ class Recorder:
         """Write until a stop is requested (request_stop, a b"S" datagram), then finalize. What the readers
         queued meanwhile is taken at once and its messages written as one batch (`TraceWriter.write_many`)."""
         get, get_nowait, handle = self.q.get, self.q.get_nowait, self._handle
+        self._run_cpu0 = time.thread_time()
+        self._run_thread = threading.current_thread()
         try:
             while not self._stop.is_set():
                 try:
@@ -224,8 +246,10 @@ class Recorder:
     def _write_out(self) -> None:
         """Write the messages taken so far (in the order taken)."""
         if self._out:
+            t_cpu = time.thread_time()
             out, self._out = self._out, []
             self.writer.write_many(out)
+            self.cpu["write"] += time.thread_time() - t_cpu
 
     def close(self) -> dict[str, Any]:
         """Drain both sources, write the counts, finalize the trace, release bus and socket. Idempotent."""
@@ -259,11 +283,12 @@ class Recorder:
         self.stats = {"frames": fr.frames, "undecoded_frames": fr.undecoded, "side_messages": self.side_messages,
                       "bad_datagrams": self.bad_datagrams, "bus_frames_dropped": rx_dropped}  # fmt: skip
         w = self.writer
+        self.stats["cpu_s"] = self.cpu_report()
         if rx_dropped:
             w.write(sc.EVENT, self._now_log_ns(), {"level": "warning", "source": "recorder",
                                                    "text": f"the recorder's receive queue lost {rx_dropped} bus frames: "
                                                            f"the trace misses them (the run itself did not)"})  # fmt: skip
-        w.metadata("recorder", {k: str(v) for k, v in self.stats.items()})
+        w.metadata("recorder", {k: v if isinstance(v, str) else str(v) for k, v in self.stats.items()})
         side = {name: {"sent": s, "dropped": d} for name, (s, d) in self.reports.items()}
         w.metadata("side_channel", {name: f'{{"sent": {v["sent"]}, "dropped": {v["dropped"]}}}' for name, v in side.items()})
         dropped = sum(v["dropped"] for v in side.values())
@@ -281,6 +306,17 @@ class Recorder:
         if self.bus is not None and self._own_bus:
             self.bus.shutdown()
         return self.stats
+
+    def cpu_report(self) -> str:
+        """`cpu` as JSON (CPU s, 4 decimals): ``start`` (bus, socket, file, run facts), ``frames`` (turning bus
+        frames into messages), ``side`` (side datagrams: decoding, the latency join, JSON), ``write`` (MCAP
+        records, chunks, compression), ``other`` (the rest of the writing thread: queue waits, idle flushes,
+        the drain at the stop; not the file's index and summary, written after this), ``bus_reader`` / ``side_reader`` (those threads, whole, once they ended)."""
+        cpu = dict(self.cpu)
+        t0 = getattr(self, "_run_cpu0", None)
+        if t0 is not None and threading.current_thread() is self._run_thread:
+            cpu["other"] = max(0.0, time.thread_time() - t0 - cpu["frames"] - cpu["side"] - cpu["write"])
+        return json.dumps({k: round(v, 4) for k, v in cpu.items()})
 
     def _bus_frames_dropped(self) -> int:
         """Bus frames our receive queue lost: the local bus's count in the last frame we got, or the hub's
@@ -386,6 +422,13 @@ class Recorder:
         return self._vt if self.clock == "virtual" else time.monotonic_ns() - self.t0_ns
 
     def _handle(self, item) -> None:
+        t_cpu = time.thread_time()
+        try:
+            self._handle_item(item)
+        finally:
+            self.cpu["side" if item[0] == _SIDE else "frames"] += time.thread_time() - t_cpu
+
+    def _handle_item(self, item) -> None:
         kind, obj, extra = item
         if kind == _FRAME:
             self._frame(obj, extra)

@@ -65,6 +65,12 @@ def test_recorder_on_a_bus_gives_the_simulated_trace(sim, sim_trace, tmp_path):
     assert r["same"], format_compare(r)
     assert a.complete and a.time_base == "virtual" and a.metadata["run"]["mode"] == "lockstep"
     assert a.metadata["recorder"]["frames"] == "140"
+    # the recorder's own CPU by part: every part there; the two that did this run's work took some, and the
+    # writing thread's parts are within its whole (other is what is left of it)
+    cpu = json.loads(a.metadata["recorder"]["cpu_s"])
+    assert set(cpu) == {"start", "frames", "side", "write", "other", "bus_reader", "side_reader"}
+    assert all(v >= 0 for v in cpu.values()) and cpu["frames"] > 0 and cpu["side"] > 0 and cpu["write"] > 0
+    assert cpu["bus_reader"] > 0 and cpu["side_reader"] > 0
     assert set(a.attachments) == set(b.attachments) == {"config.resolved.yaml", "design.json", "summary.json"}
     assert a.attachments["design.json"].data == b.attachments["design.json"].data
     n_side = len(sim.ts["t_ns"]) + 2 * len(sim.ts["fw_t_ns"]) + 1  # truth, internals + timing, summary

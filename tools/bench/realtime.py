@@ -20,7 +20,8 @@ Rows, per example (value, baseline, ratio = value / baseline, target):
   recording_cpu_<ex>  CPU time (user + system) of the whole process tree of the same real-time run with the
                       trace recorded against `--no-trace` (resource.getrusage(RUSAGE_CHILDREN) around each
                       run: launcher, recorder, plant, firmware and the hub); target <= 1.1x. The detail
-                      has the CPU by process, sampled from /proc every 0.25 s (so a little short)
+                      has the CPU by process, sampled from /proc every 0.25 s (so a little short), and the
+                      recorder's own CPU by part (its trace's ``recorder`` metadata ``cpu_s``)
 
 Each run joins a hub this benchmark starts (`hil run --channel`, the hub placed as `hil run` places its
 own: SCHED_FIFO 10 below the nodes), so the listener can be on the bus from the first SYNC; the design is
@@ -332,8 +333,24 @@ def bench_example(example: str, duration_s: float, figures: set[str], tmp: Path)
                          "the same run with --no-trace", "recording_cpu",
                          {"wall_s": on["wall_s"], "baseline_wall_s": off["wall_s"],
                           "baseline_verdict": off["summary"].get("verdict"), "cpu_by_role_s": on["cpu_by_role_s"],
-                          "baseline_cpu_by_role_s": off["cpu_by_role_s"]}))  # fmt: skip
+                          "baseline_cpu_by_role_s": off["cpu_by_role_s"],
+                          "recorder_cpu_by_part_s": recorder_cpu_by_part(tmp / f"{example}-on" / "trace.mcap")}))  # fmt: skip
     return rows
+
+
+def recorder_cpu_by_part(trace: Path) -> dict[str, float] | None:
+    """The recorder's own CPU s by part, from the trace's ``recorder`` metadata (``cpu_s``; traces from before
+    2026-12-25 have none): read through the file's summary index, not its messages."""
+    from mcap.reader import make_reader  # noqa: PLC0415
+
+    try:
+        with open(trace, "rb") as f:
+            for m in make_reader(f).iter_metadata():
+                if m.name == "recorder" and "cpu_s" in m.metadata:
+                    return json.loads(m.metadata["cpu_s"])
+    except (OSError, ValueError, KeyError) as e:  # no usable trace: the row goes without it
+        log(f"bench realtime: no recorder CPU in {trace}: {e}")
+    return None
 
 
 def _median(rows: list[dict[str, Any]], key: str) -> float | None:
@@ -392,6 +409,11 @@ def main(argv: list[str] | None = None) -> int:
             text_roles = ", ".join(f"{k} {v:.1f}/{d['baseline_cpu_by_role_s'].get(k, 0.0):.1f}"
                                    for k, v in d["cpu_by_role_s"].items())  # fmt: skip
             log(f"{r['name']}: CPU s by process (sampled), traced/untraced: {text_roles}")
+            for each in r["detail"].get("each", [r["detail"]]):
+                parts = each.get("recorder_cpu_by_part_s")
+                if parts:
+                    log(f"{r['name']}: the recorder's CPU s by part (its own count): "
+                        + ", ".join(f"{k} {v:.2f}" for k, v in parts.items()))  # fmt: skip
     text = table(report) + f"\nload average before {_load(report['machine']['load_avg_before'])}, after " \
                            f"{_load(report['machine']['load_avg_after'])}"  # fmt: skip
     if a.json:
