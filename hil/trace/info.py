@@ -22,6 +22,7 @@ Definitions (all from log_time, i.e. virtual time in simulate / lockstep traces)
 
 from __future__ import annotations
 
+import json
 from collections import defaultdict
 from typing import Any
 
@@ -209,6 +210,7 @@ def info(trace: Trace) -> dict[str, Any]:
     events = [p for _t, p in trace.topic(sc.EVENT)]
     side = {k: v for k, v in trace.metadata.get("side_channel", {}).items()}
     return {
+        **_recorder_facts(trace.metadata.get("recorder")),
         "file": str(trace.path), "bytes": trace.size, "complete": trace.complete, "note": trace.note,
         "library": trace.library, "mode": trace.metadata.get("run", {}).get("mode"), "time_base": trace.time_base,
         "messages": trace.message_count, "start_s": (trace.first_ns or 0) * 1e-9, "end_s": (trace.last_ns or 0) * 1e-9,
@@ -219,6 +221,20 @@ def info(trace: Trace) -> dict[str, Any]:
         "attachments": sorted(trace.attachments), "metadata": sorted(trace.metadata),
         "verdict": verdict_of(trace),
     }  # fmt: skip
+
+
+def _recorder_facts(meta: dict[str, str] | None) -> dict[str, Any]:
+    """{"recorder": ...} of a bus run's trace: the recorder's counts as numbers and its own CPU s by part
+    (``cpu_s``, traces since 2026-12-25); {} for a trace without the metadata (hil simulate's)."""
+    if not meta:
+        return {}
+    out: dict[str, Any] = {}
+    for k, v in meta.items():
+        try:
+            out[k] = json.loads(v) if k == "cpu_s" else int(v)
+        except (TypeError, ValueError):
+            out[k] = v  # a value of another version: as written
+    return {"recorder": out}
 
 
 def format_info(r: dict[str, Any]) -> str:
@@ -282,6 +298,15 @@ def format_info(r: dict[str, Any]) -> str:
                      f"{[fmt(x) for x in ch.get('ripple_amplitude', [])]}")
     for name, v in r["side_channel"].items():
         L.append(f"side channel {name}: {v}")
+    rec = r.get("recorder")
+    if rec:
+        line = (f"recorder: {rec.get('frames', '?')} frames ({rec.get('undecoded_frames', '?')} undecoded), "
+                f"{rec.get('side_messages', '?')} side messages, {rec.get('bus_frames_dropped', '?')} bus frames "
+                f"dropped")  # fmt: skip
+        cpu = rec.get("cpu_s")
+        if isinstance(cpu, dict) and all(isinstance(x, int | float) for x in cpu.values()):
+            line += f"; its CPU {sum(cpu.values()):.2f} s: " + ", ".join(f"{k} {x:.2f}" for k, x in cpu.items())
+        L.append(line)
     for e in r["events"]:
         L.append(f"event [{e.get('level')}] {e.get('source')}: {e.get('text')}")
     L.append(f"metadata: {', '.join(r['metadata'])}; attachments: {', '.join(r['attachments']) or '-'}")

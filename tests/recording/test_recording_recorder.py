@@ -71,6 +71,14 @@ def test_recorder_on_a_bus_gives_the_simulated_trace(sim, sim_trace, tmp_path):
     assert set(cpu) == {"start", "frames", "side", "write", "other", "bus_reader", "side_reader"}
     assert all(v >= 0 for v in cpu.values()) and cpu["frames"] > 0 and cpu["side"] > 0 and cpu["write"] > 0
     assert cpu["bus_reader"] > 0 and cpu["side_reader"] > 0
+    # and `hil trace info` says so, as numbers (--json) and in one line; a simulated trace has no recorder
+    from hil.trace.info import format_info, info
+
+    r = info(a)
+    assert r["recorder"]["frames"] == 140 and r["recorder"]["bus_frames_dropped"] == 0 and r["recorder"]["cpu_s"] == cpu
+    line = next(ln for ln in format_info(r).splitlines() if ln.startswith("recorder: "))
+    assert line.startswith("recorder: 140 frames (0 undecoded)") and "its CPU" in line and "write" in line
+    assert "recorder" not in info(b)
     assert set(a.attachments) == set(b.attachments) == {"config.resolved.yaml", "design.json", "summary.json"}
     assert a.attachments["design.json"].data == b.attachments["design.json"].data
     n_side = len(sim.ts["t_ns"]) + 2 * len(sim.ts["fw_t_ns"]) + 1  # truth, internals + timing, summary
