@@ -114,6 +114,11 @@ class FirmwareNode:
         self.wd = cfg.faults.watchdogs
         self.emcy_ids = {COB_EMCY_BASE + n: n for n in self.layout.nodes}
         self.hb_next = 0  # schedule time of the master's next heartbeat
+        # built once: building it in the tick (an import and a can.Message) took 30-55 us of cold code every
+        # 100th tick in real time, just before that tick's SYNC (measured in the firmware's loop, ch5_fig5_4)
+        from ..protocol import NMT_OPERATIONAL, encode_master_heartbeat
+
+        self._master_heartbeat = encode_master_heartbeat(NMT_OPERATIONAL)
         self.drive_hb: dict[int, int] = {}  # node -> schedule time of its last heartbeat
         self.faults = FrameFaults(cfg.faults, "firmware")
         self.fb_lost = 0  # TPDOs of this SYNC lost (injected): the set cannot complete
@@ -216,9 +221,7 @@ class FirmwareNode:
             return
         hb = self.wd.heartbeat_ms * 1_000_000
         if t >= self.hb_next:
-            from ..protocol import NMT_OPERATIONAL, encode_master_heartbeat
-
-            m = encode_master_heartbeat(NMT_OPERATIONAL)
+            m = self._master_heartbeat
             if out is None:
                 self.bus.send(m)
             else:
@@ -563,7 +566,11 @@ class FirmwareNode:
             if (quiet := self._quiet(t)) is not None:
                 self._realtime_fault(t, quiet)
                 continue
-            self._housekeeping(t)
+            # the master's heartbeat when due goes after this tick's command, in the tick's slack, not before
+            # its SYNC (every 100th SYNC waited for its send to each direct peer); on a CAN bus SYNC's lower id
+            # wins the arbitration against it anyway. Lockstep keeps it in the tick's burst (no timing there).
+            housekeeping: list = []
+            self._housekeeping(t, housekeeping)
             self.sync_tx.append(time.monotonic_ns())
             self.bus.send(lay.encode_sync(s.sync_counter(k)))
             self._owe()
@@ -571,10 +578,12 @@ class FirmwareNode:
                 # (a lower-loop tick before any upper-loop sample, e.g. tick 0's feedback missed: the lower
                 # loop has no reference yet, so this tick's feedback is as good as missed)
                 self.missed_feedback += 1
+                self._send_now(housekeeping)
                 continue
             cmd = self._step(k, t)
             ticker.clock.advance_to(start + s.release_instant(k, t))  # the modelled computation delay, if any
             self._send(lay.encode_command(cmd))
+            self._send_now(housekeeping)
             self.stream.maybe_flush(t)
 
     def _realtime_fault(self, t: int, kind: str) -> None:

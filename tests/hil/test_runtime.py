@@ -99,6 +99,21 @@ def test_realtime_smoke(tmp_path):
     assert s["timing"]["sensor_to_actuation"]["count"] > 0
     assert s["bus"]["frames_per_id"]["0x080"] == s["run"]["ticks_executed"]
     assert s["max_error_norm"] is not None
+    # the master's heartbeat (0x77F, every 100 ms) goes in the slack after its tick's command, not just
+    # before its tick's SYNC (where it delayed every 100th SYNC): it reaches the bus most of a period before
+    # the next SYNC (the tick's command came first), not microseconds before it
+    from hil.recording.reader import read_trace
+
+    frames = [(p["id"], p["header"]["stamp"]["sec"] * 10**9 + p["header"]["stamp"]["nsec"])
+              for _t, p in read_trace(tmp_path / "out" / "trace.mcap").topic("/can/frames")]  # fmt: skip
+    gaps = []
+    for i, (cid, st) in enumerate(frames):
+        if cid == 0x77F:
+            nxt = next((s2 for c2, s2 in frames[i + 1 :] if c2 == 0x080), None)
+            if nxt is not None:
+                gaps.append(nxt - st)
+    assert len(gaps) >= 5, gaps
+    assert sorted(gaps)[len(gaps) // 2] > cfg.lower_period_ns // 4, gaps
 
 
 def test_unknown_transport_is_one_line(tmp_path, capsys):
