@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import time
 from array import array
 from pathlib import Path
 from typing import Any
@@ -54,6 +55,7 @@ SIDE_ENV = "HIL_SIDE_SOCKET"
 PLANT_SPOOL = "plant.log.d"  # next to the footers plant.log.npz / firmware.log.npz (hil.runtime.common)
 FIRMWARE_SPOOL = "firmware.log.d"
 STALL_FLUSHES = 20  # the plant flushes without an actuation after this many flush intervals
+SEND_DEFER_MAX = 4  # ticks a flush's rows may wait for a tick with room before they go anyway
 FLUSH_NS = 5_000_000  # run time between flushes: a few ticks, so one flush is a few hundred microseconds of work
 
 APPLY_TOPIC = "/_hil/plant_apply"  # plant -> recorder: per SYNC index, the instant its torque was applied
@@ -130,7 +132,8 @@ class _Stream:
         self.next_ns = t_ns + self.flush_ns
 
     def _finish_flush(self) -> bool:
-        """Run a started flush's second step; False if none was pending."""
+        """Run a started flush's second step (its spool writes first, if queued); False if none was pending."""
+        self.spool.write_pending()
         if self._pending is None:
             return False
         part, self._pending = self._pending, None
@@ -301,13 +304,42 @@ class FirmwareStream(_Stream):
         self.T = cfg.lower_period_ns
         self.prev_k = -1
         self.rows_sent = 0  # real-time /timing rows streamed so far: the next one's SYNC index
+        self._send_cost_ns = 0  # what the rows' step took last time (maybe_flush with until_ns)
+        self._send_waited = 0  # ticks it has waited for room
 
-    def maybe_flush(self, t_ns: int) -> None:
+    def maybe_flush(self, t_ns: int, until_ns: int | None = None) -> None:
         """After a tick's commands went out: a due flush goes in two steps on two ticks, the spool (the log's
         arrays) on this one, the rows for the recorder on the next (a whole flush took p50 209 / p99 269 us
-        in a ch6_case_ii real-time run, on 0.5 ms ticks whose feedback comes back ~0.2 ms after the SYNC)."""
-        if not self._finish_flush() and t_ns >= self.next_ns:
-            self._start_flush(t_ns)
+        in a ch6_case_ii real-time run, on 0.5 ms ticks whose feedback comes back ~0.2 ms after the SYNC).
+
+        until_ns (real time: CLOCK_MONOTONIC by which the loop must be back for its next tick): the work is
+        spread over the ticks' slack instead. The spool step took p50 210 / p99 344 us by itself there
+        (twenty-odd writes) and was in 154 of the 200 overrunning ticks of a 5 s run; its writes are queued
+        and done while the clock is before until_ns (at least one per tick), and the rows go out on a tick
+        with room for what they took last time (or after SEND_DEFER_MAX ticks of waiting)."""
+        if until_ns is None:
+            if not self._finish_flush() and t_ns >= self.next_ns:
+                self._start_flush(t_ns)
+            return
+        sp = self.spool
+        if sp.pending:
+            sp.write_pending(until_ns)
+            return
+        if self._pending is not None:
+            now = time.monotonic_ns()
+            if now + self._send_cost_ns > until_ns and self._send_waited < SEND_DEFER_MAX:
+                self._send_waited += 1
+                return
+            self._finish_flush()
+            self._send_cost_ns = time.monotonic_ns() - now
+            self._send_waited = 0
+            return
+        if t_ns >= self.next_ns:
+            sp.defer = True
+            try:
+                self._start_flush(t_ns)
+            finally:
+                sp.defer = False
 
     def _spool_part(self) -> tuple:
         """The first step of a flush: the logs since the last one into the spool; returns the second's input."""

@@ -85,6 +85,99 @@ def test_spool_declares_new_fields_in_one_header_write_per_chunk(tmp_path, monke
     assert "d" in results.read_spool(tmp_path / "s")
 
 
+def test_deferred_spool_writes_one_append_at_a_time_and_ends_like_a_direct_one(tmp_path):
+    """A real-time node queues a flush's appends (`defer`) and does them in its ticks' slack
+    (`write_pending(until_ns)`): nothing reaches the files until then, a deadline already passed still
+    does one write per call, the header (new fields) comes once the queue is done, and the spool reads
+    back as the same appends done at once."""
+    rng = np.random.default_rng(3)
+    chunks = [(rng.integers(0, 100, 4), rng.standard_normal((4, 2))) for _ in range(3)]
+    direct = results.Spool(tmp_path / "a", "FirmwareLog")
+    for k, q in chunks:
+        direct.append("k", k, np.int64)
+        direct.append("q", q, float)
+        direct.sync()
+    direct.close()
+    sp = results.Spool(tmp_path / "b", "FirmwareLog")
+    for k, q in chunks:
+        sp.defer = True
+        sp.append("k", k, np.int64)
+        sp.append("q", q, float)
+        sp.sync()  # asks for the header: it waits for the queued writes
+        sp.defer = False
+        assert len(sp.pending) == 2
+        before = {f.name: f.stat().st_size for f in (tmp_path / "b").iterdir()}
+        assert not sp.write_pending(until_ns=0)  # the deadline passed: one write, then back to the loop
+        assert len(sp.pending) == 1 and sum(f.stat().st_size for f in (tmp_path / "b").iterdir()) > sum(before.values())
+        assert sp.write_pending(until_ns=0) and not sp.pending
+        assert set(results.read_spool(tmp_path / "b")) == {"k", "q"}
+    sp.defer = True
+    sp.append("k", np.arange(2), np.int64)
+    sp.close()  # what is still queued is written
+    got, want = results.read_spool(tmp_path / "b"), results.read_spool(tmp_path / "a")
+    assert np.array_equal(got["k"], np.concatenate([want["k"], [0, 1]])) and np.array_equal(got["q"], want["q"])
+
+
+def _fake_firmware(n: int = 2):
+    """What FirmwareStream reads of a firmware node: its core's per-tick logs and the node's timing arrays."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    @dataclasses.dataclass
+    class Bound:
+        error_bound: float = 0.01
+        velocity_bound: float = 0.02
+
+    core = SimpleNamespace(log_k=[], log_t=[], log_telemetry=[], log_pos=[], log_vel=[], log_cmd=[], actuators=[0] * n)
+    return SimpleNamespace(core=core, design=SimpleNamespace(bound=Bound()), mode="realtime",
+                           **{a: array("q") for a in ("tick_k", "lateness", "computed_k", "compute_lower",
+                                                      "compute_upper", "sync_tx")})  # fmt: skip
+
+
+def test_firmware_flush_in_the_ticks_slack_gives_what_a_whole_flush_gives(tmp_path):
+    """maybe_flush(t, until_ns) (real time) spreads a due flush over the next ticks: its spool writes one
+    per tick when there is no slack at all (here: a deadline already passed), then the rows for the
+    recorder; the spooled log and the rows sent are those of the whole-flush path, tick for tick."""
+    from hil import config
+    from hil.recording.live import FLUSH_NS, FirmwareStream
+
+    cfg = config.load(GOLDEN)
+    T = cfg.lower_period_ns
+    runs = {}
+    for budget in (None, 0):
+        node, sink = _fake_firmware(), _Sink()
+        s = FirmwareStream(cfg, node, tmp_path / f"fw{budget}.d", sink)
+        spread_ticks = 0
+        for k in range(3 * FLUSH_NS // T):
+            t = k * T
+            c = node.core
+            c.log_k.append(k), c.log_t.append(t), c.log_pos.append([k, -k]), c.log_vel.append([1, 2])
+            c.log_cmd.append([3 * k, 4]), c.log_telemetry.append({key: [0.5 * k, 0.25] for key in ("e", "de", "u")})
+            for a, v in (("tick_k", k), ("lateness", 100 + k), ("computed_k", k), ("compute_lower", 7000),
+                         ("sync_tx", 10**9 + t)):  # fmt: skip
+                getattr(node, a).append(v)
+            pending = len(s.spool.pending)
+            s.maybe_flush(t) if budget is None else s.maybe_flush(t, budget)
+            if budget is not None and pending:  # no slack: one queued write per tick
+                assert len(s.spool.pending) == pending - 1
+                spread_ticks += 1
+        s.close()
+        assert (spread_ticks > 10) == (budget is not None)
+        runs[budget] = (results.read_spool(tmp_path / f"fw{budget}.d"), sink.msgs, s)
+    (whole, msgs_whole, _), (spread, msgs_spread, s0) = runs[None], runs[0]
+    assert whole.keys() == spread.keys() and len(whole) > 10
+    for key in whole:
+        assert np.array_equal(whole[key], spread[key]), key
+    # per topic the same rows in the same order (a spread flush may start a later one later: the topics'
+    # messages interleave differently, each topic's sequence is the same)
+    topics = {m[0] for m in msgs_whole}
+    assert topics == {sc.INTERNALS, sc.timing_topic("firmware")}
+    for topic in topics:
+        assert [m[1:] for m in msgs_whole if m[0] == topic] == [m[1:] for m in msgs_spread if m[0] == topic], topic
+    assert len([m for m in msgs_whole if m[0] == sc.INTERNALS]) == 3 * FLUSH_NS // T
+    assert not s0.spool.pending
+
+
 def test_spooled_log_footer_loads_like_a_whole_log(tmp_path):
     sp = results.Spool(tmp_path / "plant.log.d", "PlantLog")
     t = np.arange(5, dtype=np.int64) * 100
