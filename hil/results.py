@@ -15,7 +15,6 @@ import dataclasses
 import hashlib
 import json
 import os
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -240,10 +239,6 @@ class Spool:
         self.rows: dict[str, int] = {}
         self.closed = False
         self._dirty = False
-        #: while True, `append` queues the write instead (`pending`, done by `write_pending`): a real-time
-        #: node spreads a flush's twenty-odd writes over its ticks' slack
-        self.defer = False
-        self.pending: list[tuple[str, Any, Any]] = []
         self._write_header()
 
     def _write_header(self) -> None:
@@ -254,28 +249,6 @@ class Spool:
     def append(self, name: str, values, dtype) -> None:
         if self.closed:
             raise ValueError(f"{self.dir}: the spool is closed")
-        if self.defer:
-            self.pending.append((name, values, dtype))  # values are the caller's no more (taken logs)
-            return
-        self._append(name, values, dtype)
-
-    def write_pending(self, until_ns: int | None = None) -> bool:
-        """Do the queued appends in order (and the header once they are done, if `sync` asked for it); with
-        `until_ns`, stop once CLOCK_MONOTONIC passes it (at least one write per call). True if none is left."""
-        q = self.pending
-        i = 0
-        while i < len(q):
-            self._append(*q[i])
-            i += 1
-            if until_ns is not None and time.monotonic_ns() >= until_ns:
-                break
-        del q[:i]
-        if q:
-            return False
-        self.sync()
-        return True
-
-    def _append(self, name: str, values, dtype) -> None:
         a = np.ascontiguousarray(values, dtype=np.dtype(dtype).newbyteorder("<"))
         fd = self._fds.get(name)
         if fd is None:
@@ -288,14 +261,13 @@ class Spool:
         self.rows[name] += a.shape[0] if a.ndim else 1
 
     def sync(self) -> None:
-        """Write the header if fields were declared since the last time (the end of each chunk); with
-        appends queued, once they are done (`write_pending`)."""
-        if self._dirty and not self.pending:
+        """Write the header if fields were declared since the last time (the end of each chunk)."""
+        if self._dirty:
             self._dirty = False
             self._write_header()
 
     def close(self) -> None:
-        self.write_pending()
+        self.sync()
         for fd in self._fds.values():
             os.close(fd)
         self._fds.clear()

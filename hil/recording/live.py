@@ -55,7 +55,6 @@ SIDE_ENV = "HIL_SIDE_SOCKET"
 PLANT_SPOOL = "plant.log.d"  # next to the footers plant.log.npz / firmware.log.npz (hil.runtime.common)
 FIRMWARE_SPOOL = "firmware.log.d"
 STALL_FLUSHES = 20  # the plant flushes without an actuation after this many flush intervals
-SEND_DEFER_MAX = 4  # ticks a flush's rows may wait for a tick with room before they go anyway
 FLUSH_NS = 5_000_000  # run time between flushes: a few ticks, so one flush is a few hundred microseconds of work
 
 APPLY_TOPIC = "/_hil/plant_apply"  # plant -> recorder: per SYNC index, the instant its torque was applied
@@ -132,8 +131,7 @@ class _Stream:
         self.next_ns = t_ns + self.flush_ns
 
     def _finish_flush(self) -> bool:
-        """Run a started flush's second step (its spool writes first, if queued); False if none was pending."""
-        self.spool.write_pending()
+        """Run a started flush's second step; False if none was pending."""
         if self._pending is None:
             return False
         part, self._pending = self._pending, None
@@ -304,57 +302,89 @@ class FirmwareStream(_Stream):
         self.T = cfg.lower_period_ns
         self.prev_k = -1
         self.rows_sent = 0  # real-time /timing rows streamed so far: the next one's SYNC index
-        self._send_cost_ns = 0  # what the rows' step took last time (maybe_flush with until_ns)
-        self._send_waited = 0  # ticks it has waited for room
+        self._steps = None  # a flush in progress in steps (maybe_flush with until_ns)
 
     def maybe_flush(self, t_ns: int, until_ns: int | None = None) -> None:
         """After a tick's commands went out: a due flush goes in two steps on two ticks, the spool (the log's
         arrays) on this one, the rows for the recorder on the next (a whole flush took p50 209 / p99 269 us
         in a ch6_case_ii real-time run, on 0.5 ms ticks whose feedback comes back ~0.2 ms after the SYNC).
 
-        until_ns (real time: CLOCK_MONOTONIC by which the loop must be back for its next tick): the work is
-        spread over the ticks' slack instead. The spool step took p50 210 / p99 344 us by itself there
-        (twenty-odd writes) and was in 154 of the 200 overrunning ticks of a 5 s run; its writes are queued
-        and done while the clock is before until_ns (at least one per tick), and the rows go out on a tick
-        with room for what they took last time (or after SEND_DEFER_MAX ticks of waiting)."""
+        until_ns (real time: CLOCK_MONOTONIC by which the loop must be back for its next tick): the flush
+        goes in small steps (`_flush_steps`: the logs taken, each field into the spool, the rows for the
+        recorder) as the ticks' slack allows, at least one step per tick. Whole, its spool step took p50
+        210 / p99 344 us there (twenty-odd writes and the arrays built for them) and was in 154 of the 200
+        overrunning ticks of a 5 s run; with the writes alone deferred the arrays' building (p50 98 us) still
+        overran the ~100 us of slack a tick has here."""
         if until_ns is None:
             if not self._finish_flush() and t_ns >= self.next_ns:
                 self._start_flush(t_ns)
             return
-        sp = self.spool
-        if sp.pending:
-            sp.write_pending(until_ns)
-            return
-        if self._pending is not None:
-            now = time.monotonic_ns()
-            if now + self._send_cost_ns > until_ns and self._send_waited < SEND_DEFER_MAX:
-                self._send_waited += 1
+        if self._steps is None:
+            if self._pending is not None:  # a flush started by the whole-flush path: its rows now
+                self._finish_flush()
                 return
-            self._finish_flush()
-            self._send_cost_ns = time.monotonic_ns() - now
-            self._send_waited = 0
-            return
-        if t_ns >= self.next_ns:
-            sp.defer = True
+            if t_ns < self.next_ns:
+                return
+            self.next_ns = t_ns + self.flush_ns
+            self._steps = self._flush_steps()
+        steps = self._steps
+        while True:
             try:
-                self._start_flush(t_ns)
-            finally:
-                sp.defer = False
+                next(steps)
+            except StopIteration:
+                self._steps = None
+                return
+            if time.monotonic_ns() >= until_ns:
+                return
+
+    def _finish_flush(self) -> bool:
+        """A flush in progress (in steps, or its rows still to send) completed now; False if none was."""
+        if self._steps is not None:
+            steps, self._steps = self._steps, None
+            for _ in steps:
+                pass
+            return True
+        return super()._finish_flush()
+
+    def _flush_steps(self):
+        """A whole flush as a generator of small steps (each a few tens of us)."""
+        part = yield from self._spool_steps()
+        yield from self._send_steps(*part)
 
     def _spool_part(self) -> tuple:
         """The first step of a flush: the logs since the last one into the spool; returns the second's input."""
+        steps = self._spool_steps()
+        while True:
+            try:
+                next(steps)
+            except StopIteration as done:
+                return done.value
+
+    def _spool_steps(self):
+        """`_spool_part` as a generator that yields between its steps (the logs taken at once, then each
+        field's array built and written); returns the second step's input."""
         self.send_events(flush=True)
         core, node, sp, n = self.core, self.node, self.spool, self.n
         ks, ts, tel = core.log_k, core.log_t, core.log_telemetry
         pos, vel, cmd = core.log_pos, core.log_vel, core.log_cmd
         core.log_k, core.log_t, core.log_telemetry = [], [], []
         core.log_pos, core.log_vel, core.log_cmd = [], [], []
+        # the node's timing arrays taken at once too (the same ticks as the core's logs)
+        tick_k = _take(node.tick_k)
+        lateness = _take(node.lateness)
+        computed = _take(node.computed_k)
+        compute = _take(node.compute_lower)
+        sync_tx = _take(node.sync_tx)
+        compute_upper = _take(node.compute_upper)
+        yield
         cmd_a = np.asarray(cmd, dtype=np.int64).reshape(-1, n)
         sp.append("k", ks, np.int64)
         sp.append("t_ns", ts, np.int64)
+        yield
         sp.append("pos", np.asarray(pos, dtype=np.int64).reshape(-1, n), np.int64)
         sp.append("vel", np.asarray(vel, dtype=np.int64).reshape(-1, n), np.int64)
         sp.append("cmd", cmd_a, np.int64)
+        yield
         telemetry: dict[str, list] = {}
         for key in TELEMETRY_KEYS:  # as FirmwareLog.of: a key present in every sample
             vals = [d.get(key) for d in tel]
@@ -362,22 +392,25 @@ class FirmwareStream(_Stream):
                 a = np.asarray(vals, dtype=float)
                 sp.append(f"telemetry.{key}", a, float)
                 telemetry[key] = a.tolist()
-        tick_k = _take(node.tick_k)
-        lateness = _take(node.lateness)
-        computed = _take(node.computed_k)
-        compute = _take(node.compute_lower)
+                yield
         sp.append("tick_k", tick_k, np.int64)
-        sync_tx = _take(node.sync_tx)
         sp.append("sync_tx_mono", sync_tx, np.int64)
         sp.append("lateness_ns", lateness, np.int64)
+        yield
         sp.append("computed_k", computed, np.int64)
         sp.append("compute_lower_ns", compute, np.int64)
-        sp.append("compute_upper_ns", _take(node.compute_upper), np.int64)
+        sp.append("compute_upper_ns", compute_upper, np.int64)
         sp.sync()
+        yield
         return ks, ts, cmd_a, telemetry, tick_k, lateness, computed, compute, sync_tx
 
-    def _send_part(self, ks, ts, cmd_a, telemetry, tick_k, lateness, computed, compute, sync_tx) -> None:
+    def _send_part(self, *part) -> None:
         """The second step: /firmware/internals and /timing/firmware rows to the recorder."""
+        for _ in self._send_steps(*part):
+            pass
+
+    def _send_steps(self, ks, ts, cmd_a, telemetry, tick_k, lateness, computed, compute, sync_tx):
+        """`_send_part` as a generator: it yields between the two topics' rows."""
         node = self.node
         side = self.side
         if side is None:
@@ -393,6 +426,7 @@ class FirmwareStream(_Stream):
                 names.append(name)
                 cols.append([bound] * m)
         send_columns(side, sc.INTERNALS, ts, names, cols)
+        yield
         topic = sc.timing_topic("firmware")
         if self.lockstep and getattr(node, "timeline", None) is not None:
             pass  # timing models: the modelled instants of every tick come at the end (from_run, as hil simulate)

@@ -85,39 +85,6 @@ def test_spool_declares_new_fields_in_one_header_write_per_chunk(tmp_path, monke
     assert "d" in results.read_spool(tmp_path / "s")
 
 
-def test_deferred_spool_writes_one_append_at_a_time_and_ends_like_a_direct_one(tmp_path):
-    """A real-time node queues a flush's appends (`defer`) and does them in its ticks' slack
-    (`write_pending(until_ns)`): nothing reaches the files until then, a deadline already passed still
-    does one write per call, the header (new fields) comes once the queue is done, and the spool reads
-    back as the same appends done at once."""
-    rng = np.random.default_rng(3)
-    chunks = [(rng.integers(0, 100, 4), rng.standard_normal((4, 2))) for _ in range(3)]
-    direct = results.Spool(tmp_path / "a", "FirmwareLog")
-    for k, q in chunks:
-        direct.append("k", k, np.int64)
-        direct.append("q", q, float)
-        direct.sync()
-    direct.close()
-    sp = results.Spool(tmp_path / "b", "FirmwareLog")
-    for k, q in chunks:
-        sp.defer = True
-        sp.append("k", k, np.int64)
-        sp.append("q", q, float)
-        sp.sync()  # asks for the header: it waits for the queued writes
-        sp.defer = False
-        assert len(sp.pending) == 2
-        before = {f.name: f.stat().st_size for f in (tmp_path / "b").iterdir()}
-        assert not sp.write_pending(until_ns=0)  # the deadline passed: one write, then back to the loop
-        assert len(sp.pending) == 1 and sum(f.stat().st_size for f in (tmp_path / "b").iterdir()) > sum(before.values())
-        assert sp.write_pending(until_ns=0) and not sp.pending
-        assert set(results.read_spool(tmp_path / "b")) == {"k", "q"}
-    sp.defer = True
-    sp.append("k", np.arange(2), np.int64)
-    sp.close()  # what is still queued is written
-    got, want = results.read_spool(tmp_path / "b"), results.read_spool(tmp_path / "a")
-    assert np.array_equal(got["k"], np.concatenate([want["k"], [0, 1]])) and np.array_equal(got["q"], want["q"])
-
-
 def _fake_firmware(n: int = 2):
     """What FirmwareStream reads of a firmware node: its core's per-tick logs and the node's timing arrays."""
     import dataclasses
@@ -135,9 +102,9 @@ def _fake_firmware(n: int = 2):
 
 
 def test_firmware_flush_in_the_ticks_slack_gives_what_a_whole_flush_gives(tmp_path):
-    """maybe_flush(t, until_ns) (real time) spreads a due flush over the next ticks: its spool writes one
-    per tick when there is no slack at all (here: a deadline already passed), then the rows for the
-    recorder; the spooled log and the rows sent are those of the whole-flush path, tick for tick."""
+    """maybe_flush(t, until_ns) (real time) spreads a due flush over the next ticks in small steps, one per
+    tick when there is no slack at all (here: a deadline already passed); the spooled log and the rows
+    sent are those of the whole-flush path."""
     from hil import config
     from hil.recording.live import FLUSH_NS, FirmwareStream
 
@@ -156,11 +123,12 @@ def test_firmware_flush_in_the_ticks_slack_gives_what_a_whole_flush_gives(tmp_pa
             for a, v in (("tick_k", k), ("lateness", 100 + k), ("computed_k", k), ("compute_lower", 7000),
                          ("sync_tx", 10**9 + t)):  # fmt: skip
                 getattr(node, a).append(v)
-            pending = len(s.spool.pending)
-            s.maybe_flush(t) if budget is None else s.maybe_flush(t, budget)
-            if budget is not None and pending:  # no slack: one queued write per tick
-                assert len(s.spool.pending) == pending - 1
-                spread_ticks += 1
+            if budget is None:
+                s.maybe_flush(t)
+            else:
+                steps = s._steps
+                s.maybe_flush(t, budget)
+                spread_ticks += s._steps is not None and s._steps is steps  # one step this tick, more to come
         s.close()
         assert (spread_ticks > 10) == (budget is not None)
         runs[budget] = (results.read_spool(tmp_path / f"fw{budget}.d"), sink.msgs, s)
@@ -175,7 +143,7 @@ def test_firmware_flush_in_the_ticks_slack_gives_what_a_whole_flush_gives(tmp_pa
     for topic in topics:
         assert [m[1:] for m in msgs_whole if m[0] == topic] == [m[1:] for m in msgs_spread if m[0] == topic], topic
     assert len([m for m in msgs_whole if m[0] == sc.INTERNALS]) == 3 * FLUSH_NS // T
-    assert not s0.spool.pending
+    assert s0._steps is None
 
 
 def test_spooled_log_footer_loads_like_a_whole_log(tmp_path):
