@@ -93,6 +93,7 @@ class _Stream:
         self.events: list[dict[str, Any]] = []  # /run/event payloads (with t_ns) to go out with the next flush
         self.kept_events: list[dict[str, Any]] = []  # without a recorder: kept for the caller (in-process runs)
         self._pending: tuple | None = None  # a started flush's second step (`_start_flush`)
+        self._steps = None  # a flush in progress in small steps (`_advance`: real time, in the ticks' slack)
 
     def event(self, payload: dict[str, Any]) -> None:
         """A /run/event of this node (e.g. `hil.faults.fault_event`), with its `t_ns` (run time); it goes
@@ -118,20 +119,55 @@ class _Stream:
     # `_finish_flush`): the spool (the log's arrays), then what goes to the recorder. A whole flush took
     # longer than a node's slack in a 0.5 ms tick (see PlantStream.after_frame, FirmwareStream.maybe_flush).
 
-    def _spool_part(self) -> tuple:
-        """The first step: the logs since the last flush into the spool; returns the second step's input."""
+    def _spool_steps(self):
+        """The first step as a generator that yields between its parts: the logs since the last flush into
+        the spool; returns the second step's input."""
         raise NotImplementedError
 
-    def _send_part(self, *part) -> None:
-        """The second step: `_spool_part`'s output to the recorder."""
+    def _send_steps(self, *part):
+        """The second step as a generator: `_spool_steps`' output to the recorder."""
         raise NotImplementedError
+
+    def _spool_part(self) -> tuple:
+        steps = self._spool_steps()
+        while True:
+            try:
+                next(steps)
+            except StopIteration as done:
+                return done.value
+
+    def _send_part(self, *part) -> None:
+        for _ in self._send_steps(*part):
+            pass
+
+    def _flush_steps(self):
+        """A whole flush as a generator of small steps (each a few tens of us)."""
+        part = yield from self._spool_steps()
+        yield from self._send_steps(*part)
+
+    def _advance(self, until_ns: int) -> None:
+        """Run the flush in progress while CLOCK_MONOTONIC is before until_ns (at least one step)."""
+        steps = self._steps
+        while True:
+            try:
+                next(steps)
+            except StopIteration:
+                self._steps = None
+                return
+            if time.monotonic_ns() >= until_ns:
+                return
 
     def _start_flush(self, t_ns: int) -> None:
         self._pending = self._spool_part()
         self.next_ns = t_ns + self.flush_ns
 
     def _finish_flush(self) -> bool:
-        """Run a started flush's second step; False if none was pending."""
+        """Complete a flush in progress (in steps, or its second step); False if none was."""
+        if self._steps is not None:
+            steps, self._steps = self._steps, None
+            for _ in steps:
+                pass
+            return True
         if self._pending is None:
             return False
         part, self._pending = self._pending, None
@@ -227,7 +263,7 @@ class PlantStream(_Stream):
         self._said_below = final_below
         return {"i": done, "apply_mono": [self._applied.pop(i) for i in done], "final_below": final_below}
 
-    def after_frame(self, t_ns: int, actuated: bool) -> None:
+    def after_frame(self, t_ns: int, actuated: bool, until_ns: int | None = None) -> None:
         """The plant's call after each frame: flush after an actuation (the next SYNC is a period away) once
         FLUSH_NS passed; after any frame once STALL_FLUSHES intervals passed without one (no commands
         coming: the memory stays bounded all the same).
@@ -235,7 +271,24 @@ class PlantStream(_Stream):
         A flush goes in two steps, after two actuations: the spool (the log's arrays) now, the side
         channel's messages after the next actuation. Measured in a ch6_case_ii real-time run (0.5 ms
         ticks, flush every 5 ms): a whole flush took p50 260 / p99 376 us, about half each; at an
-        actuation ~220 us after its SYNC, all of it at once ran into the next SYNC."""
+        actuation ~220 us after its SYNC, all of it at once ran into the next SYNC.
+
+        until_ns (real time: CLOCK_MONOTONIC at which the plant must be ready for the next SYNC): the flush
+        goes in small steps after the actuations instead, while the clock is before until_ns (at least one
+        step each time): each of the two steps above, whole, still delayed the plant's handling of the
+        SYNC after it (p50 109 against 80 us, one period in ten, 5 s ch6 run)."""
+        if until_ns is not None:
+            if self._steps is None and self._pending is not None:
+                self._finish_flush()  # a flush the whole-flush path started
+            if self._steps is not None:
+                if actuated or t_ns >= self.next_ns:
+                    self._advance(until_ns)
+                return
+            if t_ns >= self.next_ns and (actuated or t_ns >= self.next_ns + STALL_FLUSHES * self.flush_ns):
+                self.next_ns = t_ns + self.flush_ns
+                self._steps = self._flush_steps()
+                self._advance(until_ns)
+            return
         if self._pending is not None:
             if actuated or t_ns >= self.next_ns:
                 self._finish_flush()
@@ -243,37 +296,43 @@ class PlantStream(_Stream):
         if t_ns >= self.next_ns and (actuated or t_ns >= self.next_ns + STALL_FLUSHES * self.flush_ns):
             self._start_flush(t_ns)
 
-    def _spool_part(self) -> tuple:
-        """The first step of a flush: the drained truth and stamps into the spool; returns what the second
-        step sends."""
+    def _spool_steps(self):
+        """The first step of a flush, in parts: the drained truth and stamps (taken at once) into the spool;
+        returns what the second step sends."""
         self.send_events(flush=True)
         t, q, dq, u = self.truth.drain()
+        rx, ap = _take(self.sync_rx), _take(self.apply_wall)
+        instants = {name: _take(a) for name, a in self.instants.items()}
+        if self.applied_t is not None:
+            self.applied_t.clear()
+        yield
         n, sp = self.n, self.spool
         t = np.asarray(t, dtype=np.int64)
         q = np.asarray(q, dtype=float).reshape(-1, n)
-        dq = np.asarray(dq, dtype=float).reshape(-1, n)
-        u = np.asarray(u, dtype=float).reshape(-1, n)
         sp.append("t_ns", t, np.int64)
         sp.append("q", q, float)
+        yield
+        dq = np.asarray(dq, dtype=float).reshape(-1, n)
+        u = np.asarray(u, dtype=float).reshape(-1, n)
         sp.append("dq", dq, float)
         sp.append("u", u, float)
-        rx, ap = _take(self.sync_rx), _take(self.apply_wall)
+        yield
         sp.append("sync_rx_mono", rx, np.int64)
         sp.append("apply_mono", ap, np.int64)
-        for name, a in self.instants.items():
-            sp.append(name, _take(a), np.int64)
+        for name, a in instants.items():
+            sp.append(name, a, np.int64)
         sp.sync()
-        if self.applied_t is not None:
-            self.applied_t.clear()
+        yield
         return t, q, dq, u, rx, ap
 
-    def _send_part(self, t, q, dq, u, rx, ap) -> None:
-        """The second step: the application stamps and the (decimated) truth to the recorder."""
+    def _send_steps(self, t, q, dq, u, rx, ap):
+        """The second step, in parts: the application stamps and the (decimated) truth to the recorder."""
         side = self.side
         if side is not None and self.apply_stamps:
             msg = self._apply_message(rx, ap)
             if msg is not None:
                 side.send(APPLY_TOPIC, 0, msg)
+            yield
         m = t.size
         first = (-self._seen) % self.decimation  # the first index of this chunk on the decimation grid
         self._seen += m
@@ -283,6 +342,7 @@ class PlantStream(_Stream):
             sel = slice(first, None, self.decimation)
             t, q, dq, u = t[sel], q[sel], dq[sel], u[sel]
         cols = {"q": q, "dq": dq, "u_applied": u, **self.ref(t, q, dq)}
+        yield
         send_columns(side, sc.TRUTH, t.tolist(), [_TRUTH_COLS[k] for k in cols], [v.tolist() for v in cols.values()])
         side.flush()
 
@@ -302,7 +362,6 @@ class FirmwareStream(_Stream):
         self.T = cfg.lower_period_ns
         self.prev_k = -1
         self.rows_sent = 0  # real-time /timing rows streamed so far: the next one's SYNC index
-        self._steps = None  # a flush in progress in steps (maybe_flush with until_ns)
 
     def maybe_flush(self, t_ns: int, until_ns: int | None = None) -> None:
         """After a tick's commands went out: a due flush goes in two steps on two ticks, the spool (the log's
@@ -327,42 +386,11 @@ class FirmwareStream(_Stream):
                 return
             self.next_ns = t_ns + self.flush_ns
             self._steps = self._flush_steps()
-        steps = self._steps
-        while True:
-            try:
-                next(steps)
-            except StopIteration:
-                self._steps = None
-                return
-            if time.monotonic_ns() >= until_ns:
-                return
-
-    def _finish_flush(self) -> bool:
-        """A flush in progress (in steps, or its rows still to send) completed now; False if none was."""
-        if self._steps is not None:
-            steps, self._steps = self._steps, None
-            for _ in steps:
-                pass
-            return True
-        return super()._finish_flush()
-
-    def _flush_steps(self):
-        """A whole flush as a generator of small steps (each a few tens of us)."""
-        part = yield from self._spool_steps()
-        yield from self._send_steps(*part)
-
-    def _spool_part(self) -> tuple:
-        """The first step of a flush: the logs since the last one into the spool; returns the second's input."""
-        steps = self._spool_steps()
-        while True:
-            try:
-                next(steps)
-            except StopIteration as done:
-                return done.value
+        self._advance(until_ns)
 
     def _spool_steps(self):
-        """`_spool_part` as a generator that yields between its steps (the logs taken at once, then each
-        field's array built and written); returns the second step's input."""
+        """The first step of a flush, in parts: the logs since the last one taken at once, then each group of
+        fields built and written into the spool; returns the second step's input."""
         self.send_events(flush=True)
         core, node, sp, n = self.core, self.node, self.spool, self.n
         ks, ts, tel = core.log_k, core.log_t, core.log_telemetry
@@ -404,13 +432,8 @@ class FirmwareStream(_Stream):
         yield
         return ks, ts, cmd_a, telemetry, tick_k, lateness, computed, compute, sync_tx
 
-    def _send_part(self, *part) -> None:
-        """The second step: /firmware/internals and /timing/firmware rows to the recorder."""
-        for _ in self._send_steps(*part):
-            pass
-
     def _send_steps(self, ks, ts, cmd_a, telemetry, tick_k, lateness, computed, compute, sync_tx):
-        """`_send_part` as a generator: it yields between the two topics' rows."""
+        """The second step: /firmware/internals and /timing/firmware rows to the recorder (a yield between)."""
         node = self.node
         side = self.side
         if side is None:

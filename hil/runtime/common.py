@@ -187,6 +187,9 @@ def drive_values(cfg: RunConfig) -> list[dict]:
 FEEDBACK_SPIN_NS = 300_000  # firmware: after its SYNC, poll this long for the TPDOs, then block
 SYNC_SPIN_BEFORE_NS = 40_000  # plant: poll from this long before each SYNC is due ...
 SYNC_SPIN_AFTER_NS = 450_000  # ... until the period's torque is applied, at most this long after it was due
+#: real time: a node's log flush (in small steps, after its tick's actuation) stops this long before the
+#: node must be ready for the next tick (the firmware: its ticker's spin; the plant: its polling window)
+FLUSH_MARGIN_NS = 50_000
 
 
 def spin_allowed() -> bool:

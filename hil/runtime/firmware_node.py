@@ -51,7 +51,6 @@ from . import common
 # reaches the plant (and the recorder) before the first SYNC
 START_OFFSET_PERIODS = 20
 POLL_S = 0.2  # longest blocking read while waiting on a flag
-FLUSH_MARGIN_NS = 50_000  # real time: the log's flush stops this long before the ticker's spin for the next tick
 RESYNC_PERIODS = 3  # periods of late-only answers of one TPDO id after which its oldest owed answer is written off
 
 
@@ -587,7 +586,7 @@ class FirmwareNode:
             self._send_now(housekeeping)
             # the log's flush in this tick's slack: done by the ticker's spin margin before the next deadline,
             # less FLUSH_MARGIN_NS (the rest on the next ticks)
-            self.stream.maybe_flush(t, start + s.sample_instant(k + 1) - spin_ns - FLUSH_MARGIN_NS)
+            self.stream.maybe_flush(t, start + s.sample_instant(k + 1) - spin_ns - common.FLUSH_MARGIN_NS)
 
     def _realtime_fault(self, t: int, kind: str) -> None:
         """Real time, best effort: kill = SIGKILL now; stall = sleep its length; SYNC loss = no SYNC this tick."""

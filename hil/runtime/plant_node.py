@@ -492,7 +492,12 @@ class PlantNode:
             if msg is not None:
                 last_frame = time.monotonic()
                 self.on_frame(msg)
-                self.stream.after_frame(self.core.t_ns, msg.arbitration_id in self.command_ids)
+                until = None
+                if self.mode == "realtime" and self.start_mono is not None:
+                    # the log's flush in small steps, done before the next period's polling window opens
+                    rel = time.monotonic_ns() - self.start_mono
+                    until = self.start_mono + rel - rel % period + period - common.SYNC_SPIN_BEFORE_NS - common.FLUSH_MARGIN_NS
+                self.stream.after_frame(self.core.t_ns, msg.arbitration_id in self.command_ids, until)
         self.finish()
 
     def finish(self) -> None:

@@ -247,6 +247,47 @@ def test_plant_flushes_after_actuation_or_when_commands_stall(tmp_path):
     assert s.arrays()["t_ns"].tolist() == [0, 1]
 
 
+def test_plant_flush_in_steps_gives_what_the_two_step_flush_gives(tmp_path):
+    """after_frame(..., until_ns) (real time) runs a due flush in small steps after the actuations, one per
+    actuation when there is no slack (a deadline already passed): the same spooled log and the same truth
+    and apply-stamp messages as the two-step flush."""
+    from hil import config
+    from hil.recording.live import FLUSH_NS, PlantStream
+
+    cfg = config.load(GOLDEN)
+    T = cfg.lower_period_ns
+    runs = {}
+    for budget in (None, 0):
+        truth, rx, ap, sink = GroundTruth(1), array("q"), array("q"), _Sink()
+        s = PlantStream(cfg, truth, tmp_path / f"p{budget}.d", sink, sync_rx=rx, apply_wall=ap, apply_stamps=True)
+        stepped = 0
+        for k in range(4 * FLUSH_NS // T):
+            t = k * T
+            truth(t, [0.01 * k, 0.2], [0.1, -0.1 * k], [1.0, 2.0 * k])
+            rx.append(10**9 + t)
+            s.after_frame(t, actuated=False, until_ns=budget)  # the SYNC: nothing flushes before the actuation
+            ap.append(10**9 + t + 200_000)
+            before = s._steps
+            s.after_frame(t + 200_000, actuated=True, until_ns=budget)
+            stepped += before is not None and s._steps is before
+        s.close()
+        assert (stepped > 5) == (budget is not None)
+        runs[budget] = (results.read_spool(tmp_path / f"p{budget}.d"), sink.msgs)
+    (whole, m1), (steps, m2) = runs[None], runs[0]
+    assert whole.keys() == steps.keys() and {"t_ns", "q", "sync_rx_mono", "apply_mono"} <= whole.keys()
+    for key in whole:
+        assert np.array_equal(whole[key], steps[key]), key
+    topics = {m[0] for m in m1}
+    assert sc.TRUTH in topics and topics == {m[0] for m in m2}
+    for topic in topics:
+        if topic == sc.TRUTH:  # the truth rows: the same, whatever the chunks
+            assert [m[1:] for m in m1 if m[0] == topic] == [m[1:] for m in m2 if m[0] == topic]
+    # the stamps for the latency join: the same SYNC -> application pairs, whatever the chunks
+    def pairs(msgs):
+        return sorted((i, a) for tp, _t, p in msgs if tp != sc.TRUTH for i, a in zip(p["i"], p["apply_mono"]))
+    assert pairs(m1) == pairs(m2) and len(pairs(m1)) == 4 * FLUSH_NS // T
+
+
 class _Sink:
     """Collects what a stream sends (the SideChannel interface)."""
 
