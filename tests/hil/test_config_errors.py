@@ -213,38 +213,21 @@ def test_run_over_the_memory_limit_is_refused_with_the_estimate(tmp_path):
 
 
 def test_log_estimate_is_near_the_measured_peak():
-    """The memory estimate against tracemalloc: what the run holds after its loop, and the peak while the
-    time series is built from it (what `hil simulate` needs at once), after a warm-up run whose one-time
-    allocations (~9 MB: caches, compiled paths) are not the logs'. The logs are held and the collector run
-    before the reading, so what is measured is the run's, not garbage earlier tests left. The estimate
-    should be at or a little above the peak and above what is held (it refuses runs that would not fit);
-    measured 0.93-1.31x the peak (tools/bench/bench_log_estimate.py). Bounds: 0.8x-1.6x the peak."""
-    import gc
-    import tracemalloc
-
+    """The memory estimate against tracemalloc (tools/bench/bench_log_estimate.py's measurement): what the
+    run holds after its loop, and the peak while the time series is built from it (what `hil simulate`
+    needs at once), after a warm-up run whose one-time allocations (~9 MB: caches, compiled paths) are
+    not the logs'. The logs are held and the collector run before the reading, so what is measured is the
+    run's, not garbage earlier tests left. The estimate should be at or a little above the peak and above
+    what is held (it refuses runs that would not fit); measured 0.93-1.31x the peak. Bounds: 0.8x-1.6x."""
     from hil import compose
-    from hil import simulate as sim
+    from tools.bench.bench_log_estimate import measure
 
-    base = config.load("ch5_fig5_4")
-    d = compose.design_of(base)
-    sim.run_virtual(base.with_overrides({"duration_s": 0.2}), d)  # warm-up
+    d = compose.design_of(config.load("ch5_fig5_4"))
+    measure("ch5_fig5_4", 0.2, 1, d)  # warm-up
     for decimation in (1, 20):
-        cfg = base.with_overrides({"duration_s": 1.0, "plant.record_decimation": decimation})
-        gc.collect()
-        tracemalloc.start()
-        try:
-            plant, fw, _ = sim.run_virtual(cfg, d)
-            P, F = sim.logs_of(plant, fw, cfg.ticks)
-            gc.collect()
-            held, _ = tracemalloc.get_traced_memory()
-            tracemalloc.reset_peak()
-            sim.summary_of(cfg, sim.timeseries(cfg, P, F), d, F)
-            _, peak = tracemalloc.get_traced_memory()
-        finally:
-            tracemalloc.stop()
-        est = config.log_bytes_estimate(cfg.n, cfg.ticks, len(plant.truth.t_ns))
+        r = measure("ch5_fig5_4", 1.0, decimation, d)
+        held, peak, est = r["held_bytes"], r["peak_bytes"], r["estimate_bytes"]
         assert held < est and 0.8 * peak < est < 1.6 * peak, (decimation, held, peak, est)
-        del plant, fw, P, F
 
 
 @pytest.mark.parametrize("key,value,phrase", [
