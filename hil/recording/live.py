@@ -83,6 +83,15 @@ def _take(a: array) -> np.ndarray:
     return out
 
 
+def _exhaust(steps):
+    """Run a generator of steps to its end; its return value."""
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
+
+
 class _Stream:
     def __init__(self, spool_dir: Path, kind: str, side: SideChannel | None, flush_ns: int) -> None:
         self.spool = Spool(spool_dir, kind)
@@ -129,16 +138,10 @@ class _Stream:
         raise NotImplementedError
 
     def _spool_part(self) -> tuple:
-        steps = self._spool_steps()
-        while True:
-            try:
-                next(steps)
-            except StopIteration as done:
-                return done.value
+        return _exhaust(self._spool_steps())
 
     def _send_part(self, *part) -> None:
-        for _ in self._send_steps(*part):
-            pass
+        _exhaust(self._send_steps(*part))
 
     def _flush_steps(self):
         """A whole flush as a generator of small steps (each a few tens of us)."""
@@ -165,8 +168,7 @@ class _Stream:
         """Complete a flush in progress (in steps, or its second step); False if none was."""
         if self._steps is not None:
             steps, self._steps = self._steps, None
-            for _ in steps:
-                pass
+            _exhaust(steps)
             return True
         if self._pending is None:
             return False
