@@ -697,8 +697,8 @@ _INHERITED: tuple | None = None
 
 def inherited_config(path: str | None) -> tuple | None:
     """(RunConfig, its dump or None) the parent of this forked recorder loaded and wrote to `path`, or None
-    (not forked, or another file): the same object `hil.config.load(path)` would build again (~0.1 CPU s of
-    YAML and checks, the reference's limits sampled), with the user's config path in it, not the copy's."""
+    (not forked, or another file): the same object `hil.config.load(path)` would build again (0.02-0.05 CPU s
+    here of YAML and checks, the reference's limits sampled), with the user's config path in it, not the copy's."""
     if _INHERITED is None or path is None or _INHERITED[0] != str(path):
         return None
     return _INHERITED[1], _INHERITED[2]
