@@ -279,23 +279,27 @@ class PlantStream(_Stream):
         goes in small steps after the actuations instead, while the clock is before until_ns (at least one
         step each time): each of the two steps above, whole, still delayed the plant's handling of the
         SYNC after it (p50 109 against 80 us, one period in ten, 5 s ch6 run)."""
+        # a started flush goes on after an actuation (or once overdue); a new one starts after an actuation
+        # once due, or after any frame once STALL_FLUSHES intervals are overdue
+        go_on = actuated or t_ns >= self.next_ns
+        due = t_ns >= self.next_ns and (actuated or t_ns >= self.next_ns + STALL_FLUSHES * self.flush_ns)
         if until_ns is not None:
             if self._steps is None and self._pending is not None:
                 self._finish_flush()  # a flush the whole-flush path started
             if self._steps is not None:
-                if actuated or t_ns >= self.next_ns:
+                if go_on:
                     self._advance(until_ns)
                 return
-            if t_ns >= self.next_ns and (actuated or t_ns >= self.next_ns + STALL_FLUSHES * self.flush_ns):
+            if due:
                 self.next_ns = t_ns + self.flush_ns
                 self._steps = self._flush_steps()
                 self._advance(until_ns)
             return
         if self._pending is not None:
-            if actuated or t_ns >= self.next_ns:
+            if go_on:
                 self._finish_flush()
             return
-        if t_ns >= self.next_ns and (actuated or t_ns >= self.next_ns + STALL_FLUSHES * self.flush_ns):
+        if due:
             self._start_flush(t_ns)
 
     def _spool_steps(self):

@@ -223,13 +223,18 @@ def plant_poll_ns(now_rel_ns: int, period_ns: int, start_mono: int, sync_rx, app
     at most SYNC_SPIN_AFTER_NS past the boundary. sync_rx / apply_mono: the plant's monotonic logs of SYNC
     arrivals and torque applications (only their last entries are read)."""
     phase = now_rel_ns % period_ns
-    opens = period_ns - SYNC_SPIN_BEFORE_NS
-    if phase >= opens:
-        return 0
-    if phase <= SYNC_SPIN_AFTER_NS:
+    if phase < period_ns - SYNC_SPIN_BEFORE_NS and phase <= SYNC_SPIN_AFTER_NS:
         window_start = start_mono + now_rel_ns - phase - SYNC_SPIN_BEFORE_NS
         if not sync_rx or sync_rx[-1] < window_start:
             return 0  # this period's SYNC has not come yet
         if not apply_mono or apply_mono[-1] < sync_rx[-1]:
             return 0  # SYNC seen, its torque not applied yet
-    return opens - phase
+    return sync_window_opens_ns(now_rel_ns, period_ns) - now_rel_ns
+
+
+def sync_window_opens_ns(now_rel_ns: int, period_ns: int) -> int:
+    """Plant, real time: the run time at which the polling window before the next SYNC opens
+    (SYNC_SPIN_BEFORE_NS before the period boundary), or now if that window is open already."""
+    phase = now_rel_ns % period_ns
+    opens = period_ns - SYNC_SPIN_BEFORE_NS
+    return now_rel_ns if phase >= opens else now_rel_ns - phase + opens

@@ -550,7 +550,11 @@ class FirmwareNode:
         s, lay = self.schedule, self.layout
         start = time.monotonic_ns() + START_OFFSET_PERIODS * s.period_ns
         self.bus.send(lay.encode_time(start))  # real time: the shared CLOCK_MONOTONIC origin
-        ticker = RealtimeTicker(s.period_ns, start, spin_ns=spin_ns, policy=lambda k, nominal: start + s.sample_instant(k))
+
+        def due_mono(k: int) -> int:  # CLOCK_MONOTONIC of tick k's sample instant: its deadline
+            return start + s.sample_instant(k)
+
+        ticker = RealtimeTicker(s.period_ns, start, spin_ns=spin_ns, policy=lambda k, nominal: due_mono(k))
         timeout = int(s.period_ns * timeout_fraction)
         self.spin = common.spin_allowed()
         self.stream.flush()  # empty: declares the log's fields before the loop (a file and a header write each)
@@ -586,7 +590,7 @@ class FirmwareNode:
             self._send_now(housekeeping)
             # the log's flush in this tick's slack: done by the ticker's spin margin before the next deadline,
             # less FLUSH_MARGIN_NS (the rest on the next ticks)
-            self.stream.maybe_flush(t, start + s.sample_instant(k + 1) - spin_ns - common.FLUSH_MARGIN_NS)
+            self.stream.maybe_flush(t, due_mono(k + 1) - spin_ns - common.FLUSH_MARGIN_NS)
 
     def _realtime_fault(self, t: int, kind: str) -> None:
         """Real time, best effort: kill = SIGKILL now; stall = sleep its length; SYNC loss = no SYNC this tick."""

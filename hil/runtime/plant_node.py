@@ -494,9 +494,9 @@ class PlantNode:
                 self.on_frame(msg)
                 until = None
                 if self.mode == "realtime" and self.start_mono is not None:
-                    # the log's flush in small steps, done before the next period's polling window opens
+                    # the log's flush in small steps, done before the polling window of the next SYNC opens
                     rel = time.monotonic_ns() - self.start_mono
-                    until = self.start_mono + rel - rel % period + period - common.SYNC_SPIN_BEFORE_NS - common.FLUSH_MARGIN_NS
+                    until = self.start_mono + common.sync_window_opens_ns(rel, period) - common.FLUSH_MARGIN_NS
                 self.stream.after_frame(self.core.t_ns, msg.arbitration_id in self.command_ids, until)
         self.finish()
 

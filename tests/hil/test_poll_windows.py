@@ -59,3 +59,16 @@ def test_recv_window_polls_until_the_window_end_then_blocks_for_the_rest():
     calls.clear()
     got = common.recv_window(lambda t: calls.append(t), now - 1, now + 10**9)
     assert got is None and len(calls) == 1 and 0 < calls[0] <= 1.0  # past the window: one blocking read
+
+
+def test_the_plants_flush_deadline_is_the_next_sync_window_or_now_inside_one():
+    """sync_window_opens_ns: where plant_poll_ns's pre-SYNC window opens, the plant's flush deadline. Inside
+    that window already (a command that came in the last SYNC_SPIN_BEFORE_NS of a period) it is now, not
+    the next period's window: the flush then does one small step, not a period's worth into the SYNC."""
+    T, before = 500 * US, common.SYNC_SPIN_BEFORE_NS
+    assert common.sync_window_opens_ns(3 * T + 200 * US, T) == 4 * T - before
+    assert common.sync_window_opens_ns(4 * T - before, T) == 4 * T - before  # just opened: now
+    assert common.sync_window_opens_ns(4 * T - 10 * US, T) == 4 * T - 10 * US  # inside it: now
+    assert common.sync_window_opens_ns(4 * T, T) == 5 * T - before  # at the boundary: the next one
+    for now in (3 * T + 200 * US, 4 * T - before - 1):  # the poll wait is the time until it (no SYNC due)
+        assert common.plant_poll_ns(now, T, 0, [3 * T], [3 * T + 1]) == common.sync_window_opens_ns(now, T) - now
